@@ -1,0 +1,1 @@
+"""Sub-commands of the ``pinpose`` CLI, one module per area."""

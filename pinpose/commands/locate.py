@@ -1,0 +1,142 @@
+"""``pinpose locate``: one cloud in, the pose of each pin end face out."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from ..errors import PinposeError
+
+
+def register(app: typer.Typer) -> None:
+    app.command("locate")(locate_cmd)
+
+
+def locate_cmd(
+    cloud: Path = typer.Argument(..., help="Point cloud file: .ply .pcd .xyz .csv .txt .npy"),
+    unit: str = typer.Option("mm", "--unit", help="Unit of the file's coordinates: mm or m."),
+    segmentation: str = typer.Option("none", "--segmentation", help="none: the cloud is pin + plate already; auto: run the network."),
+    method: str = typer.Option("paper", "--method", help="Pose method (paper, ...)."),
+    pin_range: Optional[str] = typer.Option(None, "--pin-range", help="A:B, height of the end face above the plate, mm."),
+    slice_thickness: float = typer.Option(5.0, "--slice-thickness", help="Slab thickness, mm (paper: 4-6)."),
+    ransac_threshold: float = typer.Option(1.0, "--ransac-threshold", help="RANSAC inlier distance, mm."),
+    ransac_iterations: int = typer.Option(50, "--ransac-iterations", help="RANSAC iterations."),
+    seed: int = typer.Option(0, "--seed", help="Seed of every random step."),
+    base_from_camera: Optional[Path] = typer.Option(None, "--base-from-camera", help='JSON {"matrix": 4x4} camera -> robot base, mm.'),
+    truth: Optional[Path] = typer.Option(None, "--truth", help="Ground-truth JSON (truth.json of a synthetic scene): print errors beside it."),
+    as_json: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
+) -> None:
+    """Locate the pin end face(s) in CLOUD: centre (mm) and orientation (deg), camera and base frame."""
+    from ..cli import fail, stdout_to_stderr
+
+    with stdout_to_stderr() as out:
+        try:
+            result, truth_pins = _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold,
+                                      ransac_iterations, seed, base_from_camera, truth)
+        except PinposeError as exc:
+            fail(exc, as_json, out)
+        except Exception as exc:  # an internal fault: a message, never a traceback
+            if os.environ.get("PINPOSE_DEBUG"):
+                raise
+            fail(PinposeError("INTERNAL", f"{type(exc).__name__}: {exc} (set PINPOSE_DEBUG=1 for a traceback)"), as_json, out)
+        if as_json:
+            print(json.dumps(result.model_dump()), file=out, flush=True)
+            return
+    _print_table(result, truth_pins)
+
+
+def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations, seed,
+         base_from_camera, truth):
+    from ..io import load_cloud
+    from ..options import make_options, parse_range
+    from ..pipeline import locate
+    from ..pose import load_transform
+
+    opts = make_options(
+        method=method,
+        segmentation=segmentation,
+        pin_range_mm=parse_range(pin_range) if pin_range else None,
+        slice_thickness_mm=slice_thickness,
+        ransac_threshold_mm=ransac_threshold,
+        ransac_iterations=ransac_iterations,
+        seed=seed,
+    )
+    t_base = load_transform(base_from_camera) if base_from_camera else None
+    truth_pins = _load_truth(truth) if truth else None
+    t0 = time.perf_counter()
+    c = load_cloud(cloud, unit)
+    load_ms = (time.perf_counter() - t0) * 1e3
+    result = locate(c.points, base_from_camera=t_base, options=opts)
+    result.timing_ms = {"load": load_ms, **result.timing_ms}
+    return result, truth_pins
+
+
+def _load_truth(path: Path) -> list[dict]:
+    if not path.is_file():
+        raise PinposeError("FILE_NOT_FOUND", f"{path}: no such file")
+    try:
+        return json.loads(path.read_text())["pins"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        raise PinposeError("BAD_FILE", f'{path}: expected a truth JSON with "pins"') from None
+
+
+def _print_table(result, truth_pins) -> None:
+    import numpy as np
+    from rich.console import Console
+    from rich.table import Table
+
+    from ..frame import euler_zyx_deg, frame_from_normal
+
+    console = Console()
+    for pin in result.pins:
+        table = Table(title=f"pin {pin.id} — {result.method} — {pin.status}", show_lines=False)
+        table.add_column("")
+        table.add_column("camera frame")
+        if pin.base is not None:
+            table.add_column("base frame")
+        match = _nearest_truth(pin, truth_pins)
+        if match is not None:
+            table.add_column("truth (camera)")
+            table.add_column("error")
+        rows = [("centre X mm", 0), ("centre Y mm", 1), ("centre Z mm", 2)]
+        for name, i in rows:
+            cells = [name, f"{pin.center_mm[i]:.3f}"]
+            if pin.base is not None:
+                cells.append(f"{pin.base.center_mm[i]:.3f}")
+            if match is not None:
+                cells += [f"{match['center_mm'][i]:.3f}", f"{pin.center_mm[i] - match['center_mm'][i]:+.3f}"]
+            table.add_row(*cells)
+        true_e = euler_zyx_deg(frame_from_normal(match["normal"]).rotation) if match is not None else None
+        for name, key in (("roll deg", "roll"), ("pitch deg", "pitch"), ("yaw deg", "yaw")):
+            cells = [name, f"{getattr(pin.euler_deg, key):.3f}"]
+            if pin.base is not None:
+                cells.append(f"{getattr(pin.base.euler_deg, key):.3f}")
+            if match is not None:
+                cells += [f"{true_e[key]:.3f}", f"{getattr(pin.euler_deg, key) - true_e[key]:+.3f}"]
+            table.add_row(*cells)
+        if match is not None:
+            ang = np.degrees(np.arccos(np.clip(np.dot(pin.normal, match["normal"]), -1, 1)))
+            dist = float(np.linalg.norm(np.subtract(pin.center_mm, match["center_mm"])))
+            table.add_row("|centre error| mm", "", *([""] if pin.base is not None else []), "", f"{dist:.3f}")
+            table.add_row("normal error deg", "", *([""] if pin.base is not None else []), "", f"{ang:.3f}")
+        console.print(table)
+        q = pin.quality
+        console.print(
+            f"plane: {q.get('plane_inliers')} inliers, RMSE {q.get('plane_rmse_mm', float('nan')):.3f} mm; "
+            f"Eq. 19 needs {q.get('ransac_iterations_needed', float('nan')):.1f} of {q.get('ransac_iterations')} iterations; "
+            f"end-face slab {q.get('slab_points')} points"
+        )
+    console.print("timing ms: " + ", ".join(f"{k} {v:.1f}" for k, v in result.timing_ms.items()))
+
+
+def _nearest_truth(pin, truth_pins):
+    import numpy as np
+
+    if not truth_pins:
+        return None
+    return min(truth_pins, key=lambda t: float(np.linalg.norm(np.subtract(pin.center_mm, t["center_mm"]))))

@@ -1,0 +1,109 @@
+"""The one options model shared by the Python API, the CLI and the HTTP service.
+
+Defaults are the paper's (RANSAC 1 mm / 50 iterations, 5 mm slices).
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from .errors import PinposeError
+
+
+class LocateOptions(BaseModel):
+    """Options of :func:`pinpose.locate`. All lengths in mm.
+
+    Attributes
+    ----------
+    method : str
+        ``"paper"`` (the paper's §2.2–2.3); other methods register themselves in
+        :mod:`pinpose.pipeline`.
+    segmentation : {"none", "auto"}
+        ``"none"``: the cloud is already pin + lug plate (the paper's data1).
+        ``"auto"``: run the shipped PointNet++ network first.
+    pin_range_mm : (float, float) or None
+        ``(a, b)``: keep off-plane points whose height above the plate lies in (a, b).
+        ``None`` asks the method to find it (methods that cannot, refuse).
+    slice_thickness_mm : float
+        Slab thickness for the end-face search (Eq. 14).
+    ransac_threshold_mm, ransac_iterations : float, int
+        Open3D ``segment_plane`` distance threshold and iteration count.
+    seed : int
+        Seed of every random step (Open3D's RNG is seeded with it).
+    min_plane_inliers : int
+        Fewer plane inliers than this is reported as ``NO_PLANE``.
+    min_slab_points : int
+        A best slab with fewer points than this is reported as ``NO_PIN``.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    method: str = "paper"
+    segmentation: Literal["none", "auto"] = "none"
+    pin_range_mm: Optional[tuple[float, float]] = None
+    slice_thickness_mm: float = Field(5.0)
+    ransac_threshold_mm: float = Field(1.0)
+    ransac_iterations: int = Field(50)
+    seed: int = 0
+    min_plane_inliers: int = 30
+    min_slab_points: int = 10
+    weights: Optional[str] = None
+    model_dims_mm: Optional[tuple[float, float]] = None
+    orientation: Literal["plate", "end-face"] = "plate"
+
+    @field_validator("slice_thickness_mm", "ransac_threshold_mm")
+    @classmethod
+    def _positive(cls, v: float, info) -> float:
+        if not v > 0:
+            raise PinposeError("BAD_ARGUMENT", f"{info.field_name} must be > 0, got {v}")
+        return float(v)
+
+    @field_validator("ransac_iterations", "min_plane_inliers", "min_slab_points")
+    @classmethod
+    def _positive_int(cls, v: int, info) -> int:
+        if v < 1:
+            raise PinposeError("BAD_ARGUMENT", f"{info.field_name} must be >= 1, got {v}")
+        return int(v)
+
+    @model_validator(mode="after")
+    def _check_range(self) -> "LocateOptions":
+        if self.pin_range_mm is not None:
+            a, b = self.pin_range_mm
+            if not a < b:
+                raise PinposeError("BAD_ARGUMENT", f"pin range needs a < b, got a={a}, b={b}")
+            if a < 0:
+                raise PinposeError("BAD_ARGUMENT", f"pin range needs a >= 0 (height above the plate), got a={a}")
+        if self.model_dims_mm is not None and min(self.model_dims_mm) <= 0:
+            raise PinposeError("BAD_ARGUMENT", f"model dims must be > 0, got {self.model_dims_mm}")
+        return self
+
+
+def make_options(**options) -> LocateOptions:
+    """Build :class:`LocateOptions`, turning validation failures into ``BAD_ARGUMENT``."""
+    from pydantic import ValidationError
+
+    try:
+        return LocateOptions(**options)
+    except PinposeError:
+        raise
+    except ValidationError as exc:
+        # pydantic wraps errors raised inside validators; surface ours unchanged
+        for err in exc.errors():
+            ctx = err.get("ctx") or {}
+            inner = ctx.get("error")
+            if isinstance(inner, PinposeError):
+                raise inner from None
+        first = exc.errors()[0]
+        loc = ".".join(str(p) for p in first["loc"])
+        raise PinposeError("BAD_ARGUMENT", f"invalid option {loc}: {first['msg']}") from None
+
+
+def parse_range(text: str) -> tuple[float, float]:
+    """Parse ``"A:B"`` (mm) into ``(a, b)``; ``BAD_ARGUMENT`` when malformed."""
+    try:
+        a, b = (float(t) for t in text.split(":"))
+    except ValueError:
+        raise PinposeError("BAD_ARGUMENT", f"expected A:B in mm (e.g. 25:45), got {text!r}") from None
+    return a, b

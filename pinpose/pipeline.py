@@ -1,0 +1,161 @@
+"""``pinpose.locate``: the stages strung together, one method at a time.
+
+A method is a function ``(points_mm, options, timer) -> list[dict]`` registered with
+:func:`register_method`; each returned dict holds ``center_mm``, ``rotation`` and ``quality``.
+The CLI, the service and the benchmark all call :func:`locate`.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from typing import Callable, Optional
+
+import numpy as np
+
+from . import centre, frame, pin, plane
+from .errors import PinposeError
+from .io import check_points
+from .options import LocateOptions, make_options
+from .pose import LocateResult, check_transform, make_pin_pose
+
+MethodFn = Callable[[np.ndarray, LocateOptions, "Timer"], list[dict]]
+METHODS: dict[str, MethodFn] = {}
+
+
+def register_method(name: str) -> Callable[[MethodFn], MethodFn]:
+    """Decorator: make ``fn`` available as ``locate(..., method=name)``."""
+
+    def deco(fn: MethodFn) -> MethodFn:
+        METHODS[name] = fn
+        return fn
+
+    return deco
+
+
+class Timer:
+    """Wall-clock milliseconds per named stage (repeated stages add up)."""
+
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
+
+
+@register_method("paper")
+def locate_paper(points: np.ndarray, opts: LocateOptions, timer: Timer) -> list[dict]:
+    """The paper's §2.2–2.3: RANSAC plane, normal frame, height band, slabs, densest slab's centroid."""
+    if opts.pin_range_mm is None:
+        raise PinposeError(
+            "BAD_ARGUMENT",
+            "the paper method needs the pin range: --pin-range A:B, the end face's height above the plate in mm "
+            "(e.g. 25:45 for a pin protruding about 35 mm)",
+        )
+    a, b = opts.pin_range_mm
+    with timer.stage("plane"):
+        pl = plane.fit_plane(points, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed, opts.min_plane_inliers)
+    with timer.stage("frame"):
+        fr = frame.frame_from_normal(pl.normal)
+    with timer.stage("pin"):
+        h = pin.height_above_plate(points, pl)
+        band = pin.band_mask(h, a, b, exclude=pl.inliers)
+        if not band.any():
+            raise PinposeError("NO_PIN", f"no points between {a} and {b} mm above the plate; check --pin-range")
+        slabs = pin.slice_band(h[band], a, b, opts.slice_thickness_mm)
+        k = slabs.best
+        slab_pts = points[band][slabs.index == k]
+        if len(slab_pts) < opts.min_slab_points:
+            raise PinposeError("NO_PIN", f"the densest slab holds {len(slab_pts)} points (need {opts.min_slab_points})")
+    with timer.stage("centre"):
+        c = centre.slab_centroid(slab_pts)
+    quality = {
+        "plane_inliers": pl.inlier_count,
+        "plane_inlier_ratio": float(pl.inliers.mean()),
+        "plane_rmse_mm": pl.rmse_mm,
+        "ransac_iterations": pl.ransac_iterations,
+        "ransac_iterations_needed": pl.iterations_needed,
+        "reference_axis": fr.reference_axis,
+        "pin_range_mm": [a, b],
+        "band_points": int(band.sum()),
+        "slab_edges_mm": slabs.edges_mm.tolist(),
+        "slab_counts": slabs.counts.tolist(),
+        "slab_index": k,
+        "slab_points": int(len(slab_pts)),
+        "end_face_points": int(len(slab_pts)),
+    }
+    return [{"center_mm": c, "rotation": fr.rotation, "quality": quality}]
+
+
+def segment_scene(points: np.ndarray, opts: LocateOptions) -> np.ndarray:
+    """Labels (0 background, 1 plate, 2 pin) of every point, by the shipped network or ``opts.weights``."""
+    try:
+        from .segment import segment_points
+    except ImportError as exc:  # pragma: no cover - only without the segmentation package
+        raise PinposeError("NOT_AVAILABLE", f"segmentation is not available in this install ({exc})") from None
+    return segment_points(points, weights=opts.weights, seed=opts.seed)
+
+
+def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None, **options) -> LocateResult:
+    """Pose of each pin end face in a point cloud.
+
+    Parameters
+    ----------
+    points_mm : ndarray, shape (N, 3)
+        The cloud in mm, camera frame (OpenCV: +X right, +Y down, +Z forward). Non-finite rows are dropped.
+    base_from_camera : ndarray, shape (4, 4), optional
+        Camera → robot base transform (mm); adds the base-frame pose to each pin.
+    **options
+        Fields of :class:`pinpose.options.LocateOptions` (``method``, ``segmentation``,
+        ``pin_range_mm``, ``slice_thickness_mm``, ``ransac_threshold_mm``, ``ransac_iterations``, ``seed``…).
+
+    Returns
+    -------
+    LocateResult
+
+    Raises
+    ------
+    PinposeError
+        With a stable ``code``: ``BAD_ARGUMENT``, ``TOO_FEW_POINTS``, ``DEGENERATE_CLOUD``,
+        ``NO_PLANE``, ``NO_PIN``, ...
+    """
+    opts = options.pop("options", None) or make_options(**options)
+    if opts.method not in METHODS:
+        _load_optional_methods()
+    if opts.method not in METHODS:
+        raise PinposeError("BAD_ARGUMENT", f"unknown method {opts.method!r}; known: {', '.join(sorted(METHODS))}")
+    t_base = check_transform(base_from_camera, "base_from_camera") if base_from_camera is not None else None
+    timer = Timer()
+    t0 = time.perf_counter()
+    pts = check_points(points_mm)
+    n_in = len(pts)
+    if opts.segmentation == "auto":
+        with timer.stage("segment"):
+            labels = segment_scene(pts, opts)
+            pts = pts[labels > 0]
+        if len(pts) < 3:
+            raise PinposeError("NO_SEGMENT", "the network found no pin or lug plate in the cloud")
+    found = METHODS[opts.method](pts, opts, timer)
+    with timer.stage("pose"):
+        pins = [make_pin_pose(f["center_mm"], f["rotation"], f["quality"], i, t_base) for i, f in enumerate(found)]
+        for p, f in zip(pins, found):
+            p.status = f.get("status", "ok")
+            p.reason = f.get("reason")
+            p.confidence = f.get("confidence")
+    timer.ms["total"] = (time.perf_counter() - t0) * 1e3
+    return LocateResult(method=opts.method, pins=pins, timing_ms=timer.ms, n_points=n_in)
+
+
+def _load_optional_methods() -> None:
+    """Import modules that register further methods (robust, baselines) when present."""
+    import importlib
+    import importlib.util
+
+    for name in ("pinpose.robust", "pinpose.baselines"):
+        if importlib.util.find_spec(name) is not None:
+            importlib.import_module(name)

@@ -1,0 +1,125 @@
+"""Stage 2 — the lug plate plane (paper §2.2, §3.3): RANSAC, least-squares refinement, orientation."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from .errors import PinposeError
+
+
+@dataclass
+class Plane:
+    """A fitted plane ``n · (p - point) = 0``.
+
+    Attributes
+    ----------
+    normal : ndarray, shape (3,)
+        Unit normal pointing away from the camera (into the plate: the tool's approach direction).
+    point : ndarray, shape (3,)
+        A point on the plane (the inliers' centroid), mm.
+    inliers : ndarray of bool, shape (N,)
+        Points within the threshold of the refined plane.
+    rmse_mm : float
+        Root-mean-square distance of the inliers to the refined plane.
+    ransac_iterations : int
+        Iterations run.
+    iterations_needed : float
+        Eq. 19 at the measured inlier ratio (p = 0.99, s = 3).
+    """
+
+    normal: np.ndarray
+    point: np.ndarray
+    inliers: np.ndarray
+    rmse_mm: float
+    ransac_iterations: int
+    iterations_needed: float
+
+    @property
+    def offset(self) -> float:
+        """``D`` of ``Ax + By + Cz + D = 0`` with ``(A, B, C)`` the unit normal."""
+        return float(-self.normal @ self.point)
+
+    @property
+    def inlier_count(self) -> int:
+        return int(self.inliers.sum())
+
+
+def iterations_needed(inlier_ratio: float, p: float = 0.99, s: int = 3) -> float:
+    """RANSAC iterations for success probability ``p`` (paper Eq. 19).
+
+    ``N = log(1 - p) / log(1 - (1 - ε)^s)`` with outlier ratio ``ε = 1 - inlier_ratio``.
+    The paper's ε = 0.3 gives 10.96.
+    """
+    w = float(inlier_ratio) ** s
+    if w >= 1.0:
+        return 1.0
+    if w <= 0.0:
+        return math.inf
+    return math.log(1.0 - p) / math.log(1.0 - w)
+
+
+def signed_distance(points: np.ndarray, normal: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Signed distance (mm) of each point to the plane; positive on the side ``normal`` points to."""
+    return (np.asarray(points) - point) @ normal
+
+
+def orient_away_from_camera(normal: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Flip ``normal`` so that it points away from the camera at the origin (``n · point > 0``)."""
+    n = np.asarray(normal, dtype=np.float64)
+    return -n if float(n @ point) < 0 else n
+
+
+def refine_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Total least-squares plane through ``points`` (SVD): returns ``(unit normal, centroid)``."""
+    centroid = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
+    return vt[2] / np.linalg.norm(vt[2]), centroid
+
+
+def ransac_plane(points: np.ndarray, threshold_mm: float, iterations: int, seed: int) -> np.ndarray:
+    """Open3D ``segment_plane`` (3-point RANSAC) with a seeded RNG; returns the inlier indices."""
+    o3d.utility.random.seed(int(seed))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
+    _, idx = pcd.segment_plane(distance_threshold=float(threshold_mm), ransac_n=3, num_iterations=int(iterations))
+    return np.asarray(idx, dtype=np.int64)
+
+
+def fit_plane(
+    points: np.ndarray, threshold_mm: float = 1.0, iterations: int = 50, seed: int = 0, min_inliers: int = 30
+) -> Plane:
+    """Fit the lug plate plane: RANSAC, then SVD refinement on the inliers, normal away from the camera.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        Pin + plate points in mm (camera at the origin).
+    threshold_mm, iterations : float, int
+        RANSAC inlier distance and iteration count (paper: 1 mm, 50).
+    seed : int
+        Seed of Open3D's RNG.
+    min_inliers : int
+        Fewer inliers raise ``NO_PLANE``.
+
+    Returns
+    -------
+    Plane
+    """
+    if len(points) < 3:
+        raise PinposeError("TOO_FEW_POINTS", f"{len(points)} points; at least 3 are needed for a plane")
+    idx = ransac_plane(points, threshold_mm, iterations, seed)
+    if len(idx) < max(3, min_inliers):
+        raise PinposeError(
+            "NO_PLANE", f"no plane with enough inliers: best had {len(idx)} within {threshold_mm} mm (need {min_inliers})"
+        )
+    normal, centroid = refine_plane(points[idx])
+    normal = orient_away_from_camera(normal, centroid)
+    dist = signed_distance(points, normal, centroid)
+    inliers = np.abs(dist) <= threshold_mm
+    if inliers.sum() < max(3, min_inliers):
+        raise PinposeError("NO_PLANE", f"refined plane keeps only {int(inliers.sum())} inliers (need {min_inliers})")
+    rmse = float(np.sqrt(np.mean(dist[inliers] ** 2)))
+    return Plane(normal, centroid, inliers, rmse, int(iterations), iterations_needed(inliers.mean()))

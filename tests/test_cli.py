@@ -1,0 +1,108 @@
+"""The ``pinpose locate`` command as a user runs it: a real subprocess, real files."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pinpose.io import write_ply
+
+from test_io import _codes
+
+PINPOSE = [sys.executable, "-m", "pinpose"]
+
+
+def run(*args):
+    return subprocess.run([*PINPOSE, *map(str, args)], capture_output=True, text=True, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory, scene):
+    d = tmp_path_factory.mktemp("cli")
+    write_ply(d / "scene.ply", scene["points"])
+    np.save(d / "scene_m.npy", scene["points"] / 1000)
+    (d / "hand_eye.json").write_text(json.dumps({"matrix": np.eye(4).tolist()}))
+    (d / "bad_eye.json").write_text(json.dumps({"matrix": np.ones((4, 4)).tolist()}))
+    return d
+
+
+def test_locate_json(files, scene):
+    a, b = scene["pin_range_mm"]
+    r = run("locate", files / "scene.ply", "--pin-range", f"{a}:{b}", "--json", "--base-from-camera", files / "hand_eye.json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)  # stdout holds exactly one JSON object
+    assert d["status"] == "ok"
+    pin = d["pins"][0]
+    assert np.linalg.norm(np.subtract(pin["center_mm"], scene["center_mm"])) < 0.5
+    assert np.allclose(pin["base"]["center_mm"], pin["center_mm"])
+    assert "load" in d["timing_ms"]
+
+
+def test_locate_table_and_metres(files, scene):
+    a, b = scene["pin_range_mm"]
+    r = run("locate", files / "scene_m.npy", "--unit", "m", "--pin-range", f"{a}:{b}")
+    assert r.returncode == 0, r.stderr
+    assert "centre X mm" in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args, code, rc",
+    [
+        (["--pin-range", "40:20"], "BAD_ARGUMENT", 2),
+        (["--pin-range", "20:40", "--slice-thickness", "0"], "BAD_ARGUMENT", 2),
+        (["--pin-range", "20:40", "--ransac-threshold", "-1"], "BAD_ARGUMENT", 2),
+        (["--pin-range", "abc"], "BAD_ARGUMENT", 2),
+        (["--pin-range", "300:400"], "NO_PIN", 3),
+    ],
+)
+def test_locate_bad_arguments(files, args, code, rc):
+    r = run("locate", files / "scene.ply", "--json", *args)
+    assert r.returncode == rc
+    d = json.loads(r.stdout)
+    assert d == {"status": "error", "code": code, "message": d["message"]}
+    assert "Traceback" not in r.stderr
+
+
+def test_locate_metres_declared_as_mm(files):
+    r = run("locate", files / "scene_m.npy", "--pin-range", "20:40", "--json")
+    assert r.returncode == 2 and json.loads(r.stdout)["code"] == "UNIT_MISMATCH"
+    assert "--unit m" in json.loads(r.stdout)["message"]
+
+
+def test_locate_bad_calibration(files):
+    r = run("locate", files / "scene.ply", "--pin-range", "20:40", "--json", "--base-from-camera", files / "bad_eye.json")
+    assert r.returncode == 2 and json.loads(r.stdout)["code"] == "BAD_CALIBRATION"
+
+
+def test_locate_bad_files_json_only_on_stdout(tmp_path):
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-100, -100, 400], [100, 100, 600], (500, 3))
+    for name, code in _codes(tmp_path, pts).items():
+        r = run("locate", tmp_path / name, "--pin-range", "20:40", "--json")
+        assert r.returncode == 2, name
+        assert json.loads(r.stdout)["code"] == code, name  # Open3D's prints never reach stdout
+        assert "Traceback" not in r.stderr
+
+
+def test_locate_no_plane_and_degenerate(tmp_path):
+    rng = np.random.default_rng(0)
+    np.save(tmp_path / "blob.npy", rng.uniform([-100, -100, 400], [100, 100, 600], (300, 3)))
+    np.save(tmp_path / "line.npy", np.outer(np.linspace(0, 100, 50), [1, 2, 3]) + [0, 0, 500])
+    np.save(tmp_path / "two.npy", np.array([[0, 0, 500.0], [50, 0, 500]]))
+    r = run("locate", tmp_path / "blob.npy", "--pin-range", "20:40", "--ransac-threshold", "0.05", "--json")
+    assert r.returncode == 3 and json.loads(r.stdout)["code"] == "NO_PLANE"
+    r = run("locate", tmp_path / "line.npy", "--pin-range", "20:40", "--json")
+    assert r.returncode == 2 and json.loads(r.stdout)["code"] == "DEGENERATE_CLOUD"
+    r = run("locate", tmp_path / "two.npy", "--pin-range", "20:40", "--json")
+    assert r.returncode == 2 and json.loads(r.stdout)["code"] == "TOO_FEW_POINTS"
+
+
+def test_demo_example_is_accurate():
+    root = Path(__file__).resolve().parents[1]
+    truth = json.loads((root / "examples/scan_truth.json").read_text())["pins"][0]
+    r = run("locate", root / "examples/scan.ply", "--pin-range", "28:40", "--json")
+    pin = json.loads(r.stdout)["pins"][0]
+    assert np.linalg.norm(np.subtract(pin["center_mm"], truth["center_mm"])) < 0.5
