@@ -470,3 +470,35 @@ def base_from_camera_with_robot_pose(hand_eye_matrix, robot_pose, euler: str = "
     X = check_matrix(hand_eye_matrix, "hand-eye matrix")
     pose = parse_pose(robot_pose) if isinstance(robot_pose, str) else np.asarray(robot_pose, dtype=float)
     return pose_to_matrix(pose, euler) @ X
+
+
+def resolve_base_from_camera(calibration: dict | None, robot_pose=None, euler: str | None = None):
+    """The camera → base matrix for one shot, or ``None`` when there is no calibration.
+
+    ``calibration`` is what :func:`load_hand_eye` returns. With a ``robot_pose`` the matrix is the
+    eye-in-hand ``T_gripper_cam`` and the result is ``T_base_gripper(pose) @ T_gripper_cam``;
+    without one it is used as ``T_base_cam`` as it stands (eye-to-hand, or a fixed camera).
+    ``euler`` defaults to the calibration file's convention, then ``"xyz"``.
+
+    Raises ``BAD_ARGUMENT`` for a robot pose without calibration or with an eye-to-hand one, and
+    for an eye-in-hand calibration used without a robot pose.
+    """
+    if calibration is None:
+        if robot_pose is not None:
+            raise PinposeError("BAD_ARGUMENT", "a robot pose needs a hand-eye calibration (--base-from-camera hand_eye.json)")
+        return None
+    setup = calibration.get("setup")
+    euler = euler or calibration.get("euler") or "xyz"
+    if robot_pose is None:
+        if setup == "eye-in-hand":
+            raise PinposeError(
+                "BAD_ARGUMENT",
+                "the calibration is eye-in-hand (camera on the flange): give the robot pose of the shot "
+                "(--robot-pose X,Y,Z,RX,RY,RZ)",
+            )
+        return calibration["matrix"]
+    if setup == "eye-to-hand":
+        raise PinposeError(
+            "BAD_ARGUMENT", "the calibration is eye-to-hand (fixed camera): its matrix is camera -> base already; drop the robot pose"
+        )
+    return base_from_camera_with_robot_pose(calibration["matrix"], robot_pose, euler)
