@@ -8,3 +8,120 @@ import numpy as np
 def slab_centroid(points: np.ndarray) -> np.ndarray:
     """Mean of the points of the chosen slab (Eq. 16–18), mm."""
     return np.asarray(points, dtype=np.float64).mean(axis=0)
+
+
+# ---------------------------------------------------------------------------------------------
+# the robust method: the rim circle (RANSAC → Hyper → geometric Levenberg–Marquardt)
+# ---------------------------------------------------------------------------------------------
+def circle_from_3(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Circumcircles of point triples ``p`` (K, 3, 2): centres (K, 2) and radii (K,); NaN when collinear."""
+    a, b, c = p[:, 0], p[:, 1], p[:, 2]
+    d = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
+    sa, sb, sc = (a**2).sum(1), (b**2).sum(1), (c**2).sum(1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ux = (sa * (b[:, 1] - c[:, 1]) + sb * (c[:, 1] - a[:, 1]) + sc * (a[:, 1] - b[:, 1])) / d
+        uy = (sa * (c[:, 0] - b[:, 0]) + sb * (a[:, 0] - c[:, 0]) + sc * (b[:, 0] - a[:, 0])) / d
+    centre = np.column_stack([ux, uy])
+    return centre, np.linalg.norm(a - centre, axis=1)
+
+
+def circle_ransac(
+    xy: np.ndarray, threshold_mm: float, radius_range_mm: tuple[float, float], iterations: int = 300,
+    rng: np.random.Generator | None = None, max_eval: int = 3000,
+) -> np.ndarray:
+    """RANSAC circle: inlier mask of the 3-point circle with most points within ``threshold_mm``.
+
+    Candidate circles outside ``radius_range_mm`` are ignored. Scoring uses at most ``max_eval``
+    points (a random subset) and the winner's inliers are taken over all points.
+    """
+    rng = rng or np.random.default_rng(0)
+    n = len(xy)
+    if n < 3:
+        return np.zeros(n, bool)
+    triples = xy[rng.integers(0, n, size=(iterations, 3))]
+    centres, radii = circle_from_3(triples)
+    ok = np.isfinite(radii) & (radii >= radius_range_mm[0]) & (radii <= radius_range_mm[1])
+    if not ok.any():
+        return np.zeros(n, bool)
+    centres, radii = centres[ok], radii[ok]
+    sub = xy if n <= max_eval else xy[rng.choice(n, max_eval, replace=False)]
+    resid = np.abs(np.linalg.norm(sub[None, :, :] - centres[:, None, :], axis=2) - radii[:, None])
+    best = int(np.argmax((resid < threshold_mm).sum(axis=1)))
+    return np.abs(np.linalg.norm(xy - centres[best], axis=1) - radii[best]) < threshold_mm
+
+
+def circle_hyper(xy: np.ndarray) -> tuple[np.ndarray, float]:
+    """Hyper algebraic circle fit (Al-Sharadqah & Chernov): unbiased to second order, unlike Kasa.
+
+    Returns ``(centre (2,), radius)``.
+    """
+    from scipy.linalg import eig
+
+    mean = xy.mean(axis=0)
+    x, y = (xy - mean).T
+    z = x * x + y * y
+    zmat = np.column_stack([z, x, y, np.ones_like(x)])
+    m = zmat.T @ zmat / len(x)
+    zbar = z.mean()
+    nmat = np.array([[8 * zbar, 0, 0, 2], [0, 1, 0, 0], [0, 0, 1, 0], [2, 0, 0, 0]], dtype=np.float64)
+    vals, vecs = eig(m, nmat)
+    vals = np.real(vals)
+    cand = [i for i in range(4) if np.isfinite(vals[i]) and vals[i] >= -1e-12 and abs(np.real(vecs[0, i])) > 1e-15]
+    i = min(cand, key=lambda k: vals[k])
+    a = np.real(vecs[:, i])
+    centre = np.array([-a[1] / (2 * a[0]), -a[2] / (2 * a[0])])
+    radius = float(np.sqrt(a[1] ** 2 + a[2] ** 2 - 4 * a[0] * a[3]) / (2 * abs(a[0])))
+    return centre + mean, radius
+
+
+def circle_geometric(xy: np.ndarray, centre: np.ndarray, radius: float) -> tuple[np.ndarray, float, float]:
+    """Orthogonal-distance circle refinement (Levenberg–Marquardt); returns centre, radius, RMS residual."""
+    from scipy.optimize import least_squares
+
+    def resid(p):
+        return np.hypot(xy[:, 0] - p[0], xy[:, 1] - p[1]) - p[2]
+
+    sol = least_squares(resid, np.array([centre[0], centre[1], radius]), method="lm")
+    r = resid(sol.x)
+    return sol.x[:2], float(sol.x[2]), float(np.sqrt(np.mean(r**2)))
+
+
+def arc_coverage(xy: np.ndarray, centre: np.ndarray, bins: int = 36) -> float:
+    """Fraction of ``bins`` equal angular sectors around ``centre`` that hold at least one point."""
+    ang = np.arctan2(xy[:, 1] - centre[1], xy[:, 0] - centre[0])
+    idx = ((ang + np.pi) / (2 * np.pi) * bins).astype(int) % bins
+    return float(len(np.unique(idx)) / bins)
+
+
+def fit_circle(xy: np.ndarray, threshold_mm: float = 0.8, radius_range_mm: tuple[float, float] = (10.0, 60.0),
+               seed: int = 0, iterations: int = 300) -> dict | None:
+    """Robust circle: RANSAC inliers → Hyper fit → geometric refinement on the inliers (re-selected once).
+
+    Returns ``None`` when fewer than 8 inliers are found, else a dict with ``centre``, ``radius``,
+    ``rms``, ``inliers`` (mask) and ``coverage`` (fraction of 10° sectors seen).
+    """
+    rng = np.random.default_rng(seed)
+    inl = circle_ransac(xy, threshold_mm, radius_range_mm, iterations, rng)
+    if inl.sum() < 8:
+        return None
+    c, r = circle_hyper(xy[inl])
+    for _ in range(2):
+        c, r, _rms = circle_geometric(xy[inl], c, r)
+        new = np.abs(np.linalg.norm(xy - c, axis=1) - r) < threshold_mm
+        if new.sum() < 8:
+            break
+        inl = new
+    c, r, rms = circle_geometric(xy[inl], c, r)
+    if not (radius_range_mm[0] * 0.8 <= r <= radius_range_mm[1] * 1.2):
+        return None
+    return {"centre": c, "radius": r, "rms": rms, "inliers": inl, "coverage": arc_coverage(xy[inl], c)}
+
+
+def rim_samples(xy: np.ndarray, centre: np.ndarray, bins: int = 180) -> np.ndarray:
+    """Outermost point of ``xy`` in each of ``bins`` angular sectors around ``centre``: the face's rim."""
+    d = xy - centre
+    rad = np.hypot(d[:, 0], d[:, 1])
+    idx = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(int) % bins
+    order = np.lexsort((rad, idx))
+    last = np.r_[idx[order][1:] != idx[order][:-1], True]
+    return xy[order[last]]

@@ -56,3 +56,68 @@ def slice_band(height_mm: np.ndarray, a: float, b: float, thickness_mm: float) -
     index = np.clip(np.searchsorted(edges, height_mm, side="right") - 1, 0, n - 1)
     counts = np.bincount(index, minlength=n)
     return Slabs(edges, counts, index)
+
+
+# ---------------------------------------------------------------------------------------------
+# the robust method: end-face height from the histogram, instances in the plate frame
+# ---------------------------------------------------------------------------------------------
+def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fraction: float = 0.3,
+                         grease_mm: float = 6.0) -> float | None:
+    """Height of the end face above the plate, from the histogram of the pin's heights.
+
+    A flat end face is a sharp peak; the side wall spreads thinly over all heights. The end face is
+    the highest peak holding at least ``min_fraction`` of the largest peak, except that a larger peak
+    less than ``grease_mm`` below it wins (a grease layer sits on top of the face). Washers and
+    retaining rings are lower than the face, so they are never taken when the face is seen.
+    """
+    h = height_mm[np.isfinite(height_mm)]
+    if len(h) < 10:
+        return None
+    edges = np.arange(h.min() - bin_mm, h.max() + 2 * bin_mm, bin_mm)
+    counts, _ = np.histogram(h, edges)
+    smooth = np.convolve(counts, [0.25, 0.5, 0.25], mode="same")
+    peaks = [i for i in range(1, len(smooth) - 1) if smooth[i] >= smooth[i - 1] and smooth[i] > smooth[i + 1]]
+    if not peaks:
+        return None
+    top = max(smooth[i] for i in peaks)
+    strong = [i for i in peaks if smooth[i] >= min_fraction * top]
+    best = max(strong)
+    below = [i for i in strong if i < best and (best - i) * bin_mm < grease_mm and smooth[i] > smooth[best]]
+    if below:
+        best = max(below, key=lambda i: smooth[i])
+    # refine: mean height of the points within ±1 bin of the peak
+    centre = 0.5 * (edges[best] + edges[best + 1])
+    near = np.abs(h - centre) <= 1.5 * bin_mm
+    return float(np.median(h[near])) if near.any() else float(centre)
+
+
+def auto_pin_range(height_mm: np.ndarray, margin_mm: float = 6.0) -> tuple[float, float] | None:
+    """``(a, b)`` around the end face found by :func:`find_end_face_height` (the paper's ± margin)."""
+    face = find_end_face_height(height_mm)
+    if face is None:
+        return None
+    return max(0.5, face - margin_mm), face + margin_mm
+
+
+def instances_2d(uv: np.ndarray, cell_mm: float = 3.0, min_points: int = 50, min_extent_mm: float = 12.0) -> list[np.ndarray]:
+    """Split points into connected groups on a 2-D grid of ``cell_mm`` cells (8-connectivity).
+
+    Returns index arrays, largest group first; groups with fewer than ``min_points`` points or a
+    smaller extent than ``min_extent_mm`` are dropped.
+    """
+    from scipy import ndimage
+
+    if len(uv) == 0:
+        return []
+    ij = np.floor((uv - uv.min(axis=0)) / cell_mm).astype(np.int64)
+    shape = ij.max(axis=0) + 1
+    grid = np.zeros(shape, dtype=bool)
+    grid[ij[:, 0], ij[:, 1]] = True
+    lab, n = ndimage.label(grid, structure=np.ones((3, 3)))
+    point_lab = lab[ij[:, 0], ij[:, 1]]
+    groups = []
+    for k in range(1, n + 1):
+        idx = np.flatnonzero(point_lab == k)
+        if len(idx) >= min_points and np.ptp(uv[idx], axis=0).max() >= min_extent_mm:
+            groups.append(idx)
+    return sorted(groups, key=len, reverse=True)

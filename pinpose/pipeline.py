@@ -1,7 +1,9 @@
 """``pinpose.locate``: the stages strung together, one method at a time.
 
-A method is a function ``(points_mm, options, timer) -> list[dict]`` registered with
-:func:`register_method`; each returned dict holds ``center_mm``, ``rotation`` and ``quality``.
+A method is a function ``(points_mm, options, timer[, labels]) -> list[dict]`` registered with
+:func:`register_method`; each returned dict holds ``center_mm``, ``rotation`` and ``quality``
+(and optionally ``status``, ``reason``, ``confidence``). ``labels`` (1 plate, 2 pin, aligned with
+``points_mm``) is passed to methods that accept it when the network segmented the scene.
 The CLI, the service and the benchmark all call :func:`locate`.
 """
 
@@ -134,13 +136,16 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
     t0 = time.perf_counter()
     pts = check_points(points_mm)
     n_in = len(pts)
+    labels = None
     if opts.segmentation == "auto":
         with timer.stage("segment"):
             labels = segment_scene(pts, opts)
-            pts = pts[labels > 0]
+            keep = labels > 0  # the paper's data1: pin + lug plate
+            pts, labels = pts[keep], labels[keep]
         if len(pts) < 3:
             raise PinposeError("NO_SEGMENT", "the network found no pin or lug plate in the cloud")
-    found = METHODS[opts.method](pts, opts, timer)
+    fn = METHODS[opts.method]
+    found = fn(pts, opts, timer, labels=labels) if _takes_labels(fn) else fn(pts, opts, timer)
     with timer.stage("pose"):
         pins = [make_pin_pose(f["center_mm"], f["rotation"], f["quality"], i, t_base) for i, f in enumerate(found)]
         for p, f in zip(pins, found):
@@ -149,6 +154,12 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
             p.confidence = f.get("confidence")
     timer.ms["total"] = (time.perf_counter() - t0) * 1e3
     return LocateResult(method=opts.method, pins=pins, timing_ms=timer.ms, n_points=n_in)
+
+
+def _takes_labels(fn: MethodFn) -> bool:
+    import inspect
+
+    return "labels" in inspect.signature(fn).parameters
 
 
 def _load_optional_methods() -> None:

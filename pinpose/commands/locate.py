@@ -21,12 +21,13 @@ def locate_cmd(
     cloud: Path = typer.Argument(..., help="Point cloud file: .ply .pcd .xyz .csv .txt .npy"),
     unit: str = typer.Option("mm", "--unit", help="Unit of the file's coordinates: mm or m."),
     segmentation: str = typer.Option("none", "--segmentation", help="none: the cloud is pin + plate already; auto: run the network."),
-    method: str = typer.Option("paper", "--method", help="Pose method (paper, ...)."),
+    method: str = typer.Option("paper", "--method", help="Pose method: paper (the paper's slab centroid), robust (rim circle, auto range, several pins, confidence)."),
     pin_range: Optional[str] = typer.Option(None, "--pin-range", help="A:B, height of the end face above the plate, mm."),
     slice_thickness: float = typer.Option(5.0, "--slice-thickness", help="Slab thickness, mm (paper: 4-6)."),
     ransac_threshold: float = typer.Option(1.0, "--ransac-threshold", help="RANSAC inlier distance, mm."),
     ransac_iterations: int = typer.Option(50, "--ransac-iterations", help="RANSAC iterations."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random step."),
+    orientation: str = typer.Option("plate", "--orientation", help="robust: pose orientation from the plate normal or the end-face normal (plate|end-face)."),
     base_from_camera: Optional[Path] = typer.Option(None, "--base-from-camera", help='JSON {"matrix": 4x4} camera -> robot base, mm.'),
     truth: Optional[Path] = typer.Option(None, "--truth", help="Ground-truth JSON (truth.json of a synthetic scene): print errors beside it."),
     as_json: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
@@ -37,7 +38,7 @@ def locate_cmd(
     with stdout_to_stderr() as out:
         try:
             result, truth_pins = _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold,
-                                      ransac_iterations, seed, base_from_camera, truth)
+                                      ransac_iterations, seed, base_from_camera, truth, orientation)
         except PinposeError as exc:
             fail(exc, as_json, out)
         except Exception as exc:  # an internal fault: a message, never a traceback
@@ -51,7 +52,7 @@ def locate_cmd(
 
 
 def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations, seed,
-         base_from_camera, truth):
+         base_from_camera, truth, orientation="plate"):
     from ..io import load_cloud
     from ..options import make_options, parse_range
     from ..pipeline import locate
@@ -65,6 +66,7 @@ def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_t
         ransac_threshold_mm=ransac_threshold,
         ransac_iterations=ransac_iterations,
         seed=seed,
+        orientation=orientation,
     )
     t_base = load_transform(base_from_camera) if base_from_camera else None
     truth_pins = _load_truth(truth) if truth else None

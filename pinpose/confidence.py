@@ -1,0 +1,52 @@
+"""Quality figures → a confidence in [0, 1] → accept or reject (with a reason code).
+
+Each figure is mapped to [0, 1] by a soft ramp between a "good" and a "bad" value; the confidence
+is the product. Hard limits give the reason code of a rejection. The thresholds are calibrated on
+a synthetic calibration split (see ``docs/results.md``), never on the test split.
+"""
+
+from __future__ import annotations
+
+import math
+
+#: (figure, good, bad): a figure at ``good`` or better scores 1, at ``bad`` or worse 0.
+RAMPS: tuple[tuple[str, float, float], ...] = (
+    ("plane_rmse_mm", 0.6, 2.0),
+    ("circle_rms_mm", 0.4, 1.5),
+    ("rim_fraction", 0.5, 0.15),
+    ("centroid_offset_mm", 6.0, 25.0),
+    ("tilt_deg", 1.5, 3.0),
+    ("end_face_points", 300, 40),
+)
+#: Reject below this confidence.
+THRESHOLD = 0.5
+#: Hard limits: (figure, comparison, limit, reason code).
+HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
+    ("plane_inliers", "<", 200, "FEW_PLATE_POINTS"),
+    ("end_face_points", "<", 40, "FEW_END_FACE_POINTS"),
+    ("rim_fraction", "<", 0.12, "RIM_NOT_SEEN"),
+)
+
+
+def ramp(value: float, good: float, bad: float) -> float:
+    """1 at ``good``, 0 at ``bad``, linear between (either direction); NaN scores 0."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return 0.0
+    t = (value - bad) / (good - bad)
+    return float(min(1.0, max(0.0, t)))
+
+
+def score(quality: dict) -> tuple[float, str | None]:
+    """Confidence of one pin and the reason code when it is rejected (``None`` when accepted)."""
+    for key, op, limit, code in HARD_LIMITS:
+        v = quality.get(key)
+        if v is not None and ((op == "<" and v < limit) or (op == ">" and v > limit)):
+            return 0.0, code
+    if quality.get("centre_source") == "centroid":
+        return 0.0, "NO_RIM_CIRCLE"
+    conf = 1.0
+    for key, good, bad in RAMPS:
+        if key in quality:
+            conf *= ramp(quality[key], good, bad)
+    conf = float(conf)
+    return (conf, None) if conf >= THRESHOLD else (conf, "LOW_CONFIDENCE")

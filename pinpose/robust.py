@@ -1,0 +1,189 @@
+"""The ``robust`` method: the end-face centre from the rim, not the mass.
+
+Per pin: a local plate plane, the end face found in the height histogram (no pin range needed),
+the end-face normal from a plane fit of the face, and the axis point from circle fits (RANSAC →
+Hyper → geometric) of the face's rim and of the side wall, projected along the pin axis. A face
+with a missing sector, a mushroomed lip or grease still gives the axis. Several pins are separated
+in the plate frame and sorted by their angle from the optical axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import centre, confidence, frame, pin, plane
+from .errors import PinposeError
+from .options import LocateOptions
+from .pipeline import Timer, register_method
+
+#: Above this pin tilt the end-face normal is not trusted as the pin axis (a damaged face).
+MAX_AXIS_TILT_DEG = 3.0
+#: Pin radius range (mm) accepted by the circle fits (pins are 40–90 mm across; margins for damage).
+RADIUS_RANGE_MM = (12.0, 60.0)
+
+
+def _plate_points(points: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
+    if labels is not None and (labels == 1).sum() >= 30:
+        return points[labels == 1]
+    return points
+
+
+def _pin_candidates(points: np.ndarray, labels: np.ndarray | None, pl: plane.Plane, thr: float) -> np.ndarray:
+    """Indices of the points that may belong to pins: label 2, or off the plate toward the camera."""
+    if labels is not None and (labels == 2).sum() >= 30:
+        return np.flatnonzero(labels == 2)
+    h = pin.height_above_plate(points, pl)
+    return np.flatnonzero((h > 2.5 * thr) & (h < 200.0))
+
+
+def local_plane(plate_pts: np.ndarray, around: np.ndarray, radius_mm: float, opts: LocateOptions,
+                fallback: plane.Plane) -> plane.Plane:
+    """The plate plane fitted on plate points within ``radius_mm`` (in 3-D) of ``around``; else ``fallback``."""
+    near = plate_pts[np.linalg.norm(plate_pts - around, axis=1) < radius_mm]
+    if len(near) < max(200, opts.min_plane_inliers):
+        return fallback
+    try:
+        return plane.fit_plane(near, opts.ransac_threshold_mm, max(opts.ransac_iterations, 100), opts.seed,
+                               opts.min_plane_inliers)
+    except PinposeError:
+        return fallback
+
+
+def pin_coordinates(points: np.ndarray, origin: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(u, v) across the axis and height w along it toward the camera; plus the frame used."""
+    fr = frame.frame_from_normal(axis)
+    d = points - origin
+    return d @ fr.rotation[:, :2], -(d @ axis), fr.rotation
+
+
+def _fit_face_plane(p: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    if len(p) < 20:
+        return None
+    n, c = plane.refine_plane(p)
+    return plane.orient_away_from_camera(n, c), c
+
+
+def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int) -> dict:
+    """Centre, axis and quality figures of one pin from its points and its plate plane.
+
+    Raises ``NO_PIN`` when no end face can be found.
+    """
+    h = pin.height_above_plate(pts, pl)
+    if opts.pin_range_mm is not None:
+        a, b = opts.pin_range_mm
+        sel = (h > a) & (h < b)
+        face_h = pin.find_end_face_height(h[sel]) if sel.sum() >= 10 else None
+    else:
+        face_h = pin.find_end_face_height(h[h > 2.5 * opts.ransac_threshold_mm])
+    if face_h is None:
+        raise PinposeError("NO_PIN", "no end face in the height histogram of the pin points")
+    # end face points: a thin layer around the face height, refined by a plane fit (tilted pins)
+    half = max(1.2, 3.0 * pl.rmse_mm)
+    face = np.abs(h - face_h) < half
+    fit = _fit_face_plane(pts[face])
+    face_normal = pl.normal if fit is None else fit[0]
+    tilt = float(np.degrees(np.arccos(np.clip(face_normal @ pl.normal, -1, 1))))
+    axis = face_normal if tilt < MAX_AXIS_TILT_DEG else pl.normal
+    if fit is not None:
+        d_face = np.abs((pts - fit[1]) @ fit[0])
+        face = d_face < half
+    uv, w, rot = pin_coordinates(pts, pl.point, axis)
+    face_uv = uv[face]
+    if len(face_uv) < 20:
+        raise PinposeError("NO_PIN", f"only {len(face_uv)} points on the end face")
+    fits = []
+    # 1. the rim of the end face (outermost face points per sector)
+    rough = np.median(face_uv, axis=0)
+    rim = centre.rim_samples(face_uv, rough)
+    c_face = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed)
+    if c_face is not None:
+        fits.append(("face_rim", c_face))
+    # 2. the side wall between the washer zone and the lip (its projection is the pin's circle)
+    w_face = float(np.median(w[face]))
+    side = (w > max(0.35 * w_face, 9.0)) & (w < w_face - 3.0)
+    c_side = None
+    if side.sum() >= 30:
+        c_side = centre.fit_circle(uv[side], 0.6, RADIUS_RANGE_MM, seed=rng_seed + 1)
+        if c_side is not None and c_side["coverage"] >= 0.15:
+            fits.append(("side_wall", c_side))
+    centroid_uv = face_uv.mean(axis=0)
+    if not fits:
+        centre_uv, source, radius, rms, coverage = centroid_uv, "centroid", float("nan"), float("nan"), 0.0
+    else:
+        weights = np.array([f["inliers"].sum() * f["coverage"] ** 2 / max(f["rms"], 0.05) ** 2 for _, f in fits])
+        cs = np.array([f["centre"] for _, f in fits])
+        if len(fits) == 2 and np.linalg.norm(cs[0] - cs[1]) > 1.0:
+            k = int(np.argmax(weights))
+            centre_uv, source = cs[k], fits[k][0]
+        else:
+            centre_uv, source = (weights[:, None] * cs).sum(0) / weights.sum(), "+".join(n for n, _ in fits)
+        best = fits[int(np.argmax(weights))][1]
+        radius, rms = best["radius"], best["rms"]
+        coverage = max(f["coverage"] for _, f in fits)
+    # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
+    r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
+    rmax = np.percentile(r_face, 98) if len(r_face) else 0.0
+    ring = (r_face > 0.55 * rmax) & (r_face < 0.95 * rmax)
+    w_c = float(np.median(w[face][ring])) if ring.sum() >= 20 else w_face
+    c3 = pl.point + rot[:, 0] * centre_uv[0] + rot[:, 1] * centre_uv[1] - axis * w_c
+    quality = {
+        "plane_inliers": pl.inlier_count,
+        "plane_inlier_ratio": float(pl.inliers.mean()),
+        "plane_rmse_mm": pl.rmse_mm,
+        "ransac_iterations": pl.ransac_iterations,
+        "ransac_iterations_needed": pl.iterations_needed,
+        "pin_points": int(len(pts)),
+        "end_face_height_mm": float(w_c),
+        "pin_range_mm": [max(0.5, face_h - 6.0), face_h + 6.0] if opts.pin_range_mm is None else list(opts.pin_range_mm),
+        "end_face_points": int(face.sum()),
+        "centre_source": source,
+        "diameter_mm": float(2 * radius),
+        "circle_rms_mm": float(rms),
+        "rim_fraction": float(coverage),
+        "face_rim_fraction": float(c_face["coverage"]) if c_face is not None else 0.0,
+        "side_wall_fraction": float(c_side["coverage"]) if c_side is not None else 0.0,
+        "centroid_offset_mm": float(np.linalg.norm(centroid_uv - centre_uv)),
+        "end_face_normal": face_normal.tolist(),
+        "tilt_deg": tilt,
+    }
+    return {"center_mm": c3, "quality": quality, "end_face_normal": face_normal}
+
+
+@register_method("robust")
+def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels: np.ndarray | None = None) -> list[dict]:
+    """Every pin in the cloud: local plate plane, rim-circle centre, end-face normal, confidence."""
+    plate_pts = _plate_points(points, labels)
+    with timer.stage("plane"):
+        pl = plane.fit_plane(plate_pts, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
+                             opts.min_plane_inliers)
+    with timer.stage("pin"):
+        cand = _pin_candidates(points, labels, pl, opts.ransac_threshold_mm)
+        g = frame.frame_from_normal(pl.normal).rotation
+        groups = pin.instances_2d((points[cand] - pl.point) @ g[:, :2])
+    if not groups:
+        raise PinposeError("NO_PIN", "no pin stands off the plate")
+    results, errors = [], []
+    for k, grp in enumerate(groups[:8]):
+        pts = points[cand[grp]]
+        with timer.stage("plane"):
+            mid = np.median(pts, axis=0)
+            ext = float(np.ptp(pts, axis=0).max())
+            lp = local_plane(plate_pts, mid, ext + 60.0, opts, pl)
+        try:
+            with timer.stage("centre"):
+                m = measure_pin(pts, lp, opts, opts.seed + 17 * k)
+        except PinposeError as exc:
+            errors.append(exc)
+            continue
+        with timer.stage("frame"):
+            z = m["end_face_normal"] if opts.orientation == "end-face" else lp.normal
+            fr = frame.frame_from_normal(z)
+        m["quality"]["reference_axis"] = fr.reference_axis
+        conf, reason = confidence.score(m["quality"])
+        results.append({"center_mm": m["center_mm"], "rotation": fr.rotation, "quality": m["quality"],
+                        "confidence": conf, "status": "ok" if reason is None else "rejected", "reason": reason})
+    if not results:
+        raise errors[0] if errors else PinposeError("NO_PIN", "no pin found")
+    # the pin nearest the optical axis first
+    results.sort(key=lambda r: np.arccos(np.clip(r["center_mm"][2] / np.linalg.norm(r["center_mm"]), -1, 1)))
+    return results

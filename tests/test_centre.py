@@ -1,0 +1,51 @@
+import numpy as np
+import pytest
+
+from pinpose.centre import arc_coverage, circle_hyper, fit_circle, rim_samples, slab_centroid
+
+
+def _arc(n, arc_deg, radius=30.0, centre=(5.0, -3.0), noise=0.3, seed=0, start_deg=0.0):
+    rng = np.random.default_rng(seed)
+    t = np.radians(start_deg + rng.uniform(0, arc_deg, n))
+    xy = np.column_stack([np.cos(t), np.sin(t)]) * radius + centre
+    return xy + rng.normal(0, noise, (n, 2))
+
+
+def _kasa(xy):
+    a = np.column_stack([xy, np.ones(len(xy))])
+    sol = np.linalg.lstsq(a, (xy**2).sum(1), rcond=None)[0]
+    c = sol[:2] / 2
+    return c, np.sqrt(sol[2] + c @ c)
+
+
+def test_hyper_is_not_biased_on_a_partial_arc_where_kasa_shrinks():
+    rk, rh = [], []
+    for s in range(40):
+        xy = _arc(300, 60, seed=s)
+        rk.append(_kasa(xy)[1])
+        rh.append(circle_hyper(xy)[1])
+    assert np.mean(rk) < 30 - 1.0  # Kasa shrinks the circle on a 60° arc
+    assert abs(np.mean(rh) - 30) < 0.4
+
+
+def test_fit_circle_rejects_outliers_and_reports_coverage():
+    rng = np.random.default_rng(1)
+    xy = np.vstack([_arc(400, 200), rng.uniform(-40, 40, (150, 2))])
+    f = fit_circle(xy, 0.8, (10, 60), seed=0)
+    assert np.linalg.norm(f["centre"] - [5, -3]) < 0.1
+    assert f["radius"] == pytest.approx(30, abs=0.1)
+    assert 0.5 < f["coverage"] < 0.62
+    assert f["inliers"][:400].mean() > 0.9
+
+
+def test_rim_samples_of_a_disk_with_a_missing_sector():
+    rng = np.random.default_rng(2)
+    r = 30 * np.sqrt(rng.uniform(0, 1, 20000))
+    t = rng.uniform(0, 2 * np.pi, 20000)
+    disk = np.column_stack([r * np.cos(t), r * np.sin(t)])
+    disk = disk[~((t > 0.5) & (t < 2.0))]  # a 86° sector returns nothing
+    rim = rim_samples(disk, np.median(disk, axis=0))
+    f = fit_circle(rim, 0.8, (10, 60), seed=0)
+    assert np.linalg.norm(f["centre"]) < 0.3
+    assert np.linalg.norm(slab_centroid(disk)) > 3  # the centroid is pulled away
+    assert arc_coverage(rim[f["inliers"]], f["centre"]) < 0.85

@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+
+import pinpose
+from pinpose.pin import find_end_face_height
+from pinpose.testing import analytic_scene
+
+from conftest import angle_deg
+
+
+def _err(p, s):
+    return float(np.linalg.norm(np.subtract(p.center_mm, s["center_mm"])))
+
+
+@pytest.mark.parametrize("tilt", [0, 15, 30, 40])
+def test_robust_is_accurate_at_oblique_views_without_a_pin_range(tilt):
+    s = analytic_scene(seed=tilt, tilt_deg=(tilt, 0.3 * tilt, 10), diameter_mm=55, protrusion_mm=30, width=480, height=360)
+    r = pinpose.locate(s["points"], method="robust")
+    p = r.pins[0]
+    assert p.status == "ok" and p.confidence > 0.5
+    assert _err(p, s) < 0.3
+    assert angle_deg(p.normal, s["normal"]) < 0.3
+    assert p.quality["diameter_mm"] == pytest.approx(55, abs=1.0)
+    assert p.quality["pin_range_mm"][0] < 30 < p.quality["pin_range_mm"][1]
+
+
+def test_robust_with_a_missing_sector_of_the_end_face():
+    s = analytic_scene(seed=5, tilt_deg=(20, 0, 0), diameter_mm=60, protrusion_mm=35, width=480, height=360)
+    pts = s["points"]
+    rot_n = s["normal"]
+    d = pts - s["center_mm"]
+    on_face = np.abs(d @ rot_n) < 1.5
+    u = np.cross(rot_n, [1, 0, 0]); u /= np.linalg.norm(u)
+    v = np.cross(rot_n, u)
+    ang = np.arctan2(d @ v, d @ u)
+    hole = on_face & (ang > 0.2) & (ang < 1.6)  # ~80° of the face returns nothing
+    pts = pts[~hole]
+    paper = pinpose.locate(pts, pin_range_mm=s["pin_range_mm"]).pins[0]
+    robust = pinpose.locate(pts, method="robust").pins[0]
+    assert _err(robust, s) < 0.4
+    assert _err(paper, s) > 2 * _err(robust, s)
+
+
+def test_two_pins_sorted_by_angle_from_the_optical_axis():
+    a = analytic_scene(seed=1, offset_mm=(-150, 0), tilt_deg=(5, 0, 0), plate_mm=200, width=640, height=360, hfov_deg=60)
+    b = analytic_scene(seed=2, offset_mm=(60, 0), tilt_deg=(5, 0, 0), plate_mm=200, width=640, height=360, hfov_deg=60,
+                       diameter_mm=45, protrusion_mm=25)
+    pts = np.vstack([a["points"][a["points"][:, 0] < -45], b["points"][b["points"][:, 0] > -35]])
+    r = pinpose.locate(pts, method="robust")
+    assert len(r.pins) == 2
+    assert _err(r.pins[0], b) < 0.5 and _err(r.pins[1], a) < 0.5
+    assert r.pins[0].quality["diameter_mm"] == pytest.approx(45, abs=1.0)
+
+
+def test_end_face_height_ignores_a_washer():
+    rng = np.random.default_rng(0)
+    face = rng.normal(32, 0.3, 3000)
+    side = rng.uniform(0, 32, 400)
+    washer = rng.normal(5, 0.3, 3500)  # a bigger ring, lower than the face
+    assert find_end_face_height(np.concatenate([face, side, washer])) == pytest.approx(32, abs=0.2)
+
+
+def test_end_face_height_looks_through_a_grease_layer():
+    rng = np.random.default_rng(0)
+    face = rng.normal(32, 0.3, 3000)
+    grease = rng.normal(35, 0.5, 1200)
+    assert find_end_face_height(np.concatenate([face, grease, rng.uniform(0, 32, 300)])) == pytest.approx(32, abs=0.2)
+
+
+def test_sparse_pin_scores_lower_and_bad_figures_are_rejected(scene):
+    from pinpose.confidence import score
+
+    pts = scene["points"]
+    dense = pinpose.locate(pts, method="robust").pins[0]
+    keep = (scene["labels"] == 1) | (np.random.default_rng(0).uniform(size=len(pts)) < 0.04)
+    sparse = pinpose.locate(pts[keep], method="robust").pins[0]
+    assert sparse.confidence < dense.confidence
+    conf, reason = score({**dense.quality, "rim_fraction": 0.05})
+    assert conf == 0.0 and reason == "RIM_NOT_SEEN"
+    conf, reason = score({**dense.quality, "circle_rms_mm": 1.4, "plane_rmse_mm": 1.8})
+    assert conf < 0.5 and reason == "LOW_CONFIDENCE"
+
+
+def test_plate_without_pin_is_refused(scene):
+    from pinpose.errors import PinposeError
+
+    with pytest.raises(PinposeError) as exc:
+        pinpose.locate(scene["points"][scene["labels"] == 1], method="robust")
+    assert exc.value.code == "NO_PIN"
