@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import eig
+from scipy.optimize import least_squares
 
 
 def slab_centroid(points: np.ndarray) -> np.ndarray:
@@ -55,8 +57,6 @@ def circle_hyper(xy: np.ndarray) -> tuple[np.ndarray, float]:
 
     Returns ``(centre (2,), radius)``.
     """
-    from scipy.linalg import eig
-
     mean = xy.mean(axis=0)
     x, y = (xy - mean).T
     z = x * x + y * y
@@ -76,8 +76,6 @@ def circle_hyper(xy: np.ndarray) -> tuple[np.ndarray, float]:
 
 def circle_geometric(xy: np.ndarray, centre: np.ndarray, radius: float) -> tuple[np.ndarray, float, float]:
     """Orthogonal-distance circle refinement (Levenberg–Marquardt); returns centre, radius, RMS residual."""
-    from scipy.optimize import least_squares
-
     def resid(p):
         return np.hypot(xy[:, 0] - p[0], xy[:, 1] - p[1]) - p[2]
 

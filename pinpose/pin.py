@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from .plane import Plane, signed_distance
 
@@ -105,8 +106,6 @@ def instances_2d(uv: np.ndarray, cell_mm: float = 3.0, min_points: int = 50, min
     Returns index arrays, largest group first; groups with fewer than ``min_points`` points or a
     smaller extent than ``min_extent_mm`` are dropped.
     """
-    from scipy import ndimage
-
     if len(uv) == 0:
         return []
     ij = np.floor((uv - uv.min(axis=0)) / cell_mm).astype(np.int64)

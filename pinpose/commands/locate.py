@@ -127,13 +127,22 @@ def _print_table(result, truth_pins) -> None:
             table.add_row("|centre error| mm", "", *([""] if pin.base is not None else []), "", f"{dist:.3f}")
             table.add_row("normal error deg", "", *([""] if pin.base is not None else []), "", f"{ang:.3f}")
         console.print(table)
-        q = pin.quality
-        console.print(
-            f"plane: {q.get('plane_inliers')} inliers, RMSE {q.get('plane_rmse_mm', float('nan')):.3f} mm; "
-            f"Eq. 19 needs {q.get('ransac_iterations_needed', float('nan')):.1f} of {q.get('ransac_iterations')} iterations; "
-            f"end-face slab {q.get('slab_points')} points"
-        )
+        console.print(_quality_line(pin))
     console.print("timing ms: " + ", ".join(f"{k} {v:.1f}" for k, v in result.timing_ms.items()))
+
+
+def _quality_line(pin) -> str:
+    """One line of the quality figures a person checks first."""
+    q = pin.quality
+    parts = [f"plane {q.get('plane_inliers')} inliers, RMSE {q.get('plane_rmse_mm', float('nan')):.3f} mm "
+             f"(Eq. 19 needs {q.get('ransac_iterations_needed', float('nan')):.1f} of {q.get('ransac_iterations')} iterations)",
+             f"end face {q.get('end_face_points')} points"]
+    if "diameter_mm" in q:
+        parts.append(f"diameter {q['diameter_mm']:.2f} mm, rim seen {100 * q.get('rim_fraction', 0):.0f}%, "
+                     f"circle RMS {q.get('circle_rms_mm', float('nan')):.3f} mm, tilt {q.get('tilt_deg', float('nan')):.2f}°")
+    if pin.confidence is not None:
+        parts.append(f"confidence {pin.confidence:.2f}" + (f" → rejected ({pin.reason})" if pin.reason else ""))
+    return "; ".join(parts)
 
 
 def _nearest_truth(pin, truth_pins):
