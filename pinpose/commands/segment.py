@@ -1,0 +1,143 @@
+"""``pinpose train``, ``pinpose evaluate-seg`` and ``pinpose segment``: the segmentation network."""
+
+from __future__ import annotations
+
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from ..cli import err_console, handle_errors
+from ..errors import PinposeError
+
+
+class Unit(str, Enum):
+    mm = "mm"
+    m = "m"
+
+
+class Variant(str, Enum):
+    ssg = "ssg"
+    msg = "msg"
+    mrg = "mrg"
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train")(train_cmd)
+    app.command("evaluate-seg")(evaluate_cmd)
+    app.command("segment")(segment_cmd)
+
+
+@handle_errors
+def train_cmd(
+    data: Path = typer.Option(..., "--data", help="Training dataset folder (pinpose synth output)."),
+    out: Path = typer.Option(..., "--out", help="Best weights (.safetensors); .last/.ckpt.pt/.log.jsonl beside it."),
+    epochs: int = typer.Option(250, "--epochs", help="Epochs (one view of every training scene each)."),
+    batch: int = typer.Option(4, "--batch", help="Batch size per process."),
+    lr: float = typer.Option(1e-3, "--lr", help="Initial Adam learning rate."),
+    lr_step: int = typer.Option(20, "--lr-step", help="Decay the learning rate every this many epochs."),
+    lr_gamma: float = typer.Option(0.7, "--lr-gamma", help="Learning-rate decay factor."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from OUT's .ckpt.pt."),
+    seed: int = typer.Option(0, "--seed", help="Seeds weights, scene order, sampling and augmentation."),
+    val: Optional[Path] = typer.Option(None, "--val", help="Validation dataset (default: 10% of --data held out)."),
+    points: int = typer.Option(16384, "--points", help="Points per view."),
+    preset: str = typer.Option("small", "--preset", help="Model size: tiny, small (shipped), base."),
+    variant: Variant = typer.Option(Variant.ssg, "--variant", help="Grouping: ssg, msg or mrg."),
+    threads: int = typer.Option(1, "--threads", help="Torch threads per process."),
+    max_steps: int = typer.Option(0, "--max-steps", help="Stop after this many optimizer steps (0: no limit)."),
+    cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="Where the per-scene caches go (default DATA/.segcache)."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
+) -> None:
+    """Train the PointNet++ segmentation network (also under torchrun: gloo data parallel)."""
+    from rich.console import Console  # noqa: PLC0415
+
+    from ..segment.train import TrainConfig, train  # noqa: PLC0415
+
+    cfg = TrainConfig(
+        data=str(data), out=str(out), val=str(val) if val else None, epochs=epochs, batch=batch, lr=lr,
+        lr_step=lr_step, lr_gamma=lr_gamma, seed=seed, points=points, preset=preset, variant=variant.value,
+        threads=threads, resume=resume, max_steps=max_steps, cache_dir=str(cache_dir) if cache_dir else None,
+        progress=progress,
+    )
+    res = train(cfg, console=Console(stderr=True))
+    if res["rank"] == 0:
+        err_console.print(f"best val mIoU {res['best_val_miou']:.4f} after {res['epochs_run']} epoch(s); weights {res['paths']['best']}")
+
+
+@handle_errors
+def evaluate_cmd(
+    data: Path = typer.Option(..., "--data", help="Dataset folder (a test split)."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="Weights (default: the shipped ones)."),
+    seed: int = typer.Option(0, "--seed", help="Sampling seed of the segmenter."),
+    limit: int = typer.Option(0, "--limit", help="Only the first N scenes (0: all)."),
+    fine: bool = typer.Option(True, "--fine/--coarse-only", help="Run the fine pass around each joint."),
+    json_out: Optional[Path] = typer.Option(None, "--json-out", help="Also write the metrics as JSON here."),
+    as_json: bool = typer.Option(False, "--json", help="Print the metrics as one JSON object on stdout."),
+) -> None:
+    """mIoU, OA, class-average accuracy and IoU on full-resolution labels, per class and per condition."""
+    import numpy as np  # noqa: PLC0415
+    from rich.progress import Progress  # noqa: PLC0415
+
+    from ..segment import data as D  # noqa: PLC0415
+    from ..segment.infer import get_model, segment  # noqa: PLC0415
+    from ..segment.metrics import SegMeter, format_table  # noqa: PLC0415
+
+    scenes = D.list_scenes(data)
+    if limit > 0:
+        scenes = scenes[:limit]
+    model, meta = get_model(weights)
+    meter = SegMeter()
+    times = []
+    with Progress(console=err_console, transient=True) as prog:
+        task = prog.add_task("evaluating", total=len(scenes))
+        for s in scenes:
+            sc = D.load_scene(s)
+            info: dict = {}
+            pred = segment(sc.points, model=model, seed=seed, fine=fine, info=info)
+            meter.add(sc.labels, pred, sc.conditions)
+            times.append(info["timing_ms"]["total"])
+            prog.advance(task)
+    summary = meter.summary()
+    summary["weights"] = str(weights) if weights else "shipped"
+    summary["data"] = str(data)
+    summary["median_ms_per_scene"] = float(np.median(times)) if times else None
+    if json_out:
+        Path(json_out).write_text(json.dumps(summary, indent=2))
+    if as_json:
+        print(json.dumps(summary))
+    else:
+        typer.echo(format_table(summary))
+        typer.echo(
+            f"binary (joint vs rest) IoU: {100 * summary['binary_iou'][1]:.2f}%   "
+            f"median {summary['median_ms_per_scene']:.0f} ms per scene   {len(scenes)} scenes"
+        )
+
+
+@handle_errors
+def segment_cmd(
+    cloud: Path = typer.Argument(..., help="Point cloud (PLY, PCD, XYZ/CSV/TXT, NPY)."),
+    out: Path = typer.Option(..., "--out", help="Labels .npy: one uint8 per finite input point, in file order."),
+    unit: Unit = typer.Option(Unit.mm, "--unit", help="Unit of the file's coordinates."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="Weights (default: the shipped ones)."),
+    seed: int = typer.Option(0, "--seed", help="Sampling seed."),
+) -> None:
+    """Label every finite point: 0 background, 1 lug plate, 2 pin."""
+    import numpy as np  # noqa: PLC0415
+
+    from ..io import atomic_write, load_cloud  # noqa: PLC0415
+    from ..segment.infer import segment  # noqa: PLC0415
+
+    if out.suffix != ".npy":
+        raise PinposeError("BAD_ARGUMENT", f"--out {out}: labels are written as .npy")
+    cl = load_cloud(cloud, unit.value)
+    info: dict = {}
+    labels = segment(cl.points, weights=str(weights) if weights else None, seed=seed, info=info)
+    with atomic_write(out) as fh:
+        np.save(fh, labels)
+    counts = np.bincount(labels, minlength=3)
+    err_console.print(
+        f"{len(labels)} points: {counts[0]} background, {counts[1]} plate, {counts[2]} pin "
+        f"({info['timing_ms']['total']:.0f} ms) -> {out}"
+    )

@@ -1,0 +1,31 @@
+"""PointNet++ segmentation of a scene into background (0), lug plate (1) and pin (2).
+
+``segment_points(points_mm)`` is what ``pinpose locate --segmentation auto`` calls: it loads
+the shipped weights once per process (cached), runs the coarse and fine passes and returns
+one uint8 label per input point. Torch and Open3D are imported on first use only.
+
+Modules: :mod:`.ops` (sampling / grouping / interpolation ops, Open3D-ML or PyTorch),
+:mod:`.model` (the network), :mod:`.data` (datasets, sampling, normalisation, augmentation),
+:mod:`.train`, :mod:`.infer`, :mod:`.metrics`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+BACKGROUND, PLATE, PIN = 0, 1, 2
+
+
+def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int = 0) -> np.ndarray:
+    """Labels (uint8, 0 background, 1 plate, 2 pin) for every point of an (N, 3) mm cloud.
+
+    ``weights``: a ``.safetensors`` (or training ``.pt``) file; default the shipped weights.
+    The model is loaded once per weights file and cached. Raises
+    :class:`pinpose.errors.PinposeError` for bad input or missing weights.
+    """
+    from .infer import segment  # noqa: PLC0415  (torch is heavy: import on first use)
+
+    return segment(points_mm, weights=weights, seed=seed)
+
+
+__all__ = ["BACKGROUND", "PIN", "PLATE", "segment_points"]

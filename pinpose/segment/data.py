@@ -1,0 +1,420 @@
+"""Datasets, sampling and normalisation for the segmentation network.
+
+The network never sees a raw scene: it sees a *view*, a fixed number of points taken from the
+scene in one of two ways, identical in training and in inference:
+
+``coarse`` view (the whole scene)
+    voxel-downsample the whole cloud with the voxel size that leaves about ``n_points`` voxels
+    (never finer than ``FINE_VOXEL_MM``; see :func:`coarse_voxel_size`), keep one real point per
+    voxel (the first in file order, so its label is exact), then sample or pad to ``n_points``.
+    Centre: the mean of the kept points.
+``fine`` view (a crop around one joint)
+    the points within ``CROP_RADIUS_MM`` of a centre (at inference the centroid of a joint
+    found by the coarse pass; in training the true end-face centre plus a random offset),
+    voxel-downsampled at ``FINE_VOXEL_MM``, then sampled or padded to ``n_points``.
+    Centre: the crop centre.
+
+Normalisation (both views): ``xyz_n = (xyz_mm - centre_mm) / SCALE_MM`` with ``SCALE_MM = 100``
+(so coordinates are in decimetres about the centre, not rescaled per scene: a pin of 60 mm
+is 0.6 units in every view and the ball radii of :mod:`pinpose.segment.model` are fixed
+lengths, 0.2 = 20 mm). Points are then put in a random order (the ball query takes the first
+neighbours in index order, and furthest point sampling starts at index 0). Padding repeats
+randomly chosen kept points.
+
+Augmentation (training only): rotation about the camera's view axis (+Z) through the centre,
+a small tilt (±``tilt_deg`` about X and Y), isotropic scale, Gaussian jitter, random point
+dropout and, for coarse views, a random rectangular crop of the image-plane extent.
+
+On disk (``pinpose synth``, see docs/CONTRACTS.md): ``DIR/scene_*/cloud.ply`` (float32 x, y, z mm),
+``labels.npy`` (uint8 per point, 0 background, 1 plate, 2 pin), ``truth.json``. The training
+code turns each scene once into a cache (``DIR/.segcache/<scene>.npz``) of its coarse view
+points and of a generous fine crop around each pin (plus background crops), so epochs do not
+re-read half-million-point clouds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import PinposeError
+
+SCALE_MM = 100.0
+FINE_VOXEL_MM = 3.0
+CROP_RADIUS_MM = 200.0
+#: Extra radius kept around each pin in the cache, so training crops can be offset.
+CACHE_MARGIN_MM = 50.0
+N_POINTS = 16384
+CACHE_VERSION = 2
+
+
+# --------------------------------------------------------------------------- reading
+def read_ply_xyz(path: str | os.PathLike) -> np.ndarray:
+    """x, y, z of every vertex of a PLY, in file order (no filtering), as (N, 3) float64."""
+    from plyfile import PlyData  # noqa: PLC0415
+
+    try:
+        v = PlyData.read(str(path))["vertex"]
+        return np.column_stack([np.asarray(v[c], dtype=np.float64) for c in ("x", "y", "z")])
+    except FileNotFoundError:
+        raise PinposeError("FILE_NOT_FOUND", f"{path}: no such file") from None
+    except Exception as exc:
+        raise PinposeError("BAD_DATASET", f"{path}: unreadable PLY ({type(exc).__name__}: {exc})") from None
+
+
+@dataclass
+class Scene:
+    name: str
+    points: np.ndarray  # (N, 3) float64 mm
+    labels: np.ndarray  # (N,) uint8
+    truth: dict
+
+    @property
+    def conditions(self) -> list[str]:
+        return list(self.truth.get("conditions", []))
+
+    @property
+    def pin_centers(self) -> np.ndarray:
+        pins = self.truth.get("pins", [])
+        return np.array([p["center_mm"] for p in pins], dtype=np.float64).reshape(-1, 3)
+
+
+def list_scenes(data_dir: str | os.PathLike) -> list[Path]:
+    """Scene folders of a dataset, in name order; a clear error when there are none."""
+    d = Path(data_dir)
+    if not d.is_dir():
+        raise PinposeError("FILE_NOT_FOUND", f"{d}: no such dataset folder")
+    scenes = sorted(p for p in d.iterdir() if p.is_dir() and (p / "labels.npy").exists())
+    if not scenes:
+        raise PinposeError("BAD_DATASET", f"{d}: no scene_*/ folders with cloud.ply and labels.npy")
+    return scenes
+
+
+def load_scene(scene_dir: str | os.PathLike) -> Scene:
+    """One scene: points (mm), labels, truth; checks that points and labels line up."""
+    s = Path(scene_dir)
+    ply = s / "cloud.ply"
+    if not ply.exists():
+        raise PinposeError("BAD_DATASET", f"{s}: no cloud.ply")
+    pts = read_ply_xyz(ply)
+    try:
+        labels = np.load(s / "labels.npy", allow_pickle=False)
+    except Exception as exc:
+        raise PinposeError("BAD_DATASET", f"{s}/labels.npy: unreadable ({exc})") from None
+    labels = np.asarray(labels).reshape(-1)
+    if len(labels) != len(pts):
+        raise PinposeError("BAD_DATASET", f"{s}: {len(labels)} labels for {len(pts)} points")
+    if labels.size and (labels.min() < 0 or labels.max() > 2):
+        raise PinposeError("BAD_DATASET", f"{s}: labels outside 0..2")
+    truth = {}
+    if (s / "truth.json").exists():
+        truth = json.loads((s / "truth.json").read_text())
+    finite = np.isfinite(pts).all(1)
+    if not finite.all():  # not expected by the contract, but never feed NaN to the network
+        pts, labels = pts[finite], labels[finite]
+    return Scene(s.name, pts, labels.astype(np.uint8), truth)
+
+
+# --------------------------------------------------------------------------- sampling
+def voxel_downsample(points: np.ndarray, voxel: float, origin: np.ndarray | None = None) -> np.ndarray:
+    """Indices of one point per occupied voxel: the first in array order; sorted ascending."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    o = points.min(0) if origin is None else origin
+    k = np.floor((points - o) / voxel).astype(np.int64)
+    k -= k.min(0)
+    dims = k.max(0) + 1
+    key = (k[:, 0] * dims[1] + k[:, 1]) * dims[2] + k[:, 2]
+    _, first = np.unique(key, return_index=True)
+    return np.sort(first)
+
+
+def coarse_voxel_size(points: np.ndarray, n_points: int = N_POINTS, min_voxel: float = FINE_VOXEL_MM) -> float:
+    """The voxel size (mm) that leaves about ``n_points`` occupied voxels (at least ``min_voxel``).
+
+    Deterministic: three refinement steps from ``min_voxel`` (occupied voxels of a surface
+    scale as 1 / voxel²). Pass points already voxelized at ``min_voxel`` to make it cheap.
+    """
+    v = float(min_voxel)
+    count = len(voxel_downsample(points, v))
+    for _ in range(3):
+        if count <= n_points * 1.03 and (v == min_voxel or count >= n_points * 0.9):
+            break
+        v = max(float(min_voxel), v * float(np.sqrt(count / n_points)))
+        count = len(voxel_downsample(points, v))
+    return v
+
+
+def scene_pools(points_mm: np.ndarray, n_points: int = N_POINTS) -> tuple[np.ndarray, np.ndarray, float]:
+    """The two point pools a scene is seen through, as indices into ``points_mm``.
+
+    Returns ``(fine_pool, coarse_pool, coarse_voxel_mm)``: ``fine_pool`` is the scene
+    voxelized at ``FINE_VOXEL_MM`` (fine crops are cut from it), ``coarse_pool`` that pool
+    voxelized again at the coarse voxel size. Same function in training and inference.
+    """
+    fine = voxel_downsample(points_mm, FINE_VOXEL_MM)
+    v = coarse_voxel_size(points_mm[fine], n_points)
+    coarse = fine[voxel_downsample(points_mm[fine], v)] if v > FINE_VOXEL_MM else fine
+    return fine, coarse, v
+
+
+def sample_fixed(n_have: int, n_points: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices giving exactly ``n_points``: a random subset, or all (shuffled) plus random repeats."""
+    if n_have <= 0:
+        raise PinposeError("TOO_FEW_POINTS", "no points to sample from")
+    if n_have >= n_points:
+        return rng.choice(n_have, n_points, replace=False)
+    extra = rng.integers(0, n_have, n_points - n_have)
+    return rng.permutation(np.concatenate([np.arange(n_have), extra]))
+
+
+def normalise(points_mm: np.ndarray, center_mm: np.ndarray) -> np.ndarray:
+    """The network's input frame: ``(p - centre) / SCALE_MM``, float32."""
+    return ((points_mm - center_mm) / SCALE_MM).astype(np.float32)
+
+
+@dataclass
+class View:
+    """Points prepared for the network and how they map back to the source array."""
+
+    xyz: np.ndarray  # (n_points, 3) float32, normalised
+    index: np.ndarray  # (n_points,) indices into the source points (repeats where padded)
+    center_mm: np.ndarray  # (3,)
+    voxel_mm: float
+
+
+def coarse_view(points_mm: np.ndarray, n_points: int = N_POINTS, rng=None) -> View:
+    """Whole-scene view (see module docstring)."""
+    rng = rng if rng is not None else np.random.default_rng(0)
+    _, keep, v = scene_pools(points_mm, n_points)
+    sel = keep[sample_fixed(len(keep), n_points, rng)]
+    center = points_mm[keep].mean(0)
+    return View(normalise(points_mm[sel], center), sel, center, v)
+
+
+def fine_view(
+    points_mm: np.ndarray,
+    center_mm: np.ndarray,
+    n_points: int = N_POINTS,
+    rng=None,
+    radius_mm: float = CROP_RADIUS_MM,
+    voxel_mm: float = FINE_VOXEL_MM,
+    candidates: np.ndarray | None = None,
+) -> View | None:
+    """Crop of radius ``radius_mm`` around ``center_mm`` (see module docstring); None if empty.
+
+    ``candidates`` optionally restricts the search to a subset of indices (already voxelized).
+    """
+    rng = rng if rng is not None else np.random.default_rng(0)
+    center_mm = np.asarray(center_mm, dtype=np.float64)
+    pool = np.arange(len(points_mm)) if candidates is None else candidates
+    d2 = ((points_mm[pool] - center_mm) ** 2).sum(1)
+    inside = pool[d2 < radius_mm * radius_mm]
+    if len(inside) < 16:
+        return None
+    if candidates is None:
+        inside = inside[voxel_downsample(points_mm[inside], voxel_mm)]
+    sel = inside[sample_fixed(len(inside), n_points, rng)]
+    return View(normalise(points_mm[sel], center_mm), sel, center_mm, voxel_mm)
+
+
+# --------------------------------------------------------------------------- augmentation
+@dataclass
+class Augment:
+    rotate: bool = True
+    tilt_deg: float = 5.0
+    scale: tuple[float, float] = (0.92, 1.08)
+    jitter_mm: float = 0.3
+    dropout: float = 0.15  # up to this fraction of points dropped before sampling
+    crop_prob: float = 0.2  # coarse views only
+    fine_offset_mm: float = 35.0
+
+
+def random_rotation(rng: np.random.Generator, tilt_deg: float) -> np.ndarray:
+    a = rng.uniform(0, 2 * np.pi)
+    c, s = np.cos(a), np.sin(a)
+    rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    tx, ty = np.deg2rad(rng.uniform(-tilt_deg, tilt_deg, 2))
+    rx = np.array([[1, 0, 0], [0, np.cos(tx), -np.sin(tx)], [0, np.sin(tx), np.cos(tx)]])
+    ry = np.array([[np.cos(ty), 0, np.sin(ty)], [0, 1, 0], [-np.sin(ty), 0, np.cos(ty)]])
+    return rz @ rx @ ry
+
+
+def augment_xyz(xyz: np.ndarray, aug: Augment, rng: np.random.Generator) -> np.ndarray:
+    """Rotation about the view axis (+ small tilt), scale, jitter, in the normalised frame."""
+    out = xyz.astype(np.float64)
+    if aug.rotate:
+        out = out @ random_rotation(rng, aug.tilt_deg).T
+    out *= rng.uniform(*aug.scale)
+    if aug.jitter_mm > 0:
+        j = np.clip(rng.normal(0, aug.jitter_mm, out.shape), -3 * aug.jitter_mm, 3 * aug.jitter_mm)
+        out += j / SCALE_MM
+    return out.astype(np.float32)
+
+
+# --------------------------------------------------------------------------- cache
+def _cache_key(scene_dir: Path) -> str:
+    st = (scene_dir / "cloud.ply").stat()
+    h = hashlib.sha1(f"{CACHE_VERSION}|{FINE_VOXEL_MM}|{CROP_RADIUS_MM}|{N_POINTS}|{st.st_size}|{st.st_mtime_ns}".encode())
+    return h.hexdigest()[:12]
+
+
+def build_cache(scene_dir: Path, cache_dir: Path, n_points: int = N_POINTS, n_background: int = 1) -> Path:
+    """Write (once) the reduced arrays training needs for one scene; return the .npz path."""
+    scene_dir = Path(scene_dir)
+    out = cache_dir / f"{scene_dir.name}-{_cache_key(scene_dir)}.npz"
+    if out.exists():
+        return out
+    sc = load_scene(scene_dir)
+    pts, lab = sc.points, sc.labels
+    fine_keep, keep, v = scene_pools(pts, n_points)
+    arrays = {
+        "coarse_xyz": pts[keep].astype(np.float32),
+        "coarse_lab": lab[keep],
+        "coarse_voxel": np.float32(v),
+    }
+    fp, fl = pts[fine_keep], lab[fine_keep]
+    centers = sc.pin_centers
+    rad = CROP_RADIUS_MM + CACHE_MARGIN_MM
+    crops = []
+    for c in centers:
+        m = ((fp - c) ** 2).sum(1) < rad * rad
+        crops.append((c, fp[m], fl[m]))
+    # Background crops: centred on a point far from every pin (so the network learns "no joint").
+    rng = np.random.default_rng(int(hashlib.sha1(scene_dir.name.encode()).hexdigest()[:8], 16))
+    far = np.ones(len(fp), bool)
+    for c in centers:
+        far &= ((fp - c) ** 2).sum(1) > (CROP_RADIUS_MM * 1.5) ** 2
+    cand = np.flatnonzero(far)
+    for _ in range(n_background if len(cand) else 0):
+        c = fp[rng.choice(cand)]
+        m = ((fp - c) ** 2).sum(1) < rad * rad
+        crops.append((c, fp[m], fl[m]))
+    arrays["n_crops"] = np.int64(len(crops))
+    arrays["n_pins"] = np.int64(len(centers))
+    for i, (c, p, l) in enumerate(crops):
+        arrays[f"crop{i}_center"] = c.astype(np.float64)
+        arrays[f"crop{i}_xyz"] = p.astype(np.float32)
+        arrays[f"crop{i}_lab"] = l
+    arrays["conditions"] = np.array(json.dumps(sc.conditions))
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + f".tmp{os.getpid()}.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, out)
+    return out
+
+
+def default_cache_dir(data_dir: str | os.PathLike) -> Path:
+    return Path(data_dir) / ".segcache"
+
+
+class SegDataset:
+    """Training / validation samples from a dataset folder.
+
+    Each item is one view: with probability ``p_fine`` a fine crop (around a pin, or around
+    background with probability ``p_background`` among fine views), else the coarse view.
+    Returns ``(xyz (n, 3) float32, labels (n,) int64)``. ``augment=None`` gives the
+    deterministic validation views (item ``i`` always the same).
+    """
+
+    def __init__(
+        self,
+        data_dir=None,
+        n_points: int = N_POINTS,
+        augment: Augment | None = None,
+        p_fine: float = 0.6,
+        p_background: float = 0.1,
+        views_per_scene: int = 1,
+        seed: int = 0,
+        cache_dir=None,
+        progress=None,
+        scenes=None,
+    ):
+        if scenes is None and data_dir is None:
+            raise ValueError("give data_dir or scenes")
+        self.scenes = [Path(s) for s in scenes] if scenes is not None else list_scenes(data_dir)
+        self.n_points = n_points
+        self.augment = augment
+        self.p_fine = p_fine
+        self.p_background = p_background
+        self.views_per_scene = views_per_scene
+        self.seed = seed
+        self.epoch = 0
+        cdir = Path(cache_dir) if cache_dir else default_cache_dir(data_dir if data_dir is not None else self.scenes[0].parent)
+        self.files = []
+        for s in self.scenes:
+            self.files.append(build_cache(s, cdir, n_points))
+            if progress is not None:
+                progress()
+
+    def __len__(self) -> int:
+        return len(self.scenes) * self.views_per_scene
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def _rng(self, i: int) -> np.random.Generator:
+        if self.augment is None:
+            return np.random.default_rng([self.seed, i])
+        return np.random.default_rng([self.seed, self.epoch, i])
+
+    def __getitem__(self, i: int):
+        rng = self._rng(i)
+        z = np.load(self.files[i // self.views_per_scene], allow_pickle=False)
+        aug = self.augment
+        n_pins, n_crops = int(z["n_pins"]), int(z["n_crops"])
+        if self.augment is None:
+            kind = ["coarse", "fine"][(i % self.views_per_scene + i // self.views_per_scene) % 2]
+        else:
+            kind = "fine" if rng.random() < self.p_fine else "coarse"
+        if kind == "fine" and n_crops:
+            if n_crops > n_pins and (n_pins == 0 or rng.random() < self.p_background):
+                j = int(rng.integers(n_pins, n_crops))
+            else:
+                j = int(rng.integers(0, max(n_pins, 1))) if n_pins else 0
+            pts = z[f"crop{j}_xyz"].astype(np.float64)
+            lab = z[f"crop{j}_lab"]
+            center = z[f"crop{j}_center"].copy()
+            if aug is not None and aug.fine_offset_mm > 0:
+                d = rng.normal(size=3)
+                center += d / np.linalg.norm(d) * aug.fine_offset_mm * rng.random() ** (1 / 3)
+            keep = _dropout(len(pts), aug, rng)
+            v = fine_view(pts, center, self.n_points, rng, candidates=keep)
+            if v is None:  # offset pushed the crop off the cloud: fall back to the pin centre
+                v = fine_view(pts, z[f"crop{j}_center"], self.n_points, rng)
+        else:
+            v = None
+        if v is None:
+            pts = z["coarse_xyz"].astype(np.float64)
+            lab = z["coarse_lab"]
+            keep = _dropout(len(pts), aug, rng)
+            if aug is not None and rng.random() < aug.crop_prob:
+                keep = _rect_crop(pts, keep, rng)
+            sel = keep[sample_fixed(len(keep), self.n_points, rng)]
+            center = pts[keep].mean(0)
+            v = View(normalise(pts[sel], center), sel, center, float(z["coarse_voxel"]))
+        xyz = v.xyz if aug is None else augment_xyz(v.xyz, aug, rng)
+        return xyz, lab[v.index].astype(np.int64)
+
+
+def _dropout(n: int, aug: Augment | None, rng) -> np.ndarray:
+    if aug is None or aug.dropout <= 0:
+        return np.arange(n)
+    frac = rng.uniform(0, aug.dropout)
+    keep = np.flatnonzero(rng.random(n) >= frac)
+    return keep if len(keep) >= 16 else np.arange(n)
+
+
+def _rect_crop(pts: np.ndarray, keep: np.ndarray, rng) -> np.ndarray:
+    """Keep a random axis-aligned rectangle (60–100% of each image-plane extent)."""
+    p = pts[keep]
+    lo, hi = p[:, :2].min(0), p[:, :2].max(0)
+    size = (hi - lo) * rng.uniform(0.6, 1.0, 2)
+    start = lo + (hi - lo - size) * rng.random(2)
+    m = ((p[:, :2] >= start) & (p[:, :2] <= start + size)).all(1)
+    return keep[m] if m.sum() >= 64 else keep

@@ -1,0 +1,215 @@
+"""Segment a full-resolution scene: coarse pass, fine pass per joint, labels carried back.
+
+1. Pools (:func:`pinpose.segment.data.scene_pools`): the scene voxelized at 3 mm, and that
+   pool voxelized again at the coarse voxel size that leaves about 16k points.
+2. Coarse pass: one forward pass over the whole scene (the coarse view) finds the joints:
+   the pin-labelled points are clustered (single linkage at 2.5 coarse voxels) and each
+   cluster with enough points is a joint, its centre the cluster's centroid (plate clusters are
+   used when no pin is found).
+3. Fine pass: for each joint a crop of radius 200 mm at 3 mm resolution, all crops in one
+   batch.
+4. Carry-back: every input point takes the label of its nearest network point: from the fine
+   crop whose centre is nearest when it lies within ``use_radius_mm`` of one, else from the
+   coarse pass.
+
+The same sampling and normalisation code serves training (:mod:`pinpose.segment.data`).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from contextlib import contextmanager
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import PinposeError
+from . import data as D
+from .model import PointNet2Seg, load_weights
+
+#: Shipped weights, inside the package.
+DEFAULT_WEIGHTS = "pinpose-seg.safetensors"
+
+_CACHE: dict[str, tuple[PointNet2Seg, dict]] = {}
+_LOCK = threading.Lock()
+
+
+def default_weights_path() -> Path:
+    return Path(str(resources.files("pinpose.segment") / "weights" / DEFAULT_WEIGHTS))
+
+
+def resolve_weights(weights: str | os.PathLike | None) -> Path:
+    p = Path(weights) if weights else Path(os.environ.get("PINPOSE_SEG_WEIGHTS", "") or default_weights_path())
+    if not p.exists():
+        raise PinposeError(
+            "FILE_NOT_FOUND",
+            f"{p}: segmentation weights not found"
+            + ("" if weights else " (the shipped weights are missing; train with `pinpose train` and pass --weights)"),
+        )
+    return p
+
+
+def get_model(weights: str | os.PathLike | None = None) -> tuple[PointNet2Seg, dict]:
+    """The model for ``weights`` (default: shipped), loaded once per process and cached."""
+    p = resolve_weights(weights).resolve()
+    key = f"{p}:{p.stat().st_mtime_ns}"
+    with _LOCK:
+        if key not in _CACHE:
+            _CACHE[key] = load_weights(p)
+        return _CACHE[key]
+
+
+def default_threads() -> int:
+    """Torch threads for inference: ``PINPOSE_TORCH_THREADS`` or 1 (measured in bench/segment_speed.py:
+    on this 2-core machine shared with other work, one thread is the fastest)."""
+    try:
+        return max(1, int(os.environ.get("PINPOSE_TORCH_THREADS", "1")))
+    except ValueError:
+        return 1
+
+
+@contextmanager
+def torch_threads(n: int | None):
+    """Run with ``n`` intra-op torch threads, restoring the previous count afterwards."""
+    if not n:
+        yield
+        return
+    old = torch.get_num_threads()
+    if old != n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if old != n:
+            torch.set_num_threads(old)
+
+
+def predict_views(model: PointNet2Seg, views: list[D.View]) -> list[np.ndarray]:
+    """Logits -> class ids for a list of views (one batch); returns one label array per view."""
+    if not views:
+        return []
+    x = torch.from_numpy(np.stack([v.xyz for v in views])).float()
+    with torch.inference_mode():
+        logits = model(x)
+    return [lab for lab in logits.argmax(1).to(torch.uint8).numpy()]
+
+
+def _unique_labels(index: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Source indices of a view (padding repeats removed) with their predicted labels."""
+    u, first = np.unique(index, return_index=True)
+    return u, labels[first]
+
+
+def find_joints(points_mm: np.ndarray, labels: np.ndarray, link_mm: float, min_points: int = 6) -> list[np.ndarray]:
+    """Centres of joints: clusters of pin points (else of plate points), largest first."""
+    from scipy.sparse.csgraph import connected_components  # noqa: PLC0415
+    from scipy.spatial import cKDTree  # noqa: PLC0415
+
+    for cls in (2, 1):
+        pts = points_mm[labels == cls]
+        if len(pts) < min_points:
+            continue
+        pairs = cKDTree(pts).query_pairs(link_mm, output_type="ndarray")
+        import scipy.sparse as sp  # noqa: PLC0415
+
+        g = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts)))
+        n, comp = connected_components(g, directed=False)
+        sizes = np.bincount(comp, minlength=n)
+        order = np.argsort(-sizes, kind="stable")
+        centres = [pts[comp == c].mean(0) for c in order if sizes[c] >= min_points]
+        kept: list[np.ndarray] = []
+        for c in centres:  # one crop per joint: drop centres already covered by a bigger cluster
+            if all(np.linalg.norm(c - k) > 0.5 * D.CROP_RADIUS_MM for k in kept):
+                kept.append(c)
+        if kept:
+            return kept
+    return []
+
+
+def segment(
+    points_mm: np.ndarray,
+    weights: str | os.PathLike | None = None,
+    seed: int = 0,
+    *,
+    model: PointNet2Seg | None = None,
+    n_points: int = D.N_POINTS,
+    fine: bool = True,
+    use_radius_mm: float = 0.9 * D.CROP_RADIUS_MM,
+    threads: int | None = None,
+    info: dict | None = None,
+) -> np.ndarray:
+    """One label per input point (uint8: 0 background, 1 plate, 2 pin), in input order.
+
+    Parameters
+    ----------
+    points_mm : (N, 3) array, mm, camera frame, finite.
+    weights : path to weights (``.safetensors`` or a training ``.pt``); default the shipped ones.
+    seed : seeds the point sampling (same seed, same labels).
+    model : an already loaded model (overrides ``weights``).
+    fine : run the fine pass on a crop around each joint (else coarse labels only).
+    threads : torch intra-op threads for this call (default :func:`default_threads`).
+    info : if a dict, filled with timings (ms) and the joint centres found.
+    """
+    pts = np.asarray(points_mm, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise PinposeError("BAD_ARGUMENT", f"points must be (N, 3), got {pts.shape}")
+    if len(pts) == 0:
+        raise PinposeError("EMPTY_CLOUD", "no points to segment")
+    if not np.isfinite(pts).all():
+        raise PinposeError("BAD_ARGUMENT", "points must be finite (drop NaN / inf first)")
+    if len(pts) < 16:
+        raise PinposeError("TOO_FEW_POINTS", f"{len(pts)} points; at least 16 are needed to segment")
+    if model is None:
+        model, _ = get_model(weights)
+    model.eval()
+    rng = np.random.default_rng(seed)
+    t = {}
+    t0 = time.perf_counter()
+    from scipy.spatial import cKDTree  # noqa: PLC0415
+
+    with torch_threads(threads or default_threads()):
+        fine_pool, coarse_pool, cvox = D.scene_pools(pts, n_points)
+        sel = coarse_pool[D.sample_fixed(len(coarse_pool), n_points, rng)]
+        cview = D.View(D.normalise(pts[sel], pts[coarse_pool].mean(0)), sel, pts[coarse_pool].mean(0), cvox)
+        t["prepare"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        (clab,) = predict_views(model, [cview])
+        t["coarse"] = time.perf_counter() - t1
+        cidx, clab = _unique_labels(cview.index, clab)
+        centres = find_joints(pts[cidx], clab, link_mm=max(2.5 * cvox, 12.0)) if fine else []
+        views = []
+        t2 = time.perf_counter()
+        for c in centres:
+            v = D.fine_view(pts, c, n_points, rng, candidates=fine_pool)
+            if v is not None:
+                views.append(v)
+        flabs = predict_views(model, views)
+        t["fine"] = time.perf_counter() - t2
+        t3 = time.perf_counter()
+        out = np.empty(len(pts), dtype=np.uint8)
+        _, nn = cKDTree(pts[cidx]).query(pts, k=1)
+        out[:] = clab[nn]
+        if views:
+            cen = np.stack([v.center_mm for v in views])
+            d = np.linalg.norm(pts[:, None, :] - cen[None], axis=2) if len(views) > 1 else None
+            for j, (v, lab) in enumerate(zip(views, flabs)):
+                dj = np.linalg.norm(pts - v.center_mm, axis=1) if d is None else d[:, j]
+                m = dj < use_radius_mm
+                if d is not None:
+                    m &= d.argmin(1) == j
+                if not m.any():
+                    continue
+                fidx, flab = _unique_labels(v.index, lab)
+                _, nn = cKDTree(pts[fidx]).query(pts[m], k=1)
+                out[m] = flab[nn]
+        t["carry_back"] = time.perf_counter() - t3
+    if info is not None:
+        info["timing_ms"] = {k: 1000 * v for k, v in t.items()}
+        info["timing_ms"]["total"] = 1000 * (time.perf_counter() - t0)
+        info["joints_mm"] = [np.asarray(v.center_mm).tolist() for v in views]
+        info["coarse_voxel_mm"] = cvox
+    return out

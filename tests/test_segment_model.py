@@ -1,0 +1,140 @@
+"""The network: shapes for every grouping, it learns, its weights round-trip safely."""
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # two threads on this shared 2-core machine are many times slower than one
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+from pinpose.errors import PinposeError
+from pinpose.segment import data as D
+from pinpose.segment import ops
+from pinpose.segment.fake import make_fake_dataset, make_fake_scene
+from pinpose.segment.infer import segment
+from pinpose.segment.metrics import SegMeter, binary, confusion, scores
+from pinpose.segment.model import ModelConfig, build_model, load_weights, save_weights
+from pinpose.segment.train import PRESETS
+
+TINY = PRESETS["tiny"]
+
+
+@pytest.fixture(scope="module")
+def fake_dir(tmp_path_factory):
+    return make_fake_dataset(tmp_path_factory.mktemp("fake"), 4, seed=5)
+
+
+@pytest.mark.parametrize("variant", ["ssg", "msg", "mrg"])
+def test_shapes_per_variant(variant):
+    torch.manual_seed(0)
+    m = build_model(variant=variant, **TINY).eval()
+    x = torch.randn(2, 256, 3)
+    with torch.inference_mode():
+        y = m(x)
+    assert y.shape == (2, 3, 256)
+    assert torch.isfinite(y).all()
+
+
+def test_backends_give_same_logits():
+    if "open3d" not in ops.available_backends():
+        pytest.skip("open3d ops missing")
+    torch.manual_seed(1)
+    m = build_model(**TINY).eval()
+    x = torch.randn(1, 300, 3)
+    try:
+        ops.set_backend("open3d")
+        a = m(x)
+        ops.set_backend("torch")
+        b = m(x)
+    finally:
+        ops.set_backend("auto")
+    assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_tiny_model_learns_fake_scenes(fake_dir):
+    torch.manual_seed(0)
+    ds = D.SegDataset(fake_dir, n_points=512, augment=D.Augment(), seed=0)
+    m = build_model(**TINY)
+    opt = torch.optim.Adam(m.parameters(), lr=1e-2)
+    xs, ys = zip(*(ds[i] for i in range(4)))
+    x, y = torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(ys))
+    losses = []
+    for _ in range(25):
+        loss = F.cross_entropy(m(x), y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:3]), losses
+
+
+def test_weights_roundtrip_safetensors_and_pt(tmp_path):
+    torch.manual_seed(2)
+    m = build_model(variant="mrg", **TINY).eval()
+    x = torch.randn(1, 200, 3)
+    ref = m(x)
+    save_weights(tmp_path / "w.safetensors", m, {"note": "test"})
+    m2, meta = load_weights(tmp_path / "w.safetensors")
+    assert meta == {"note": "test"} and m2.config == m.config
+    assert torch.equal(m2(x), ref)
+    torch.save({"model": m.state_dict(), "config": m.config.to_json(), "meta": "{}"}, tmp_path / "c.pt")
+    m3, _ = load_weights(tmp_path / "c.pt")  # torch.load(weights_only=True) inside
+    assert torch.equal(m3(x), ref)
+    (tmp_path / "bad.safetensors").write_bytes(b"not weights")
+    with pytest.raises(PinposeError) as e:
+        load_weights(tmp_path / "bad.safetensors")
+    assert e.value.code == "BAD_FILE"
+    assert ModelConfig.from_json(m.config.to_json()) == m.config
+
+
+def test_views_and_normalisation():
+    sc = make_fake_scene(3)
+    pts = sc["points"]
+    fine, coarse, v = D.scene_pools(pts, 4096)
+    assert v >= D.FINE_VOXEL_MM and len(coarse) <= 1.1 * 4096 and len(fine) >= len(coarse)
+    cv = D.coarse_view(pts, 4096, np.random.default_rng(0))
+    assert cv.xyz.shape == (4096, 3) and cv.xyz.dtype == np.float32
+    np.testing.assert_allclose(cv.xyz, (pts[cv.index] - cv.center_mm) / D.SCALE_MM, atol=1e-5)
+    c = np.array(sc["truth"]["pins"][0]["center_mm"])
+    fv = D.fine_view(pts, c, 2048, np.random.default_rng(0))
+    assert np.linalg.norm(pts[fv.index] - c, axis=1).max() < D.CROP_RADIUS_MM
+    assert D.fine_view(pts, c + 1e5, 2048) is None
+    # same seed, same view
+    assert np.array_equal(D.coarse_view(pts, 4096, np.random.default_rng(7)).index, D.coarse_view(pts, 4096, np.random.default_rng(7)).index)
+
+
+def test_segment_labels_every_point_and_checks_input():
+    sc = make_fake_scene(4)
+    m = build_model(**TINY)
+    lab = segment(sc["points"], model=m, n_points=512, seed=1)
+    assert lab.dtype == np.uint8 and lab.shape == (len(sc["points"]),) and lab.max() <= 2
+    assert np.array_equal(lab, segment(sc["points"], model=m, n_points=512, seed=1))
+    for bad, code in [(np.zeros((0, 3)), "EMPTY_CLOUD"), (np.full((100, 3), np.nan), "BAD_ARGUMENT"), (np.zeros((5, 3)), "TOO_FEW_POINTS")]:
+        with pytest.raises(PinposeError) as e:
+            segment(bad, model=m)
+        assert e.value.code == code
+
+
+def test_metrics():
+    t = np.array([0, 0, 1, 1, 2, 2])
+    p = np.array([0, 1, 1, 1, 2, 0])
+    s = scores(confusion(t, p))
+    assert s["oa"] == pytest.approx(4 / 6)
+    assert s["iou"] == pytest.approx([1 / 3, 2 / 3, 1 / 2])
+    assert s["acc"] == pytest.approx([1 / 2, 1, 1 / 2])
+    assert s["class_avg_iou"] == pytest.approx(np.mean([1 / 3, 2 / 3, 1 / 2]))
+    assert binary(confusion(t, p)).sum() == 6
+    meter = SegMeter()
+    meter.add(t, p, ["dark"])
+    meter.add(t, t, ["clean", "far"])
+    out = meter.summary()
+    assert out["miou"] == pytest.approx((s["class_avg_iou"] + 1) / 2)
+    assert out["by_condition"]["clean"]["miou"] == 1.0 and set(out["by_condition"]) == {"clean", "dark", "far"}
