@@ -1,0 +1,369 @@
+"""Pictures an operator can check at a glance (matplotlib, headless: the Agg backend, files only).
+
+* :func:`render_locate` — the scene from the camera's viewpoint, coloured by segment (plate,
+  pin band by slab, background), the fitted plate outline, the densest slab, the end-face centre,
+  the X'Y'Z' axes and the numbers.
+* :func:`render_slices` — points per slab (the paper's Eq. 14 histogram), the chosen slab marked.
+* :func:`render_cloud` — any cloud, coloured by labels when given, with truth markers
+  (``pinpose view``).
+
+Everything is derived from the cloud and the :class:`~pinpose.pose.LocateResult` (or its JSON
+dict): the plate is the dense layer of points perpendicular to the pin's normal, the band and
+slabs are cut with the result's own ``pin_range_mm`` and ``slab_edges_mm``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from .errors import PinposeError
+
+MAX_DRAWN_POINTS = 80_000
+SEGMENT_COLOURS = {0: "#b0b0b0", 1: "#4c72b0", 2: "#dd8452"}
+SEGMENT_NAMES = {0: "background", 1: "lug plate", 2: "pin"}
+AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")  # X' red, Y' green, Z' blue
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _as_dict(result: Any) -> dict:
+    if result is None:
+        return {}
+    if hasattr(result, "model_dump"):
+        return result.model_dump()
+    return dict(result)
+
+
+def parse_intrinsics(text: str | Sequence[float] | None) -> Optional[tuple[float, float, float, float]]:
+    """``"fx,fy,cx,cy"`` (pixels) → four floats, or ``None``; ``BAD_ARGUMENT`` when malformed."""
+    if text is None:
+        return None
+    if isinstance(text, str):
+        try:
+            vals = [float(t) for t in text.split(",")]
+        except ValueError:
+            vals = []
+    else:
+        vals = [float(v) for v in text]
+    if len(vals) != 4 or not all(np.isfinite(vals)) or vals[0] <= 0 or vals[1] <= 0:
+        raise PinposeError("BAD_ARGUMENT", f"intrinsics are fx,fy,cx,cy in pixels with fx, fy > 0; got {text!r}")
+    return tuple(vals)  # type: ignore[return-value]
+
+
+class _Camera:
+    """Pinhole projection: pixels with intrinsics, else normalised image coordinates (x/z, y/z)."""
+
+    def __init__(self, intrinsics=None):
+        self.k = parse_intrinsics(intrinsics) if intrinsics is not None else None
+
+    def __call__(self, pts: np.ndarray) -> np.ndarray:
+        pts = np.atleast_2d(np.asarray(pts, dtype=float))
+        z = np.where(np.abs(pts[:, 2]) < 1e-9, 1e-9, pts[:, 2])
+        u, v = pts[:, 0] / z, pts[:, 1] / z
+        if self.k is not None:
+            fx, fy, cx, cy = self.k
+            u, v = fx * u + cx, fy * v + cy
+        return np.column_stack([u, v])
+
+    @property
+    def unit(self) -> str:
+        return "pixels" if self.k is not None else "x/z, y/z"
+
+
+def _subsample(n: int, limit: int = MAX_DRAWN_POINTS, seed: int = 0) -> np.ndarray:
+    if n <= limit:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, limit, replace=False))
+
+
+def segment_points(points: np.ndarray, pin: dict, plate_tol_mm: float = 1.5) -> dict:
+    """Split a cloud with one located pin into plate / band / slab parts.
+
+    Returns ``{"height": (N,), "plate": bool (N,), "band": bool (N,), "slab": int (N,) (-1 outside),
+    "plate_offset_mm": float}``. Heights are above the plate, positive toward the camera.
+    """
+    n = np.asarray(pin["normal"], dtype=float)
+    c = np.asarray(pin["center_mm"], dtype=float)
+    d = (points - c) @ n  # positive away from the camera; the plate sits near +protrusion
+    q = pin.get("quality", {}) or {}
+    lo, hi = q.get("pin_range_mm") or (0.0, 0.0)
+    # the plate is the densest layer behind the end face: the mode of d over d > 0
+    behind = d[d > 0.5]
+    if len(behind):
+        span = max(float(hi) + 10.0, 1.0)
+        hist, edges = np.histogram(behind, bins=max(8, int(span / 0.5)), range=(0.0, span))
+        k = int(np.argmax(hist))
+        sel = behind[(behind >= edges[k] - 1.0) & (behind <= edges[k + 1] + 1.0)]
+        offset = float(np.median(sel)) if len(sel) else float(edges[k])
+    else:
+        offset = 0.0
+    height = offset - d
+    plate = np.abs(height) <= plate_tol_mm
+    band = (height > lo) & (height < hi) & ~plate if hi > lo else np.zeros(len(points), bool)
+    slab = np.full(len(points), -1)
+    edges_mm = q.get("slab_edges_mm")
+    if edges_mm:
+        e = np.asarray(edges_mm, dtype=float)
+        idx = np.clip(np.searchsorted(e, height, side="right") - 1, 0, len(e) - 2)
+        slab[band] = idx[band]
+    return {"height": height, "plate": plate, "band": band, "slab": slab, "plate_offset_mm": offset}
+
+
+def _plate_outline(points: np.ndarray, plate: np.ndarray, pin: dict, offset: float) -> Optional[np.ndarray]:
+    """3-D polygon (closed) of the plate's convex hull in the fitted plane."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    if plate.sum() < 10:
+        return None
+    R = np.asarray(pin["rotation"], dtype=float)
+    c = np.asarray(pin["center_mm"], dtype=float)
+    local = (points[plate] - c) @ R  # columns X', Y', Z'
+    xy = local[:, :2]
+    try:
+        hull = ConvexHull(xy)
+    except (QhullError, ValueError):
+        return None
+    ring = xy[np.r_[hull.vertices, hull.vertices[0]]]
+    ring3 = np.column_stack([ring, np.full(len(ring), offset)])
+    return c + ring3 @ R.T
+
+
+def _numbers(result: dict, pin: dict) -> str:
+    e = pin["euler_deg"]
+    cx, cy, cz = pin["center_mm"]
+    lines = [
+        f"pin {pin.get('id', 0)} ({result.get('method', '?')}, {pin.get('status', 'ok')})",
+        f"centre  X {cx:9.2f}  Y {cy:9.2f}  Z {cz:9.2f} mm",
+        f"roll {e['roll']:8.2f}  pitch {e['pitch']:8.2f}  yaw {e['yaw']:8.2f} deg",
+    ]
+    base = pin.get("base")
+    if base:
+        p = base.get("pose_mm_deg") or [*base["center_mm"], base["euler_deg"]["roll"], base["euler_deg"]["pitch"],
+                                        base["euler_deg"]["yaw"]]
+        lines.append("base  " + ", ".join(f"{v:.2f}" for v in p) + "  (X,Y,Z mm, Rx,Ry,Rz deg)")
+    q = pin.get("quality", {}) or {}
+    bits = []
+    if "plane_rmse_mm" in q:
+        bits.append(f"plane RMSE {q['plane_rmse_mm']:.3f} mm, {q.get('plane_inliers', '?')} inliers")
+    if "slab_points" in q:
+        bits.append(f"end-face slab {q['slab_points']} pts")
+    if pin.get("confidence") is not None:
+        bits.append(f"confidence {pin['confidence']:.2f}")
+    if bits:
+        lines.append("; ".join(bits))
+    return "\n".join(lines)
+
+
+def _axes_length(points: np.ndarray, pin: dict, band: np.ndarray) -> float:
+    c = np.asarray(pin["center_mm"], dtype=float)
+    if band.any():
+        r = np.linalg.norm(np.cross(points[band] - c, np.asarray(pin["normal"], dtype=float)), axis=1)
+        return float(np.clip(np.percentile(r, 95) * 1.3, 15.0, 150.0))
+    return 40.0
+
+
+def _draw_axes(ax, cam: _Camera, pin: dict, length: float) -> None:
+    c = np.asarray(pin["center_mm"], dtype=float)
+    R = np.asarray(pin["rotation"], dtype=float)
+    o = cam(c)[0]
+    for k, (name, colour) in enumerate(zip(("X'", "Y'", "Z'"), AXIS_COLOURS)):
+        tip = cam(c - R[:, k] * length if k == 2 else c + R[:, k] * length)[0]
+        # Z' points away from the camera (into the plate); draw it reversed, toward the viewer,
+        # so it does not vanish behind the centre, and say so.
+        ax.annotate("", xy=tip, xytext=o, arrowprops=dict(arrowstyle="-|>", color=colour, lw=2.2), zorder=6)
+        ax.text(*tip, f" {name}" + (" (−)" if k == 2 else ""), color=colour, fontsize=10, fontweight="bold", zorder=7)
+
+
+def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Optional[np.ndarray] = None,
+                  intrinsics=None, title: Optional[str] = None, dpi: int = 120,
+                  truth: Optional[dict] = None) -> Path:
+    """Draw a located scene from the camera's viewpoint and write a PNG.
+
+    Parameters
+    ----------
+    points : (N, 3) array
+        The cloud that was located (mm, camera frame).
+    result : LocateResult or its ``model_dump()`` dict
+    path : output ``.png``
+    labels : (N,) array, optional
+        Segment labels (0 background, 1 plate, 2 pin) to colour by instead of the geometric split.
+    intrinsics : "fx,fy,cx,cy" or 4 floats, optional
+        Draw in pixels; otherwise in normalised image coordinates.
+    truth : dict, optional
+        A truth.json (``{"pins": [{"center_mm", "normal"}, ...]}``): drawn in magenta.
+    """
+    plt = _plt()
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    res = _as_dict(result)
+    pins = res.get("pins") or []
+    cam = _Camera(intrinsics)
+    fig, ax = plt.subplots(figsize=(10, 7.5))
+    keep = _subsample(len(pts))
+    uv = cam(pts[keep])
+    if labels is not None:
+        lab = np.asarray(labels).reshape(-1)
+        if len(lab) != len(pts):
+            raise PinposeError("BAD_LABELS", f"{len(lab)} labels for {len(pts)} points")
+        for value, colour in SEGMENT_COLOURS.items():
+            m = lab[keep] == value
+            if m.any():
+                ax.scatter(uv[m, 0], uv[m, 1], s=1.0, c=colour, lw=0, label=SEGMENT_NAMES[value], rasterized=True)
+    parts = [segment_points(pts, p) for p in pins]
+    if labels is None:
+        plate = np.zeros(len(pts), bool)
+        band = np.zeros(len(pts), bool)
+        for s in parts:
+            plate |= s["plate"]
+            band |= s["band"]
+        other = ~(plate | band)
+        ax.scatter(uv[other[keep], 0], uv[other[keep], 1], s=0.8, c=SEGMENT_COLOURS[0], lw=0, label="other", rasterized=True)
+        ax.scatter(uv[plate[keep], 0], uv[plate[keep], 1], s=0.8, c=SEGMENT_COLOURS[1], lw=0, label="lug plate (fitted plane)",
+                   rasterized=True)
+    cmap = plt.get_cmap("viridis")
+    for pin, s in zip(pins, parts):
+        q = pin.get("quality", {}) or {}
+        n_slabs = max(1, len(q.get("slab_edges_mm") or [0, 0]) - 1)
+        best = q.get("slab_index")
+        if labels is None:
+            m = s["band"][keep] & (s["slab"][keep] != best)
+            if m.any():
+                ax.scatter(uv[m, 0], uv[m, 1], s=1.5, c=s["slab"][keep][m], cmap=cmap, vmin=0, vmax=max(1, n_slabs - 1),
+                           lw=0, label="pin band, by slab", rasterized=True)
+        if best is not None:
+            m = s["band"] & (s["slab"] == best)
+            if m.any():
+                suv = cam(pts[m][_subsample(int(m.sum()), 20000)])
+                ax.scatter(suv[:, 0], suv[:, 1], s=3.0, c="#e31a1c", lw=0, label="densest slab (end face)", zorder=4,
+                           rasterized=True)
+        ring = _plate_outline(pts, s["plate"], pin, s["plate_offset_mm"])
+        if ring is not None:
+            r = cam(ring)
+            ax.plot(r[:, 0], r[:, 1], "-", color="#08306b", lw=1.6, label="plate outline", zorder=5)
+        o = cam(np.asarray(pin["center_mm"]))[0]
+        ax.plot(*o, marker="+", ms=22, mew=2.5, color="black", zorder=8)
+        ax.plot(*o, marker="o", ms=7, mfc="yellow", mec="black", zorder=9, label="end-face centre")
+        _draw_axes(ax, cam, pin, _axes_length(pts, pin, s["band"]))
+    _draw_truth(ax, cam, truth)
+    if pins:
+        text = "\n\n".join(_numbers(res, p) for p in pins)
+        ax.text(0.01, 0.99, text, transform=ax.transAxes, va="top", ha="left", family="monospace", fontsize=8.5,
+                bbox=dict(boxstyle="round", fc="white", ec="0.6", alpha=0.9), zorder=10)
+    else:
+        ax.text(0.5, 0.5, "no pin located", transform=ax.transAxes, ha="center", fontsize=14, color="red")
+    ax.set_aspect("equal")
+    ax.invert_yaxis()  # image rows go down (OpenCV +Y)
+    ax.set_xlabel(f"image u ({cam.unit})")
+    ax.set_ylabel(f"image v ({cam.unit})")
+    ax.set_title(title or "pinpose locate — camera view")
+    _legend(ax)
+    return _save(fig, plt, path, dpi)
+
+
+def _legend(ax) -> None:
+    """A legend with one entry per name and readable marker sizes (scatter dots are tiny)."""
+    handles, names = ax.get_legend_handles_labels()
+    if not handles:
+        return
+    uniq = dict(zip(names, handles))
+    leg = ax.legend(uniq.values(), uniq.keys(), loc="lower right", fontsize=8, framealpha=0.9)
+    for h in getattr(leg, "legend_handles", getattr(leg, "legendHandles", [])):
+        if hasattr(h, "set_sizes"):
+            h.set_sizes([25.0])
+
+
+def render_slices(result: Any, path: str | Path, dpi: int = 120) -> Path:
+    """Bar chart of points per slab for each pin (the chosen, densest slab in red) → PNG."""
+    plt = _plt()
+    res = _as_dict(result)
+    pins = [p for p in res.get("pins") or [] if (p.get("quality") or {}).get("slab_counts") is not None]
+    if not pins:
+        raise PinposeError("BAD_ARGUMENT", "the result has no slab histogram (slab_counts) to draw")
+    fig, axes = plt.subplots(len(pins), 1, figsize=(8, 3.6 * len(pins)), squeeze=False)
+    for ax, pin in zip(axes[:, 0], pins):
+        q = pin["quality"]
+        counts = np.asarray(q["slab_counts"], dtype=float)
+        edges = np.asarray(q.get("slab_edges_mm") or np.arange(len(counts) + 1), dtype=float)
+        best = q.get("slab_index", int(np.argmax(counts)))
+        colours = ["#e31a1c" if k == best else "#4c72b0" for k in range(len(counts))]
+        ax.bar(edges[:-1], counts, width=np.diff(edges), align="edge", color=colours, edgecolor="white")
+        for k, c in enumerate(counts):
+            ax.text((edges[k] + edges[k + 1]) / 2, c, f"{int(c)}", ha="center", va="bottom", fontsize=8)
+        thick = float(np.diff(edges).mean()) if len(edges) > 1 else float("nan")
+        ax.set_xlabel("height above the lug plate (mm)")
+        ax.set_ylabel("points in slab")
+        ax.set_title(f"pin {pin.get('id', 0)}: {len(counts)} slabs of {thick:.2f} mm in "
+                     f"({edges[0]:.1f}, {edges[-1]:.1f}) mm; chosen slab {best} "
+                     f"({edges[best]:.1f}–{edges[best + 1]:.1f} mm, {int(counts[best])} points)", fontsize=9)
+        ax.set_xticks(edges)
+        ax.tick_params(axis="x", labelsize=7)
+        ax.margins(y=0.15)
+    fig.suptitle("pinpose — end-face slabs (Eq. 14): the densest slab is the end face", fontsize=10)
+    return _save(fig, plt, path, dpi)
+
+
+def render_cloud(points: np.ndarray, path: str | Path, labels: Optional[np.ndarray] = None,
+                 truth: Optional[dict] = None, result: Any = None, intrinsics=None,
+                 title: Optional[str] = None, dpi: int = 120) -> Path:
+    """Any cloud from the camera's viewpoint (labels and truth optional), plus a result if given."""
+    if result is not None and (_as_dict(result).get("pins")):
+        return render_locate(points, result, path, labels=labels, intrinsics=intrinsics, title=title, dpi=dpi,
+                             truth=truth)
+    plt = _plt()
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    cam = _Camera(intrinsics)
+    keep = _subsample(len(pts))
+    uv = cam(pts[keep])
+    fig, ax = plt.subplots(figsize=(10, 7.5))
+    if labels is not None:
+        lab = np.asarray(labels).reshape(-1)
+        if len(lab) != len(pts):
+            raise PinposeError("BAD_LABELS", f"{len(lab)} labels for {len(pts)} points")
+        for value, colour in SEGMENT_COLOURS.items():
+            m = lab[keep] == value
+            if m.any():
+                ax.scatter(uv[m, 0], uv[m, 1], s=1.0, c=colour, lw=0, label=f"{SEGMENT_NAMES[value]} ({int((lab == value).sum())})",
+                           rasterized=True)
+    else:
+        sc = ax.scatter(uv[:, 0], uv[:, 1], s=1.0, c=pts[keep, 2], cmap="viridis_r", lw=0, rasterized=True)
+        fig.colorbar(sc, ax=ax, label="depth Z (mm)", shrink=0.7)
+    _draw_truth(ax, cam, truth)
+    ax.set_aspect("equal")
+    ax.invert_yaxis()
+    ax.set_xlabel(f"image u ({cam.unit})")
+    ax.set_ylabel(f"image v ({cam.unit})")
+    ax.set_title(title or f"pinpose view — {len(pts)} points")
+    _legend(ax)
+    return _save(fig, plt, path, dpi)
+
+
+def _draw_truth(ax, cam: _Camera, truth: Optional[dict]) -> None:
+    for tp in (truth or {}).get("pins", []):
+        c = np.asarray(tp["center_mm"], dtype=float)
+        o = cam(c)[0]
+        ax.plot(*o, marker="x", ms=14, mew=2.5, color="magenta", zorder=11, label="truth centre")
+        n = np.asarray(tp.get("normal", [0, 0, 1]), dtype=float)
+        tip = cam(c - 40.0 * n)[0]
+        ax.annotate("", xy=tip, xytext=o, arrowprops=dict(arrowstyle="-|>", color="magenta", lw=1.5, ls="--"), zorder=11)
+        ax.text(*tip, " truth −normal", color="magenta", fontsize=8)
+
+
+def _save(fig, plt, path, dpi) -> Path:
+    out = Path(path)
+    if out.suffix.lower() != ".png":
+        raise PinposeError("BAD_ARGUMENT", f"pictures are written as PNG; got {out.name!r}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out

@@ -1,0 +1,65 @@
+"""Pictures: written, PNG, sized, and the segment split they draw agrees with the scene's labels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import pinpose
+from pinpose import render
+from pinpose.errors import PinposeError
+from pinpose.testing import analytic_scene
+
+
+@pytest.fixture(scope="module")
+def located():
+    s = analytic_scene(seed=2, width=200, height=150, tilt_deg=(12.0, -8.0, 15.0))
+    return s, pinpose.locate(s["points"], pin_range_mm=s["pin_range_mm"], base_from_camera=np.eye(4))
+
+
+def _png(path):
+    import matplotlib.image as mpimg
+
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    return mpimg.imread(str(path))
+
+
+def test_segment_split_matches_labels(located):
+    s, res = located
+    part = render.segment_points(s["points"], res.model_dump()["pins"][0])
+    plate = s["labels"] == 1
+    assert (part["plate"] == plate).mean() > 0.97
+    assert not (part["band"] & plate).any()
+    best = res.pins[0].quality["slab_index"]
+    assert (part["band"] & (part["slab"] == best)).sum() == res.pins[0].quality["slab_points"]
+
+
+def test_render_locate_and_slices(located, tmp_path):
+    s, res = located
+    out = render.render_locate(s["points"], res, tmp_path / "scene.png", intrinsics="300,300,100,75")
+    img = _png(out)
+    assert img.shape[0] > 400 and img.shape[1] > 600
+    red = (img[..., 0] > 0.8) & (img[..., 1] < 0.2) & (img[..., 2] < 0.2)  # the densest slab
+    assert red.sum() > 200
+    img = _png(render.render_slices(res.model_dump(), tmp_path / "slices.png"))
+    assert img.shape[1] > 600
+    # with labels, and the generic view with truth
+    truth = {"pins": [{"center_mm": s["center_mm"].tolist(), "normal": s["normal"].tolist()}]}
+    _png(render.render_locate(s["points"], res, tmp_path / "lab.png", labels=s["labels"], truth=truth))
+    _png(render.render_cloud(s["points"], tmp_path / "view.png", labels=s["labels"], truth=truth))
+    _png(render.render_cloud(s["points"], tmp_path / "depth.png"))
+
+
+def test_render_errors(located, tmp_path):
+    s, res = located
+    with pytest.raises(PinposeError):
+        render.render_locate(s["points"], res, tmp_path / "scene.jpg")
+    with pytest.raises(PinposeError) as e:
+        render.render_locate(s["points"], res, tmp_path / "x.png", labels=s["labels"][:-1])
+    assert e.value.code == "BAD_LABELS"
+    with pytest.raises(PinposeError):
+        render.render_slices({"pins": []}, tmp_path / "s.png")
+    for bad in ("1,2,3", "a,b,c,d", "0,1,2,3"):
+        with pytest.raises(PinposeError):
+            render.parse_intrinsics(bad)
