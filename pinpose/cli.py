@@ -33,6 +33,7 @@ err_console = Console(stderr=True)
 _PLUGINS: tuple[str, ...] = (
     "pinpose.commands.locate",
     "pinpose.commands.segment",
+    "pinpose.commands.cell",
 )
 
 

@@ -155,16 +155,9 @@ class Engine:
         """Load the segmentation network once at start (when the defaults use it)."""
         if self.default_options.segmentation != "auto":
             return
-        try:
-            from . import segment
-        except ImportError:
-            return
-        loader = getattr(segment, "load_model", None) or getattr(segment, "get_model", None)
-        if loader is not None:
-            try:
-                loader(self.default_options.weights)
-            except TypeError:
-                loader()
+        from .segment.infer import get_model  # cached per weights file for the process
+
+        get_model(self.default_options.weights)
 
     def base_from_camera(self, robot_pose) -> Optional[np.ndarray]:
         from .calib import resolve_base_from_camera

@@ -168,3 +168,57 @@ def test_save_load_and_robot_pose(tmp_path):
     p.write_text(json.dumps({"matrix": [[1, 0, 0, 0], [0, 2, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}))
     with pytest.raises(PinposeError, match="rigid"):
         calib.load_hand_eye(p)
+
+
+def _cell_app():
+    import typer
+
+    from pinpose.commands import cell
+
+    app = typer.Typer()
+    cell.register(app)
+    return app
+
+
+def test_cli_calibrate_handeye(tmp_path):
+    from typer.testing import CliRunner
+
+    robot, target, X = make_stations("eye-in-hand", euler="ZYX")
+    calib.write_pose_csv(tmp_path / "r.csv", robot)
+    calib.write_pose_csv(tmp_path / "t.csv", target)
+    out = tmp_path / "he.json"
+    runner = CliRunner()
+    res = runner.invoke(_cell_app(), ["calibrate-handeye", "--robot-poses", str(tmp_path / "r.csv"), "--target-poses",
+                                      str(tmp_path / "t.csv"), "--setup", "eye-in-hand", "--method", "daniilidis",
+                                      "--euler", "ZYX", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "residuals" in res.output and "RMS" in res.output
+    M = np.asarray(json.loads(out.read_text())["matrix"])
+    assert np.linalg.norm(M[:3, 3] - X[:3, 3]) < 0.5 and _angle_deg(M, X) < 0.1
+    # the core's reader takes the same file
+    from pinpose.pose import load_transform
+
+    assert np.allclose(load_transform(out), M)
+    # two stations: refused, exit code 2 and a clear message
+    calib.write_pose_csv(tmp_path / "r2.csv", robot[:2])
+    calib.write_pose_csv(tmp_path / "t2.csv", target[:2])
+    res = runner.invoke(_cell_app(), ["calibrate-handeye", "--robot-poses", str(tmp_path / "r2.csv"), "--target-poses",
+                                      str(tmp_path / "t2.csv"), "--out", str(tmp_path / "x.json")])
+    assert res.exit_code == 2 and "at least 3" in res.output
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_resolve_base_from_camera():
+    X = calib.pose_to_matrix([1, 2, 3, 10, 20, 30])
+    eih = {"matrix": X, "setup": "eye-in-hand", "euler": "xyz"}
+    eth = {"matrix": X, "setup": "eye-to-hand", "euler": "xyz"}
+    plain = {"matrix": X, "setup": None, "euler": None}
+    assert calib.resolve_base_from_camera(None) is None
+    assert np.allclose(calib.resolve_base_from_camera(eth), X)
+    assert np.allclose(calib.resolve_base_from_camera(plain), X)
+    pose = "100,200,300,180,0,90"
+    assert np.allclose(calib.resolve_base_from_camera(eih, pose), calib.pose_to_matrix(calib.parse_pose(pose)) @ X)
+    for cal, p in ((None, pose), (eih, None), (eth, pose)):
+        with pytest.raises(PinposeError) as e:
+            calib.resolve_base_from_camera(cal, p)
+        assert e.value.code == "BAD_ARGUMENT"

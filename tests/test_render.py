@@ -63,3 +63,30 @@ def test_render_errors(located, tmp_path):
     for bad in ("1,2,3", "a,b,c,d", "0,1,2,3"):
         with pytest.raises(PinposeError):
             render.parse_intrinsics(bad)
+
+
+def test_cli_view(located, tmp_path):
+    import json
+
+    import typer
+    from typer.testing import CliRunner
+
+    from pinpose.commands import cell
+    from pinpose.io import write_ply
+
+    s, _ = located
+    write_ply(tmp_path / "c.ply", s["points"])
+    np.save(tmp_path / "labels.npy", s["labels"])
+    (tmp_path / "truth.json").write_text(json.dumps({"pins": [{"center_mm": s["center_mm"].tolist(), "normal": s["normal"].tolist(),
+                                                                "pin_range_mm": list(s["pin_range_mm"])}]}))
+    app = typer.Typer()
+    cell.register(app)
+    res = CliRunner().invoke(app, ["view", str(tmp_path / "c.ply"), "--labels", str(tmp_path / "labels.npy"), "--truth",
+                                   str(tmp_path / "truth.json"), "--out", str(tmp_path / "v.png"), "--slices",
+                                   str(tmp_path / "s.png")])
+    assert res.exit_code == 0, res.output
+    _png(tmp_path / "v.png")
+    _png(tmp_path / "s.png")
+    np.save(tmp_path / "short.npy", s["labels"][:10])
+    res = CliRunner().invoke(app, ["view", str(tmp_path / "c.ply"), "--labels", str(tmp_path / "short.npy")])
+    assert res.exit_code == 2 and "labels" in res.output
