@@ -74,14 +74,25 @@ def circle_hyper(xy: np.ndarray) -> tuple[np.ndarray, float]:
     return centre + mean, radius
 
 
-def circle_geometric(xy: np.ndarray, centre: np.ndarray, radius: float) -> tuple[np.ndarray, float, float]:
-    """Orthogonal-distance circle refinement (Levenberg–Marquardt); returns centre, radius, RMS residual."""
+def circle_geometric(xy: np.ndarray, centre: np.ndarray, radius: float) -> tuple[np.ndarray, float, float, np.ndarray]:
+    """Orthogonal-distance circle refinement (Levenberg–Marquardt).
+
+    Returns centre, radius, RMS residual and the 3×3 covariance of (cx, cy, r) from the Jacobian
+    (``rms² (JᵀJ)⁻¹``), which says how well a partial arc pins the centre down.
+    """
+
     def resid(p):
         return np.hypot(xy[:, 0] - p[0], xy[:, 1] - p[1]) - p[2]
 
     sol = least_squares(resid, np.array([centre[0], centre[1], radius]), method="lm")
     r = resid(sol.x)
-    return sol.x[:2], float(sol.x[2]), float(np.sqrt(np.mean(r**2)))
+    rms = float(np.sqrt(np.mean(r**2)))
+    jtj = sol.jac.T @ sol.jac
+    try:
+        cov = max(rms, 1e-3) ** 2 * np.linalg.inv(jtj)
+    except np.linalg.LinAlgError:
+        cov = np.full((3, 3), np.inf)
+    return sol.x[:2], float(sol.x[2]), rms, cov
 
 
 def arc_coverage(xy: np.ndarray, centre: np.ndarray, bins: int = 36) -> float:
@@ -96,7 +107,8 @@ def fit_circle(xy: np.ndarray, threshold_mm: float = 0.8, radius_range_mm: tuple
     """Robust circle: RANSAC inliers → Hyper fit → geometric refinement on the inliers (re-selected once).
 
     Returns ``None`` when fewer than 8 inliers are found, else a dict with ``centre``, ``radius``,
-    ``rms``, ``inliers`` (mask) and ``coverage`` (fraction of 10° sectors seen).
+    ``rms``, ``inliers`` (mask), ``coverage`` (fraction of 10° sectors seen) and ``centre_sd_mm``
+    (the centre's standard deviation from the fit's covariance).
     """
     rng = np.random.default_rng(seed)
     inl = circle_ransac(xy, threshold_mm, radius_range_mm, iterations, rng)
@@ -104,22 +116,28 @@ def fit_circle(xy: np.ndarray, threshold_mm: float = 0.8, radius_range_mm: tuple
         return None
     c, r = circle_hyper(xy[inl])
     for _ in range(2):
-        c, r, _rms = circle_geometric(xy[inl], c, r)
+        c, r, _rms, _cov = circle_geometric(xy[inl], c, r)
         new = np.abs(np.linalg.norm(xy - c, axis=1) - r) < threshold_mm
         if new.sum() < 8:
             break
         inl = new
-    c, r, rms = circle_geometric(xy[inl], c, r)
+    c, r, rms, cov = circle_geometric(xy[inl], c, r)
     if not (radius_range_mm[0] * 0.8 <= r <= radius_range_mm[1] * 1.2):
         return None
-    return {"centre": c, "radius": r, "rms": rms, "inliers": inl, "coverage": arc_coverage(xy[inl], c)}
+    return {"centre": c, "radius": r, "rms": rms, "inliers": inl, "coverage": arc_coverage(xy[inl], c),
+            "centre_sd_mm": float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))}
 
 
-def rim_samples(xy: np.ndarray, centre: np.ndarray, bins: int = 180) -> np.ndarray:
-    """Outermost point of ``xy`` in each of ``bins`` angular sectors around ``centre``: the face's rim."""
+def rim_samples(xy: np.ndarray, centre: np.ndarray, bins: int = 180, quantile: float = 0.97) -> np.ndarray:
+    """The face's rim: in each of ``bins`` angular sectors around ``centre``, the point at the
+    ``quantile`` of the sector's radii (the outermost point when the sector holds few points; a
+    high quantile rather than the maximum keeps single flying pixels off the rim)."""
     d = xy - centre
     rad = np.hypot(d[:, 0], d[:, 1])
     idx = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(int) % bins
     order = np.lexsort((rad, idx))
-    last = np.r_[idx[order][1:] != idx[order][:-1], True]
-    return xy[order[last]]
+    sorted_idx = idx[order]
+    starts = np.flatnonzero(np.r_[True, sorted_idx[1:] != sorted_idx[:-1]])
+    ends = np.r_[starts[1:], len(order)]
+    pick = starts + np.floor(quantile * (ends - starts - 1)).astype(int)
+    return xy[order[pick]]

@@ -20,20 +20,17 @@ from .pipeline import Timer, register_method
 MAX_AXIS_TILT_DEG = 3.0
 #: Pin radius range (mm) accepted by the circle fits (pins are 40–90 mm across; margins for damage).
 RADIUS_RANGE_MM = (12.0, 60.0)
+#: A hammered (mushroomed) end deforms the side wall this far below the face; the side-wall
+#: circle uses the wall below it when enough wall is seen.
+LIP_ZONE_MM = 9.0
+#: Off-plate groups wider than this (mm) are other plates or members, searched for pins of their own.
+MAX_PIN_EXTENT_MM = 180.0
 
 
 def _plate_points(points: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
     if labels is not None and (labels == 1).sum() >= 30:
         return points[labels == 1]
     return points
-
-
-def _pin_candidates(points: np.ndarray, labels: np.ndarray | None, pl: plane.Plane, thr: float) -> np.ndarray:
-    """Indices of the points that may belong to pins: label 2, or off the plate toward the camera."""
-    if labels is not None and (labels == 2).sum() >= 30:
-        return np.flatnonzero(labels == 2)
-    h = pin.height_above_plate(points, pl)
-    return np.flatnonzero((h > 2.5 * thr) & (h < 200.0))
 
 
 def local_plane(plate_pts: np.ndarray, around: np.ndarray, radius_mm: float, opts: LocateOptions,
@@ -61,6 +58,16 @@ def _fit_face_plane(p: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     n, c = plane.refine_plane(p)
     return plane.orient_away_from_camera(n, c), c
+
+
+def _side_wall_plausible(side: dict, face: dict | None) -> bool:
+    """A side-wall circle is the pin's cylinder only if it is seen well enough and its radius fits the
+    face's rim (the face is smaller by the chamfer, or larger by a mushroomed lip)."""
+    if side["coverage"] < 0.15 or side["inliers"].sum() < 60:
+        return False
+    if face is None:
+        return side["coverage"] >= 0.3 and side["inliers"].sum() >= 200
+    return -3.5 <= side["radius"] - face["radius"] <= 4.5
 
 
 def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int) -> dict:
@@ -100,25 +107,32 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         fits.append(("face_rim", c_face))
     # 2. the side wall between the washer zone and the lip (its projection is the pin's circle)
     w_face = float(np.median(w[face]))
-    side = (w > max(0.35 * w_face, 9.0)) & (w < w_face - 3.0)
+    top = w_face - LIP_ZONE_MM if w_face - LIP_ZONE_MM - max(0.35 * w_face, 9.0) >= 5.0 else w_face - 3.0
+    side = (w > max(0.35 * w_face, 9.0)) & (w < top)
     c_side = None
     if side.sum() >= 30:
         c_side = centre.fit_circle(uv[side], 0.6, RADIUS_RANGE_MM, seed=rng_seed + 1)
-        if c_side is not None and c_side["coverage"] >= 0.15:
+        if c_side is not None and _side_wall_plausible(c_side, c_face):
             fits.append(("side_wall", c_side))
     centroid_uv = face_uv.mean(axis=0)
     if not fits:
         centre_uv, source, radius, rms, coverage = centroid_uv, "centroid", float("nan"), float("nan"), 0.0
     else:
-        weights = np.array([f["inliers"].sum() * f["coverage"] ** 2 / max(f["rms"], 0.05) ** 2 for _, f in fits])
+        # inverse-variance weights from each fit's covariance (a short or ragged arc counts less)
+        sds = np.array([max(f["centre_sd_mm"], 0.01) for _, f in fits])
+        weights = 1.0 / sds**2
         cs = np.array([f["centre"] for _, f in fits])
-        if len(fits) == 2 and np.linalg.norm(cs[0] - cs[1]) > 1.0:
+        if len(fits) == 2 and np.linalg.norm(cs[0] - cs[1]) > 1.0 + 3.0 * np.hypot(*sds):
             k = int(np.argmax(weights))
             centre_uv, source = cs[k], fits[k][0]
         else:
             centre_uv, source = (weights[:, None] * cs).sum(0) / weights.sum(), "+".join(n for n, _ in fits)
         best = fits[int(np.argmax(weights))][1]
-        radius, rms = best["radius"], best["rms"]
+        rms = best["rms"]
+        if c_side is not None and any(n == "side_wall" for n, _ in fits):
+            radius = c_side["radius"]  # the cylinder itself
+        else:  # the face's outer edge: the median over sectors of the outermost point
+            radius = float(np.median(np.linalg.norm(centre.rim_samples(face_uv, centre_uv, quantile=1.0) - centre_uv, axis=1)))
         coverage = max(f["coverage"] for _, f in fits)
     # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
@@ -149,41 +163,72 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     return {"center_mm": c3, "quality": quality, "end_face_normal": face_normal}
 
 
-@register_method("robust")
-def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels: np.ndarray | None = None) -> list[dict]:
-    """Every pin in the cloud: local plate plane, rim-circle centre, end-face normal, confidence."""
+def find_pins(points: np.ndarray, labels: np.ndarray | None, opts: LocateOptions, timer: Timer,
+              depth: int = 0) -> tuple[list[dict], list[PinposeError]]:
+    """Pins standing off the dominant plate of ``points``, and those of other plates (recursively).
+
+    Off-plate groups no wider than a pin are measured against their own local plate plane; wider
+    groups (another joint's plate, a member) are searched again with a plane of their own.
+    """
     plate_pts = _plate_points(points, labels)
     with timer.stage("plane"):
         pl = plane.fit_plane(plate_pts, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
                              opts.min_plane_inliers)
     with timer.stage("pin"):
-        cand = _pin_candidates(points, labels, pl, opts.ransac_threshold_mm)
+        if labels is not None and (labels == 2).sum() >= 30:
+            cand = np.flatnonzero(labels == 2)
+        else:
+            h = pin.height_above_plate(points, pl)
+            cand = np.flatnonzero(np.abs(h) > 2.5 * opts.ransac_threshold_mm)
         g = frame.frame_from_normal(pl.normal).rotation
         groups = pin.instances_2d((points[cand] - pl.point) @ g[:, :2])
-    if not groups:
-        raise PinposeError("NO_PIN", "no pin stands off the plate")
-    results, errors = [], []
-    for k, grp in enumerate(groups[:8]):
-        pts = points[cand[grp]]
+    found, errors = [], []
+    for k, grp in enumerate(groups[:12]):
+        idx = cand[grp]
+        pts = points[idx]
+        ext = float(np.ptp((pts - pl.point) @ g[:, :2], axis=0).max())
+        if ext > MAX_PIN_EXTENT_MM:
+            if depth < 2 and labels is None and len(pts) >= 500:
+                try:
+                    more, errs = find_pins(pts, None, opts, timer, depth + 1)
+                    found += more
+                    errors += errs
+                except PinposeError as exc:
+                    errors.append(exc)
+            continue
+        if float(np.median(pin.height_above_plate(pts, pl))) <= 0:
+            continue  # behind the plate: not a pin standing toward the camera
         with timer.stage("plane"):
-            mid = np.median(pts, axis=0)
-            ext = float(np.ptp(pts, axis=0).max())
-            lp = local_plane(plate_pts, mid, ext + 60.0, opts, pl)
+            others = np.ones(len(points), bool)
+            others[idx] = False
+            support = points[others] if labels is None else plate_pts
+            lp = local_plane(support, np.median(pts, axis=0), ext + 60.0, opts, pl)
         try:
             with timer.stage("centre"):
-                m = measure_pin(pts, lp, opts, opts.seed + 17 * k)
+                m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth)
         except PinposeError as exc:
             errors.append(exc)
             continue
+        m["plate_normal"] = lp.normal
+        found.append(m)
+    return found, errors
+
+
+@register_method("robust")
+def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels: np.ndarray | None = None) -> list[dict]:
+    """Every pin in the cloud: local plate plane, rim-circle centre, end-face normal, confidence."""
+    found, errors = find_pins(points, labels, opts, timer)
+    if not found:
+        raise errors[0] if errors else PinposeError("NO_PIN", "no pin stands off the plate")
+    results = []
+    for m in found:
         with timer.stage("frame"):
-            z = m["end_face_normal"] if opts.orientation == "end-face" else lp.normal
+            z = m["end_face_normal"] if opts.orientation == "end-face" else m["plate_normal"]
             fr = frame.frame_from_normal(z)
         m["quality"]["reference_axis"] = fr.reference_axis
         conf, reason = confidence.score(m["quality"])
         results.append({"center_mm": m["center_mm"], "rotation": fr.rotation, "quality": m["quality"],
                         "confidence": conf, "status": "ok" if reason is None else "rejected", "reason": reason})
-    if not results:
-        raise errors[0] if errors else PinposeError("NO_PIN", "no pin found")
     # the pin nearest the optical axis first
     results.sort(key=lambda r: np.arccos(np.clip(r["center_mm"][2] / np.linalg.norm(r["center_mm"]), -1, 1)))
     return results
