@@ -1,8 +1,9 @@
 """``--watch DIR``: the newest *complete* cloud file that the camera software writes into a folder.
 
-A file counts as complete when it has not changed (size and modification time) for
-``settle_s`` seconds. A file renamed into the folder after being written elsewhere keeps its
-old modification time, so it is taken at once; a file still being written keeps moving its
+"Newest" is by modification time. A file counts as complete when it has not changed (size and
+modification time) for ``settle_s`` seconds. A file renamed into the folder after being written
+elsewhere keeps the modification time of its last write, so it is taken as soon as that write is
+``settle_s`` old (at once if it already is); a file still being written keeps moving its
 modification time and is waited for (up to ``wait_s``), then skipped in favour of the newest
 older complete one. Names that writers use for partial files are never read: hidden files
 (``.name``) and ``*.tmp``, ``*.part``, ``*.partial``, ``*.crdownload``, ``*~``.

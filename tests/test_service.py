@@ -329,3 +329,82 @@ def test_server_without_watch_refuses_empty_body():
         assert r.status_code == 400 and r.json()["code"] == "EMPTY_CLOUD"
     finally:
         srv.stop()
+
+
+def test_example_client_both_interfaces(server, files, scene, monkeypatch, tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("pinpose_example_client",
+                                                  Path(__file__).resolve().parents[1] / "examples" / "client.py")
+    client_mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(client_mod)
+    ans = client_mod.locate_http(f"http://127.0.0.1:{server.port}", files["dir"] / "cloud.ply", TOKEN, ROBOT_POSE,
+                                 pin_range_mm=_range(scene))
+    assert ans["pins"][0]["base"] is not None
+    with pytest.raises(RuntimeError, match="401"):
+        client_mod.locate_http(f"http://127.0.0.1:{server.port}", files["dir"] / "cloud.ply", "bad", None)
+    monkeypatch.setitem(server.engine.defaults, "pin_range_mm", tuple(scene["pin_range_mm"]))
+    link = client_mod.RobotLink("127.0.0.1", server.tcp_port, timeout_s=30)
+    try:
+        pins = link.locate(ROBOT_POSE)
+        assert len(pins) == 1 and np.allclose(pins[0][:3], ans["pins"][0]["base"]["center_mm"], atol=2e-3)
+        with pytest.raises(RuntimeError, match="status 4"):
+            link.locate()
+    finally:
+        link.close()
+
+
+def test_watcher_takes_only_complete_files(tmp_path, files):
+    import os
+    import threading
+
+    w = Watcher(tmp_path, settle_s=0.3, wait_s=0.2)
+    with pytest.raises(pinpose.PinposeError):
+        w.newest_complete()
+    old = tmp_path / "a.ply"
+    old.write_bytes(files["ply"])
+    os.utime(old, (time.time() - 10, time.time() - 10))
+    (tmp_path / ".b.ply").write_bytes(files["ply"])  # hidden: a writer's temporary
+    (tmp_path / "c.ply.part").write_bytes(files["ply"])
+    (tmp_path / "notes.txt.tmp").write_bytes(b"x")
+    assert w.newest_complete() == old
+    # a file still being written (its mtime keeps moving) is skipped in favour of the complete one
+    growing = tmp_path / "d.ply"
+    stop = threading.Event()
+
+    def writer():
+        with growing.open("wb") as fh:
+            while not stop.is_set():
+                fh.write(b"\0" * 1000)
+                fh.flush()
+                time.sleep(0.05)
+
+    t = threading.Thread(target=writer)
+    t.start()
+    try:
+        time.sleep(0.1)
+        assert w.newest_complete() == old
+    finally:
+        stop.set()
+        t.join()
+    # once it has settled it is the newest complete file
+    time.sleep(0.35)
+    assert w.newest_complete() == growing
+    # renamed in (written elsewhere first): taken once quiet for settle_s since its last write,
+    # at once when that write is older
+    staged = tmp_path.parent / f"{tmp_path.name}_staging.ply"
+    staged.write_bytes(files["ply"])
+    os.replace(staged, tmp_path / "e.ply")
+    assert Watcher(tmp_path, settle_s=0.3, wait_s=2.0).newest_complete() == tmp_path / "e.ply"
+    staged.write_bytes(files["ply"])
+    t_old = time.time() - 5
+    os.utime(staged, (t_old, t_old))
+    os.replace(staged, tmp_path / "f.ply")
+    start = time.monotonic()
+    assert Watcher(tmp_path, settle_s=0.3, wait_s=2.0).newest_complete() == tmp_path / "e.ply"  # f's mtime is older
+    assert time.monotonic() - start < 0.25
+    assert Watcher(tmp_path, settle_s=0.0, max_age_s=0.05).newest_complete  # constructible
+    time.sleep(0.1)
+    with pytest.raises(pinpose.PinposeError, match="older than"):
+        Watcher(tmp_path, settle_s=0.0, max_age_s=0.05).newest_complete()
