@@ -32,6 +32,7 @@ err_console = Console(stderr=True)
 #: Modules that add sub-commands; each has ``register(app: typer.Typer) -> None``.
 _PLUGINS: tuple[str, ...] = (
     "pinpose.commands.locate",
+    "pinpose.commands.label",
     "pinpose.commands.segment",
     "pinpose.commands.cell",
 )
