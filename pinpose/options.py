@@ -29,9 +29,9 @@ class LocateOptions(BaseModel):
     slice_thickness_mm : float
         Slab thickness for the end-face search (Eq. 14).
     ransac_threshold_mm, ransac_iterations : float, int
-        Open3D ``segment_plane`` distance threshold and iteration count.
+        RANSAC plane distance threshold and iteration count (paper: 1 mm, 50).
     seed : int
-        Seed of every random step (Open3D's RNG is seeded with it).
+        Seed of every random step (RANSAC sampling, circle fits, the network's sampling).
     min_plane_inliers : int
         Fewer plane inliers than this is reported as ``NO_PLANE``.
     min_slab_points : int

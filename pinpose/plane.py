@@ -6,7 +6,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from .errors import PinposeError
 
@@ -80,12 +79,37 @@ def refine_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return vt[2] / np.linalg.norm(vt[2]), centroid
 
 
+#: RANSAC hypotheses are scored on at most this many points (a seeded random subset).
+SCORE_POINTS = 40_000
+
+
 def ransac_plane(points: np.ndarray, threshold_mm: float, iterations: int, seed: int) -> np.ndarray:
-    """Open3D ``segment_plane`` (3-point RANSAC) with a seeded RNG; returns the inlier indices."""
-    o3d.utility.random.seed(int(seed))
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
-    _, idx = pcd.segment_plane(distance_threshold=float(threshold_mm), ransac_n=3, num_iterations=int(iterations))
-    return np.asarray(idx, dtype=np.int64)
+    """3-point RANSAC plane (as Open3D's ``segment_plane``) driven by ``numpy.random.default_rng(seed)``.
+
+    Open3D 0.20's ``segment_plane`` is not reproducible for a fixed ``o3d.utility.random.seed``
+    (measured: one seed gave two different planes over 40 runs), so the sampling is done here;
+    hypotheses are scored on a fixed random subset of at most ``SCORE_POINTS`` points and the
+    winner's inliers are taken over all points. Returns inlier indices.
+    """
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    n = len(pts)
+    rng = np.random.default_rng(int(seed))
+    tri = pts[rng.integers(0, n, size=(int(iterations), 3))]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(normals, axis=1)
+    ok = norm > 1e-12
+    normals = normals[ok] / norm[ok, None]
+    offsets = -(normals * tri[ok, 0]).sum(axis=1)
+    if len(normals) == 0:
+        return np.zeros(0, dtype=np.int64)
+    score_pts = pts if n <= SCORE_POINTS else pts[rng.choice(n, SCORE_POINTS, replace=False)]
+    block = max(1, int(2e6 // len(score_pts)))
+    counts = np.empty(len(normals), dtype=np.int64)
+    for i in range(0, len(normals), block):
+        d = score_pts @ normals[i : i + block].T + offsets[i : i + block]
+        counts[i : i + block] = (np.abs(d) <= threshold_mm).sum(axis=0)
+    best = int(np.argmax(counts))  # ties: the first drawn
+    return np.flatnonzero(np.abs(pts @ normals[best] + offsets[best]) <= threshold_mm)
 
 
 def fit_plane(
@@ -100,7 +124,7 @@ def fit_plane(
     threshold_mm, iterations : float, int
         RANSAC inlier distance and iteration count (paper: 1 mm, 50).
     seed : int
-        Seed of Open3D's RNG.
+        Seed of the RANSAC sampling.
     min_inliers : int
         Fewer inliers raise ``NO_PLANE``.
 
