@@ -408,12 +408,18 @@ class Split:
 
 
 def split_by_plane(points: np.ndarray, pin_margin_mm: float = PIN_MARGIN_MM, threshold_mm: float = 1.0,
-                   iterations: int = 200, seed: int = 0, plate_points: Optional[np.ndarray] = None) -> Split:
+                   iterations: int = 200, seed: int = 0, plate_points: Optional[np.ndarray] = None,
+                   pin_shape: bool = True) -> Split:
     """Plate / pin / background of ``points`` from the plate plane (as ``locate`` sees it).
 
     The plate plane is the largest RANSAC plane of ``plate_points`` (default ``points``). Points
     higher than ``pin_margin_mm`` above it toward the camera are pin (2), within ±``pin_margin_mm``
-    plate (1), further behind background (0). Raises ``NO_PLANE`` / ``TOO_FEW_POINTS``.
+    plate (1), further behind background (0). With ``pin_shape`` each group of raised points is
+    measured as a pin (end face from the height histogram, circle through its outline): only its cylinder stays
+    pin; a low ring around it (washer, nut, retaining ring) becomes plate, as the synthetic labels
+    have it (its points within ~1.5 mm of the pin's radius stay pin), and anything else standing
+    off the plate background. A group that does not measure
+    as a pin is background beside one that does, else it stays pin (with a warning). Raises ``NO_PLANE`` / ``TOO_FEW_POINTS``.
     """
     from . import pin, plane
 
@@ -424,6 +430,8 @@ def split_by_plane(points: np.ndarray, pin_margin_mm: float = PIN_MARGIN_MM, thr
     lab[np.abs(h) <= pin_margin_mm] = PLATE
     lab[h > pin_margin_mm] = PIN
     warnings = []
+    if pin_shape:
+        _pin_shape(points, h, lab, pl, seed, warnings)
     n_pin, n_plate = int((lab == PIN).sum()), int((lab == PLATE).sum())
     if n_pin > n_plate:
         warnings.append(f"more pin ({n_pin}) than plate ({n_plate}) points: the largest plane may be the pin's end "
@@ -431,6 +439,102 @@ def split_by_plane(points: np.ndarray, pin_margin_mm: float = PIN_MARGIN_MM, thr
     if n_pin == 0:
         warnings.append("no point stands above the plate plane: no pin in this box")
     return Split(lab, pl.normal, pl.point, pl.rmse_mm, warnings)
+
+
+#: Hardware ring around a pin (washer, nut) reaches this multiple of the pin radius at most.
+RING_RADIUS_FACTOR = 1.6
+#: A pin's end face is within this of parallel to the plate (else the plate normal is its axis), deg.
+MAX_TILT_DEG = 8.0
+#: Spread of a round end face's outline radii over its radius, at most.
+MAX_OUTLINE_CV = 0.06
+
+
+def _cell_for(uv: np.ndarray) -> float:
+    """3 mm, or twice the typical point spacing of ``uv`` where the scan is sparser."""
+    from scipy.spatial import cKDTree
+
+    sample = uv[:: max(1, len(uv) // 2000)]
+    if len(sample) < 2:
+        return 3.0
+    spacing = float(np.median(cKDTree(sample).query(sample, k=2)[0][:, 1])) / np.sqrt(len(uv) / len(sample))
+    return max(3.0, 2.0 * spacing)
+
+
+def _outline_circle(uv: np.ndarray, sectors: int = 36) -> tuple[np.ndarray, float, float, int] | None:
+    """Circle through the outline of end-face points ``uv`` (2-D, mm): the outermost point of each
+    10° sector about the centroid, least-squares (Kasa) fit. Returns ``(centre, radius, cv, sectors
+    seen)`` with ``cv`` the spread of the outline radii over the radius (a square face's corners
+    give a large one); None when too few points."""
+    if len(uv) < 20:
+        return None
+    c0 = uv.mean(0)
+    rel = uv - c0
+    rad = np.hypot(rel[:, 0], rel[:, 1])
+    sec = ((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors
+    order = np.lexsort((rad, sec))
+    last = np.r_[sec[order][1:] != sec[order][:-1], True]
+    rim = uv[order[last]]
+    if len(rim) < 6:
+        return None
+    A = np.column_stack([2 * rim, np.ones(len(rim))])
+    sol, *_ = np.linalg.lstsq(A, (rim**2).sum(1), rcond=None)
+    centre = sol[:2]
+    radius = float(np.sqrt(max(sol[2] + centre @ centre, 1e-12)))
+    rr = np.hypot(*(rim - centre).T)
+    return centre, radius, float(np.std(rr) / radius), len(rim)
+
+
+def _pin_shape(points, h, lab, pl, seed, warnings) -> None:
+    """Refine ``lab`` in place: raised groups → pin cylinder / hardware ring (plate) / background."""
+    from . import frame, pin, plane
+
+    raised = np.flatnonzero(lab == PIN)
+    if len(raised) < 50:
+        return
+    rot = frame.frame_from_normal(pl.normal).rotation
+    uv_all = (points[raised] - pl.point) @ rot[:, :2]
+    groups = pin.instances_2d(uv_all, cell_mm=_cell_for(uv_all), min_points=50, min_extent_mm=12.0)
+    grouped = np.zeros(len(raised), bool)
+    unmeasured = []
+    for g in groups:
+        grouped[g] = True
+        idx = raised[g]
+        hg = h[idx]
+        face_h = pin.find_end_face_height(hg[hg > PIN_MARGIN_MM])
+        if face_h is None:
+            unmeasured.append(idx)
+            continue
+        on_face = np.abs(hg - face_h) < 1.5
+        axis = pl.normal
+        if on_face.sum() >= 20:
+            n_face, _ = plane.refine_plane(points[idx[on_face]])
+            n_face = n_face if n_face @ pl.normal > 0 else -n_face
+            if np.degrees(np.arccos(np.clip(n_face @ pl.normal, -1, 1))) < MAX_TILT_DEG:
+                axis = n_face
+        fr = frame.frame_from_normal(axis).rotation[:, :2]
+        uv = (points[idx] - pl.point) @ fr
+        circ = _outline_circle(uv[on_face])
+        if circ is None or circ[2] > MAX_OUTLINE_CV or circ[3] < 18:
+            unmeasured.append(idx)
+            continue
+        centre, radius = circ[0], circ[1]
+        r = np.hypot(*(uv - centre).T)
+        tol = max(1.5, 2.0 * circ[2] * radius)
+        cyl = r <= radius + tol
+        ring = ~cyl & (r <= RING_RADIUS_FACTOR * radius) & (hg < face_h - 2.0)
+        lab[idx] = BACKGROUND
+        lab[idx[cyl]] = PIN
+        lab[idx[ring]] = PLATE
+    # small raised specks (bolt heads, debris) belong to no pin
+    lab[raised[~grouped]] = BACKGROUND
+    measured = len(groups) - len(unmeasured)
+    for idx in unmeasured:
+        if measured:  # beside a real pin, a raised thing that is no pin is background
+            lab[idx] = BACKGROUND
+            warnings.append(f"a raised group of {len(idx)} points is not a pin (no round end face): background")
+        else:
+            warnings.append(f"a raised group of {len(idx)} points does not measure as a pin (no round end "
+                            "face); kept as pin")
 
 
 def boxes_labels(points: np.ndarray, boxes, pin_margin_mm: float = PIN_MARGIN_MM, seed: int = 0,
@@ -495,13 +599,7 @@ def instances_from_labels(points: np.ndarray, labels: np.ndarray, min_points: in
         uv = (pts[pin_idx] - c) @ rot[:, :2]
     else:
         uv = pts[pin_idx, :2] / np.maximum(pts[pin_idx, 2:3], 1e-6) * 1000.0  # image plane, ~mm at 1 m
-    # cells of 3 mm, or wider where the scan is sparser (twice the typical point spacing)
-    sample = uv[:: max(1, len(uv) // 2000)]
-    cell = 3.0
-    if len(sample) >= 2:  # a strided sample of a surface is sqrt(stride) times sparser than the whole
-        spacing = float(np.median(cKDTree(sample).query(sample, k=2)[0][:, 1])) / np.sqrt(len(uv) / len(sample))
-        cell = max(cell, 2.0 * spacing)
-    groups = pin.instances_2d(uv, cell_mm=cell, min_points=min_points, min_extent_mm=0.0)
+    groups = pin.instances_2d(uv, cell_mm=_cell_for(uv), min_points=min_points, min_extent_mm=0.0)
     if not groups:
         groups = [np.arange(len(pin_idx))]
     gid = np.full(len(pin_idx), -1, np.int64)
@@ -728,10 +826,10 @@ def propose_labels(points: np.ndarray, weights: Optional[str] = None, seed: int 
     else:
         joint = np.ones(len(pts), bool)
         plate_src = pts
-    sp = split_by_plane(pts, pin_margin_mm, seed=seed, plate_points=plate_src)
+    sp = split_by_plane(pts[joint], pin_margin_mm, seed=seed, plate_points=plate_src)
     warnings += sp.warnings
     lab = np.zeros(len(pts), np.uint8)
-    lab[joint] = sp.labels[joint]
+    lab[joint] = sp.labels
     if model is not None:
         # grow into what the network missed, within the joint's footprint on the plate (+ 20 mm)
         rot = frame.frame_from_normal(sp.normal).rotation
@@ -766,16 +864,11 @@ def propose_labels(points: np.ndarray, weights: Optional[str] = None, seed: int 
 def _connected_to(uv: np.ndarray, cand: np.ndarray, seeds: np.ndarray) -> np.ndarray:
     """Mask over ``cand``: points joined to some ``seeds`` point through occupied 2-D cells."""
     from scipy import ndimage
-    from scipy.spatial import cKDTree
 
     if len(cand) == 0 or len(seeds) == 0:
         return np.zeros(len(cand), bool)
     both = np.concatenate([cand, seeds])
-    sample = uv[seeds[:: max(1, len(seeds) // 2000)]]
-    cell = 3.0
-    if len(sample) >= 2:
-        spacing = float(np.median(cKDTree(sample).query(sample, k=2)[0][:, 1])) / np.sqrt(len(seeds) / len(sample))
-        cell = max(cell, 2.0 * spacing)
+    cell = _cell_for(uv[seeds])
     ij = np.floor((uv[both] - uv[both].min(0)) / cell).astype(np.int64)
     grid = np.zeros(ij.max(0) + 1, bool)
     grid[ij[:, 0], ij[:, 1]] = True
@@ -818,7 +911,7 @@ def render_labels(path: str | os.PathLike, points: np.ndarray, labels: np.ndarra
         idx = np.sort(np.random.default_rng(seed).choice(idx, max_points, replace=False))
     u, v = pts[idx, 0] / pts[idx, 2], pts[idx, 1] / pts[idx, 2]
     fig, ax = plt.subplots(figsize=(8, 6), dpi=100)
-    size = float(np.clip(3e4 / max(len(idx), 1), 0.3, 6.0))
+    size = float(np.clip(6e4 / max(len(idx), 1), 0.5, 8.0))
     for k in (BACKGROUND, PLATE, PIN):
         m = lab[idx] == k
         ax.scatter(u[m], v[m], s=size, c=COLOURS[k], marker=".", linewidths=0, rasterized=True,

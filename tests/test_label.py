@@ -305,3 +305,23 @@ def test_cli_import_boxes_propose(tmp_path, files, user_scan, monkeypatch):
                             "--out", str(ds), "--name", "accepted", "--no-render"])
     assert r.exit_code == 0, r.output
     assert np.array_equal(np.load(ds / "accepted" / "labels.npy"), np.load(rev / "scan_01.proposed.npy"))
+
+
+def test_washer_is_plate_and_standoffs_background():
+    """As the synthetic labels have it: a washer round the pin is plate, a raised block beside it background."""
+    from pinpose.testing import plate_pose
+
+    tilt = (5.0, 3.0, 0.0)
+    s = analytic_scene(seed=4, width=160, height=120, tilt_deg=tilt)
+    rot, origin = plate_pose(500.0, tilt)
+    rng = np.random.default_rng(2)
+    a, r = rng.uniform(0, 2 * np.pi, 600), np.sqrt(rng.uniform(34.0**2, 41.0**2, 600))  # 4 mm clear of the pin
+    washer = np.column_stack([r * np.cos(a), r * np.sin(a), np.full(600, 4.0)])
+    block = np.column_stack([rng.uniform(60, 90, 400), rng.uniform(60, 90, 400), np.full(400, 12.0)])
+    local = np.vstack([washer, block]) + rng.normal(0, 0.2, (1000, 3))
+    extra = local @ rot.T + origin
+    pts = np.vstack([s["points"], extra])
+    lab = L.boxes_labels(pts, [{"center_mm": origin.tolist(), "size_mm": [240, 240, 100], "rotation_deg": list(tilt)}])
+    n = len(s["points"])
+    assert (lab[:n][s["labels"] == 2] == 2).mean() > 0.98
+    assert (lab[n:n + 600] == 1).mean() > 0.95 and (lab[n + 600:] == 0).mean() > 0.95
