@@ -35,6 +35,7 @@ _PLUGINS: tuple[str, ...] = (
     "pinpose.commands.label",
     "pinpose.commands.segment",
     "pinpose.commands.cell",
+    "pinpose.commands.synth",
 )
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from . import damage as dmg
 from . import geometry as geo
 from .geometry import BACKGROUND, PIN, PLATE, Part
-from .sensor import PRESETS, RANDOM_PRESETS, Camera, make_camera, render, sample_sensor, visible_fraction
+from .sensor import PRESETS, RANDOM_PRESETS, Camera, SensorParams, make_camera, render, sample_sensor, visible_fraction
 
 
 # ----------------------------------------------------------------------------------- joints
@@ -108,22 +108,26 @@ def build_joint(g: dict, pin: dict, instance: int, member_a: dict, rng: np.rando
     """Clevis (two plates on member A), the lug of member B between them, member B, the pin."""
     t1, t2, gap = g["t_outer"], g["t_lug"], g["gap"]
     stack = 2 * t1 + t2 + 2 * gap
-    kw = dict(label=PLATE, instance=instance)
+    # label 1 is the plate the pin end protrudes from (its face is the reference plane of the
+    # pose); the inner clevis plate and the mating lug are steel of the members: label 0
     plates = [
         geo.plate_with_bore(g["bore_r"], g["half_width"], g["length"], g["base_half_width"], -t1, 0.0,
-                            kind="clevis_outer", **kw),
+                            kind="clevis_outer", label=PLATE, instance=instance),
         geo.plate_with_bore(g["bore_r"], g["half_width"], g["length"], g["base_half_width"], -stack, -stack + t1,
-                            kind="clevis_inner", **kw),
+                            kind="clevis_inner"),
     ]
     Rl = geo.rot_axis([0, 0, 1.0], np.radians(g["lug_angle_deg"]))
     lug = geo.plate_with_bore(g["bore_r"], g["lug_half_width"], g["lug_length"], g["lug_half_width"] * 1.1,
-                              -t1 - gap - t2, -t1 - gap, kind="lug", **kw)
+                              -t1 - gap - t2, -t1 - gap, kind="lug")
     plates.append(geo.transform(lug, geo.rigid(Rl)))
     mb = geo.sample_member(rng)
     mb["width"] = max(mb["width"], t2 + 40)
-    Tb = geo.rigid(Rl, Rl @ np.array([rng.uniform(-60, 60), -g["lug_length"], -t1 - gap - t2 / 2]))
+    # member B runs away from the joint along the lug (a brace whose end carries the lug)
+    Rb = Rl @ np.column_stack([(0, -1.0, 0), (1.0, 0, 0), (0, 0, 1.0)])
+    mb["length"] *= 0.5
+    Tb = geo.rigid(Rb, Rl @ np.array([mb["depth"] / 2, -g["lug_length"] - mb["length"] / 2, -t1 - gap - t2 / 2]))
     parts = plates + [geo.member(mb["kind"], mb["depth"], mb["width"], mb["t_web"], mb["t_flange"], mb["length"],
-                                 Tb @ geo.rigid(t=(mb["length"] * rng.uniform(-0.3, 0.3), 0, 0)), kind="member")]
+                                 Tb, kind="member")]
     if with_member_a:
         Ta = geo.rigid(t=(member_a["offset"], -g["length"], -stack / 2))
         parts.append(geo.member(member_a["kind"], member_a["depth"], member_a["width"], member_a["t_web"],
@@ -385,7 +389,8 @@ class Scene:
 
 
 def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Optional[str] = None,
-               n_joints: Optional[int] = None, nthreads: int = 0, name: str = "scene") -> Scene:
+               n_joints: Optional[int] = None, nthreads: int = 0, name: str = "scene",
+               sensor: Optional["SensorParams"] = None) -> Scene:
     """Draw and render one scene.
 
     Parameters
@@ -403,6 +408,9 @@ def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Op
         Open3D ray-casting threads (0: all).
     name : str
         The scene name written into the truth.
+    sensor : SensorParams, optional
+        Override the drawn sensor behaviour (e.g. ``SensorParams.ideal()`` for noise-free returns
+        to check geometry); the rest of the scene is unchanged.
     """
     rng = np.random.default_rng(seed)
     if conditions is None:
@@ -450,7 +458,7 @@ def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Op
         jp = [geo.transform(p, j["T_world_joint"]) for p in jp]
         base = len(parts)
         j["pin_part"] = base + next(i for i, p in enumerate(jp) if p.kind == "pin")
-        j["plate_parts"] = {base + i for i, p in enumerate(jp) if p.label == PLATE}
+        j["plate_parts"] = {base + i for i, p in enumerate(jp) if p.kind in ("clevis_outer", "lug", "clevis_inner")}
         parts += jp
     joint_parts = len(parts)
     if "clutter" in tags:
@@ -460,17 +468,29 @@ def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Op
     T_wp0 = joints[0]["T_world_joint"] @ pin_transform(joints[0]["pin"])
     target = T_wp0[:3, 3] + T_wp0[:3, 2] * joints[0]["pin"]["protrusion"]
     face_pts = end_face_samples(joints[0]["pin"], T_wp0)
-    for _attempt in range(30):
+    best = (-1.0, None, None)
+    for _attempt in range(60):
         T_world_cam, view = sample_camera_pose(rng, cam, target, np.array([0, 0, 1.0]), "far" in tags)
-        frac, blockers = visible_fraction(parts[:joint_parts], T_world_cam, face_pts, joints[0]["pin_part"])
-        if frac > 0.97:
+        frac, _ = visible_fraction(parts[:joint_parts], T_world_cam, face_pts, joints[0]["pin_part"])
+        # the projector must light the face too (a structured-light shadow on it is not "clean")
+        T_proj = T_world_cam @ geo.rigid(t=cam.projector_mm)
+        frac_p, _ = visible_fraction(parts[:joint_parts], T_proj, face_pts, joints[0]["pin_part"])
+        if min(frac, frac_p) > best[0]:
+            best = (min(frac, frac_p), T_world_cam, view)
+        if best[0] > 0.97:
             break
+    face_visible, T_world_cam, view = best
+    view["end_face_visible"] = float(face_visible)
     if len(parts) > joint_parts:
         _, blockers = visible_fraction(parts, T_world_cam, face_pts, joints[0]["pin_part"])
-        blockers = [b for b in blockers if b >= joint_parts]
+        _, blockers_p = visible_fraction(parts, T_world_cam @ geo.rigid(t=cam.projector_mm), face_pts,
+                                         joints[0]["pin_part"])
+        blockers = [b for b in set(blockers) | set(blockers_p) if b >= joint_parts]
         parts = [p for i, p in enumerate(parts) if i not in set(blockers)]
 
     sp = sample_sensor(rng, "dark" in tags)
+    if sensor is not None:
+        sp = sensor
     drop = make_drop_fn(joints, {j["pin_id"]: j["pin_part"] for j in joints}, rng)
     rend = render(parts, cam, T_world_cam, sp, rng, drop_fn=drop, nthreads=nthreads)
 

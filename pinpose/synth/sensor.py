@@ -97,6 +97,12 @@ class SensorParams:
     flying_p: float = 0.4
     dark: bool = False
 
+    @classmethod
+    def ideal(cls) -> "SensorParams":
+        """No noise, no dropout, no flying pixels (shadows and the working range still apply)."""
+        return cls(noise_scale=0.0, albedo=10.0, speckle=0.0, blotch=0.0, graze_lo_deg=89.0, graze_hi_deg=89.9,
+                   flying_p=0.0)
+
 
 def sample_sensor(rng: np.random.Generator, dark: bool) -> SensorParams:
     """Random sensor behaviour; ``dark`` lowers albedo and adds dropout and noise."""
