@@ -27,7 +27,9 @@ Boxes (:func:`boxes_labels`)
     The paper's §3.2 way: oriented boxes (centre mm, size mm, rotation deg) around each joint.
     Inside a box the largest RANSAC plane is the lug plate; points more than ``pin_margin_mm``
     above it (toward the camera) are pin, points within it are plate, points behind it are
-    background. Points outside every box are background.
+    background. Each raised group is then checked to be a pin (a round end face): its cylinder is
+    pin, a low ring round it (washer) plate, other stand-offs background (:func:`split_by_plane`).
+    Points outside every box are background.
 
 Proposals (:func:`propose_labels`)
     The shipped network (:func:`pinpose.segment.segment_points`) finds the joint; the geometry of
