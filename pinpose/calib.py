@@ -442,17 +442,10 @@ def load_hand_eye(path: str | Path) -> dict:
 
 
 def check_matrix(m, where: str = "matrix") -> np.ndarray:
-    """A rigid 4×4 transform or ``BAD_CALIBRATION``."""
-    try:
-        T = np.asarray(m, dtype=float)
-    except (TypeError, ValueError):
-        raise PinposeError("BAD_CALIBRATION", f"{where}: the matrix must be 4x4 numbers") from None
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise PinposeError("BAD_CALIBRATION", f"{where}: the matrix must be 4x4 finite numbers, got shape {T.shape}")
-    R = T[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0 or not np.allclose(T[3], [0, 0, 0, 1]):
-        raise PinposeError("BAD_CALIBRATION", f"{where}: not a rigid transform (rotation not orthonormal or last row not 0,0,0,1)")
-    return T
+    """A rigid 4×4 transform or ``BAD_CALIBRATION`` (the one check, :func:`pinpose.pose.check_transform`)."""
+    from .pose import check_transform
+
+    return check_transform(m, where)
 
 
 def base_from_camera_with_robot_pose(hand_eye_matrix, robot_pose, euler: str = "xyz") -> np.ndarray:

@@ -104,22 +104,14 @@ def check_transform(matrix: Any, source: str = "transform") -> np.ndarray:
         raise PinposeError("BAD_CALIBRATION", f"{source}: expected a finite 4×4 matrix, got shape {t.shape}")
     r = t[:3, :3]
     if not np.allclose(r.T @ r, np.eye(3), atol=1e-4) or np.linalg.det(r) < 0:
-        raise PinposeError("BAD_CALIBRATION", f"{source}: the 3×3 block is not a rotation (orthonormal, det +1)")
+        raise PinposeError("BAD_CALIBRATION", f"{source}: not a rigid transform: the 3×3 block is not a rotation (orthonormal, det +1)")
     if not np.allclose(t[3], [0, 0, 0, 1], atol=1e-9):
-        raise PinposeError("BAD_CALIBRATION", f"{source}: last row must be 0 0 0 1")
+        raise PinposeError("BAD_CALIBRATION", f"{source}: not a rigid transform: last row must be 0 0 0 1")
     return t
 
 
 def load_transform(path: str | Path) -> np.ndarray:
-    """Read ``{"matrix": [[...] × 4]}`` (camera → robot base, mm) from a JSON file."""
-    p = Path(path)
-    if not p.is_file():
-        raise PinposeError("FILE_NOT_FOUND", f"{p}: no such file")
-    try:
-        data = json.loads(p.read_text())
-        matrix = data["matrix"]
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        raise PinposeError("BAD_CALIBRATION", f"{p}: not valid JSON") from None
-    except (KeyError, TypeError):
-        raise PinposeError("BAD_CALIBRATION", f'{p}: expected {{"matrix": [[...], [...], [...], [...]]}}') from None
-    return check_transform(matrix, str(p))
+    """Read the camera → robot base matrix (mm) of a calibration JSON (``{"matrix": 4×4}``)."""
+    from .calib import load_hand_eye
+
+    return load_hand_eye(path)["matrix"]

@@ -106,3 +106,22 @@ def test_demo_example_is_accurate():
     r = run("locate", root / "examples/scan.ply", "--pin-range", "28:40", "--json")
     pin = json.loads(r.stdout)["pins"][0]
     assert np.linalg.norm(np.subtract(pin["center_mm"], truth["center_mm"])) < 0.5
+
+
+def test_locate_eye_in_hand_robot_pose_and_pictures(files, scene, tmp_path):
+    from pinpose.calib import pose_to_matrix
+
+    a, b = scene["pin_range_mm"]
+    x = np.eye(4)
+    x[:3, 3] = [10, 20, 150]
+    (tmp_path / "eih.json").write_text(json.dumps({"matrix": x.tolist(), "setup": "eye-in-hand", "euler": "xyz"}))
+    pose = [400, -200, 800, 180, 0, 90]
+    r = run("locate", files / "scene.ply", "--pin-range", f"{a}:{b}", "--json", "--base-from-camera", tmp_path / "eih.json",
+            "--robot-pose", ",".join(map(str, pose)), "--render", tmp_path / "r.png", "--render-slices", tmp_path / "s.png")
+    assert r.returncode == 0, r.stdout + r.stderr
+    pin = json.loads(r.stdout)["pins"][0]
+    t = pose_to_matrix(pose, "xyz") @ x
+    assert np.allclose(pin["base"]["center_mm"], t[:3, :3] @ np.array(pin["center_mm"]) + t[:3, 3], atol=1e-6)
+    assert (tmp_path / "r.png").read_bytes()[:4] == b"\x89PNG" and (tmp_path / "s.png").stat().st_size > 1000
+    r = run("locate", files / "scene.ply", "--pin-range", f"{a}:{b}", "--json", "--base-from-camera", tmp_path / "eih.json")
+    assert r.returncode == 2 and json.loads(r.stdout)["code"] == "BAD_ARGUMENT"  # eye-in-hand needs the pose

@@ -18,8 +18,8 @@ def register(app: typer.Typer) -> None:
 
 
 def locate_cmd(
-    cloud: Path = typer.Argument(..., help="Point cloud file: .ply .pcd .xyz .csv .txt .npy"),
-    unit: str = typer.Option("mm", "--unit", help="Unit of the file's coordinates: mm or m."),
+    cloud: Path = typer.Argument(..., help="Point cloud (.ply .pcd .xyz .csv .txt .npy), depth image (.png/.npy with --intrinsics) or ROS bag (.bag or a ROS 2 bag folder)."),
+    unit: Optional[str] = typer.Option(None, "--unit", help="Unit of the file's coordinates: mm or m (default mm; m for ROS bags)."),
     segmentation: str = typer.Option("none", "--segmentation", help="none: the cloud is pin + plate already; auto: run the network."),
     method: str = typer.Option("paper", "--method", help="Pose method: paper (the paper's slab centroid), robust (rim circle, auto range, several pins, confidence)."),
     pin_range: Optional[str] = typer.Option(None, "--pin-range", help="A:B, height of the end face above the plate, mm."),
@@ -29,6 +29,13 @@ def locate_cmd(
     seed: int = typer.Option(0, "--seed", help="Seed of every random step."),
     orientation: str = typer.Option("plate", "--orientation", help="robust: pose orientation from the plate normal or the end-face normal (plate|end-face)."),
     base_from_camera: Optional[Path] = typer.Option(None, "--base-from-camera", help='JSON {"matrix": 4x4} camera -> robot base, mm.'),
+    robot_pose: Optional[str] = typer.Option(None, "--robot-pose", help="Eye-in-hand: the flange pose of the shot, X,Y,Z,RX,RY,RZ (mm, deg)."),
+    euler: Optional[str] = typer.Option(None, "--euler", help="SciPy Euler sequence of --robot-pose (xyz, ZYX, ...; default the calibration's, else xyz)."),
+    intrinsics: Optional[str] = typer.Option(None, "--intrinsics", help="fx,fy,cx,cy (px) for a depth image input."),
+    topic: Optional[str] = typer.Option(None, "--topic", help="ROS bag: the sensor_msgs/PointCloud2 topic."),
+    index: int = typer.Option(0, "--index", help="ROS bag: which message of the topic (0 = first)."),
+    render: Optional[Path] = typer.Option(None, "--render", help="Write a PNG of the scene with the located pose drawn on it."),
+    render_slices: Optional[Path] = typer.Option(None, "--render-slices", help="Write a PNG of the slab histogram (paper method)."),
     truth: Optional[Path] = typer.Option(None, "--truth", help="Ground-truth JSON (truth.json of a synthetic scene): print errors beside it."),
     as_json: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
 ) -> None:
@@ -37,8 +44,10 @@ def locate_cmd(
 
     with stdout_to_stderr() as out:
         try:
-            result, truth_pins = _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold,
-                                      ransac_iterations, seed, base_from_camera, truth, orientation)
+            result, truth_pins, points = _run(
+                cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations,
+                seed, base_from_camera, truth, orientation, robot_pose, euler, intrinsics, topic, index)
+            _pictures(points, result, render, render_slices, intrinsics)
         except PinposeError as exc:
             fail(exc, as_json, out)
         except Exception as exc:  # an internal fault: a message, never a traceback
@@ -52,11 +61,11 @@ def locate_cmd(
 
 
 def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations, seed,
-         base_from_camera, truth, orientation="plate"):
-    from ..io import load_cloud
+         base_from_camera, truth, orientation="plate", robot_pose=None, euler=None, intrinsics=None, topic=None, index=0):
+    from ..calib import load_hand_eye, resolve_base_from_camera
+    from ..io_cell import load_any
     from ..options import make_options, parse_range
     from ..pipeline import locate
-    from ..pose import load_transform
 
     opts = make_options(
         method=method,
@@ -68,14 +77,27 @@ def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_t
         seed=seed,
         orientation=orientation,
     )
-    t_base = load_transform(base_from_camera) if base_from_camera else None
+    calibration = load_hand_eye(base_from_camera) if base_from_camera else None
+    t_base = resolve_base_from_camera(calibration, robot_pose, euler)
     truth_pins = _load_truth(truth) if truth else None
     t0 = time.perf_counter()
-    c = load_cloud(cloud, unit)
+    c = load_any(cloud, unit=unit, intrinsics=intrinsics, topic=topic, index=index)
     load_ms = (time.perf_counter() - t0) * 1e3
     result = locate(c.points, base_from_camera=t_base, options=opts)
     result.timing_ms = {"load": load_ms, **result.timing_ms}
-    return result, truth_pins
+    return result, truth_pins, c.points
+
+
+def _pictures(points, result, render, render_slices, intrinsics) -> None:
+    """``--render`` / ``--render-slices``: pictures written atomically beside the answer."""
+    if render is None and render_slices is None:
+        return
+    from .. import render as rd
+
+    if render is not None:
+        rd.render_locate(points, result, render, intrinsics=intrinsics)
+    if render_slices is not None:
+        rd.render_slices(result, render_slices)
 
 
 def _load_truth(path: Path) -> list[dict]:
