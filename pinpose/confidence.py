@@ -15,6 +15,7 @@ RAMPS: tuple[tuple[str, float, float], ...] = (
     ("circle_rms_mm", 0.4, 1.5),
     ("rim_fraction", 0.5, 0.15),
     ("centroid_offset_mm", 6.0, 25.0),
+    ("rim_wall_disagreement_mm", 1.0, 3.0),
     ("tilt_deg", 1.5, 3.0),
     ("end_face_points", 300, 40),
 )

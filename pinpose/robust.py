@@ -63,8 +63,8 @@ def _fit_face_plane(p: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
 def _side_wall_plausible(side: dict, face: dict | None) -> bool:
     """A side-wall circle is the pin's cylinder only if it is seen well enough and its radius fits the
     face's rim (the face is smaller by the chamfer, or larger by a mushroomed lip)."""
-    if side["coverage"] < 0.15 or side["inliers"].sum() < 60:
-        return False
+    if side["coverage"] < 0.25 or side["inliers"].sum() < 150:
+        return False  # a few dozen wall points are mostly flying pixels at the silhouette
     if face is None:
         return side["coverage"] >= 0.3 and side["inliers"].sum() >= 200
     return -3.5 <= side["radius"] - face["radius"] <= 4.5
@@ -115,6 +115,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         if c_side is not None and _side_wall_plausible(c_side, c_face):
             fits.append(("side_wall", c_side))
     centroid_uv = face_uv.mean(axis=0)
+    disagreement = 0.0
     if not fits:
         centre_uv, source, radius, rms, coverage = centroid_uv, "centroid", float("nan"), float("nan"), 0.0
     else:
@@ -122,8 +123,10 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         sds = np.array([max(f["centre_sd_mm"], 0.01) for _, f in fits])
         weights = 1.0 / sds**2
         cs = np.array([f["centre"] for _, f in fits])
-        if len(fits) == 2 and np.linalg.norm(cs[0] - cs[1]) > 1.0 + 3.0 * np.hypot(*sds):
-            k = int(np.argmax(weights))
+        disagreement = float(np.linalg.norm(cs[0] - cs[-1]))
+        if len(fits) == 2 and disagreement > 1.0 + 3.0 * np.hypot(*sds):
+            # they cannot both be right: trust the face's rim when most of it is seen
+            k = 0 if fits[0][1]["coverage"] >= 0.5 else int(np.argmax(weights))
             centre_uv, source = cs[k], fits[k][0]
         else:
             centre_uv, source = (weights[:, None] * cs).sum(0) / weights.sum(), "+".join(n for n, _ in fits)
@@ -157,6 +160,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "face_rim_fraction": float(c_face["coverage"]) if c_face is not None else 0.0,
         "side_wall_fraction": float(c_side["coverage"]) if c_side is not None else 0.0,
         "centroid_offset_mm": float(np.linalg.norm(centroid_uv - centre_uv)),
+        "rim_wall_disagreement_mm": disagreement,
         "end_face_normal": face_normal.tolist(),
         "tilt_deg": tilt,
     }

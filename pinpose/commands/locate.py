@@ -27,6 +27,7 @@ def locate_cmd(
     ransac_threshold: float = typer.Option(1.0, "--ransac-threshold", help="RANSAC inlier distance, mm."),
     ransac_iterations: int = typer.Option(50, "--ransac-iterations", help="RANSAC iterations."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random step."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="Segmentation weights (default: the shipped model)."),
     orientation: str = typer.Option("plate", "--orientation", help="robust: pose orientation from the plate normal or the end-face normal (plate|end-face)."),
     base_from_camera: Optional[Path] = typer.Option(None, "--base-from-camera", help='JSON {"matrix": 4x4} camera -> robot base, mm.'),
     robot_pose: Optional[str] = typer.Option(None, "--robot-pose", help="Eye-in-hand: the flange pose of the shot, X,Y,Z,RX,RY,RZ (mm, deg)."),
@@ -46,7 +47,7 @@ def locate_cmd(
         try:
             result, truth_pins, points = _run(
                 cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations,
-                seed, base_from_camera, truth, orientation, robot_pose, euler, intrinsics, topic, index)
+                seed, base_from_camera, truth, orientation, robot_pose, euler, intrinsics, topic, index, weights)
             _pictures(points, result, render, render_slices, intrinsics)
         except PinposeError as exc:
             fail(exc, as_json, out)
@@ -61,7 +62,8 @@ def locate_cmd(
 
 
 def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations, seed,
-         base_from_camera, truth, orientation="plate", robot_pose=None, euler=None, intrinsics=None, topic=None, index=0):
+         base_from_camera, truth, orientation="plate", robot_pose=None, euler=None, intrinsics=None, topic=None, index=0,
+         weights=None):
     from ..calib import load_hand_eye, resolve_base_from_camera
     from ..io_cell import load_any
     from ..options import make_options, parse_range
@@ -76,6 +78,7 @@ def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_t
         ransac_iterations=ransac_iterations,
         seed=seed,
         orientation=orientation,
+        weights=str(weights) if weights else None,
     )
     calibration = load_hand_eye(base_from_camera) if base_from_camera else None
     t_base = resolve_base_from_camera(calibration, robot_pose, euler)
