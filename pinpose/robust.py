@@ -101,7 +101,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     fits = []
     # 1. the rim of the end face (outermost face points per sector)
     rough = np.median(face_uv, axis=0)
-    rim = centre.rim_samples(face_uv, rough)
+    bins = int(np.clip(len(face_uv) / 25, 24, 180))  # ~25 face points a sector, so its outer end is the rim
+    rim = centre.rim_samples(face_uv, rough, bins=bins)
     c_face = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed)
     if c_face is not None:
         fits.append(("face_rim", c_face))
@@ -135,7 +136,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         if c_side is not None and any(n == "side_wall" for n, _ in fits):
             radius = c_side["radius"]  # the cylinder itself
         else:  # the face's outer edge: the median over sectors of the outermost point
-            radius = float(np.median(np.linalg.norm(centre.rim_samples(face_uv, centre_uv, quantile=1.0) - centre_uv, axis=1)))
+            radius = float(np.median(np.linalg.norm(centre.rim_samples(face_uv, centre_uv, bins=bins, quantile=1.0) - centre_uv, axis=1)))
         coverage = max(f["coverage"] for _, f in fits)
     # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
