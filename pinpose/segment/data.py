@@ -45,12 +45,12 @@ import numpy as np
 from ..errors import PinposeError
 
 SCALE_MM = 100.0
-FINE_VOXEL_MM = 3.0
-CROP_RADIUS_MM = 200.0
+FINE_VOXEL_MM = 2.0
+CROP_RADIUS_MM = 128.0
 #: Extra radius kept around each pin in the cache, so training crops can be offset.
-CACHE_MARGIN_MM = 50.0
+CACHE_MARGIN_MM = 40.0
 N_POINTS = 16384
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 
 
 # --------------------------------------------------------------------------- reading
@@ -89,9 +89,10 @@ def list_scenes(data_dir: str | os.PathLike) -> list[Path]:
     d = Path(data_dir)
     if not d.is_dir():
         raise PinposeError("FILE_NOT_FOUND", f"{d}: no such dataset folder")
-    scenes = sorted(p for p in d.iterdir() if p.is_dir() and (p / "labels.npy").exists())
+    # truth.json is written last (atomically) by pinpose synth: a scene without it is incomplete
+    scenes = sorted(p for p in d.iterdir() if p.is_dir() and (p / "labels.npy").exists() and (p / "truth.json").exists())
     if not scenes:
-        raise PinposeError("BAD_DATASET", f"{d}: no scene_*/ folders with cloud.ply and labels.npy")
+        raise PinposeError("BAD_DATASET", f"{d}: no scene_*/ folders with cloud.ply, labels.npy and truth.json")
     return scenes
 
 
@@ -121,17 +122,27 @@ def load_scene(scene_dir: str | os.PathLike) -> Scene:
 
 
 # --------------------------------------------------------------------------- sampling
-def voxel_downsample(points: np.ndarray, voxel: float, origin: np.ndarray | None = None) -> np.ndarray:
-    """Indices of one point per occupied voxel: the first in array order; sorted ascending."""
+def voxel_downsample(points: np.ndarray, voxel: float, origin: np.ndarray | None = None, return_inverse: bool = False):
+    """Indices of one point per occupied voxel: the first in array order; sorted ascending.
+
+    With ``return_inverse`` also the voxel of every input point, as an index into the result.
+    """
     if len(points) == 0:
-        return np.zeros(0, dtype=np.int64)
+        e = np.zeros(0, dtype=np.int64)
+        return (e, e) if return_inverse else e
     o = points.min(0) if origin is None else origin
     k = np.floor((points - o) / voxel).astype(np.int64)
     k -= k.min(0)
     dims = k.max(0) + 1
     key = (k[:, 0] * dims[1] + k[:, 1]) * dims[2] + k[:, 2]
-    _, first = np.unique(key, return_index=True)
-    return np.sort(first)
+    if not return_inverse:
+        _, first = np.unique(key, return_index=True)
+        return np.sort(first)
+    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")  # voxels in order of their first point
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return first[order], rank[inv.reshape(-1)]
 
 
 def coarse_voxel_size(points: np.ndarray, n_points: int = N_POINTS, min_voxel: float = FINE_VOXEL_MM) -> float:
@@ -150,17 +161,21 @@ def coarse_voxel_size(points: np.ndarray, n_points: int = N_POINTS, min_voxel: f
     return v
 
 
-def scene_pools(points_mm: np.ndarray, n_points: int = N_POINTS) -> tuple[np.ndarray, np.ndarray, float]:
+def scene_pools(points_mm: np.ndarray, n_points: int = N_POINTS, return_inverse: bool = False):
     """The two point pools a scene is seen through, as indices into ``points_mm``.
 
     Returns ``(fine_pool, coarse_pool, coarse_voxel_mm)``: ``fine_pool`` is the scene
     voxelized at ``FINE_VOXEL_MM`` (fine crops are cut from it), ``coarse_pool`` that pool
     voxelized again at the coarse voxel size. Same function in training and inference.
+    With ``return_inverse`` a fourth array: the fine-pool voxel of every input point.
     """
-    fine = voxel_downsample(points_mm, FINE_VOXEL_MM)
+    if return_inverse:
+        fine, inv = voxel_downsample(points_mm, FINE_VOXEL_MM, return_inverse=True)
+    else:
+        fine = voxel_downsample(points_mm, FINE_VOXEL_MM)
     v = coarse_voxel_size(points_mm[fine], n_points)
     coarse = fine[voxel_downsample(points_mm[fine], v)] if v > FINE_VOXEL_MM else fine
-    return fine, coarse, v
+    return (fine, coarse, v, inv) if return_inverse else (fine, coarse, v)
 
 
 def sample_fixed(n_have: int, n_points: int, rng: np.random.Generator) -> np.ndarray:

@@ -1,16 +1,16 @@
 """Segment a full-resolution scene: coarse pass, fine pass per joint, labels carried back.
 
-1. Pools (:func:`pinpose.segment.data.scene_pools`): the scene voxelized at 3 mm, and that
+1. Pools (:func:`pinpose.segment.data.scene_pools`): the scene voxelized at 2 mm, and that
    pool voxelized again at the coarse voxel size that leaves about 16k points.
 2. Coarse pass: one forward pass over the whole scene (the coarse view) finds the joints:
    the pin-labelled points are clustered (single linkage at 2.5 coarse voxels) and each
    cluster with enough points is a joint, its centre the cluster's centroid (plate clusters are
    used when no pin is found).
-3. Fine pass: for each joint a crop of radius 200 mm at 3 mm resolution, all crops in one
+3. Fine pass: for each joint a crop of radius 128 mm at 2 mm resolution, all crops in one
    batch.
-4. Carry-back: every input point takes the label of its nearest network point: from the fine
-   crop whose centre is nearest when it lies within ``use_radius_mm`` of one, else from the
-   coarse pass.
+4. Carry-back: every point of the 2 mm pool takes the label of its nearest network point:
+   from the fine crop whose centre is nearest when it lies within ``use_radius_mm`` of one,
+   else from the coarse pass; every input point then takes its pool voxel's label.
 
 The same sampling and normalisation code serves training (:mod:`pinpose.segment.data`).
 """
@@ -140,6 +140,7 @@ def segment(
     fine: bool = True,
     use_radius_mm: float = 0.9 * D.CROP_RADIUS_MM,
     threads: int | None = None,
+    max_joints: int = 4,
     info: dict | None = None,
 ) -> np.ndarray:
     """One label per input point (uint8: 0 background, 1 plate, 2 pin), in input order.
@@ -151,6 +152,7 @@ def segment(
     seed : seeds the point sampling (same seed, same labels).
     model : an already loaded model (overrides ``weights``).
     fine : run the fine pass on a crop around each joint (else coarse labels only).
+    max_joints : at most this many fine crops (the biggest pin clusters).
     threads : torch intra-op threads for this call (default :func:`default_threads`).
     info : if a dict, filled with timings (ms) and the joint centres found.
     """
@@ -172,15 +174,18 @@ def segment(
     from scipy.spatial import cKDTree  # noqa: PLC0415
 
     with torch_threads(threads or default_threads()):
-        fine_pool, coarse_pool, cvox = D.scene_pools(pts, n_points)
+        fine_pool, coarse_pool, cvox, inv = D.scene_pools(pts, n_points, return_inverse=True)
+        pool = pts[fine_pool]  # the scene at FINE_VOXEL_MM: labels are decided here
         sel = coarse_pool[D.sample_fixed(len(coarse_pool), n_points, rng)]
-        cview = D.View(D.normalise(pts[sel], pts[coarse_pool].mean(0)), sel, pts[coarse_pool].mean(0), cvox)
+        centre = pts[coarse_pool].mean(0)
+        cview = D.View(D.normalise(pts[sel], centre), sel, centre, cvox)
         t["prepare"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         (clab,) = predict_views(model, [cview])
         t["coarse"] = time.perf_counter() - t1
         cidx, clab = _unique_labels(cview.index, clab)
         centres = find_joints(pts[cidx], clab, link_mm=max(2.5 * cvox, 12.0)) if fine else []
+        centres = centres[:max_joints]
         views = []
         t2 = time.perf_counter()
         for c in centres:
@@ -190,22 +195,20 @@ def segment(
         flabs = predict_views(model, views)
         t["fine"] = time.perf_counter() - t2
         t3 = time.perf_counter()
-        out = np.empty(len(pts), dtype=np.uint8)
-        _, nn = cKDTree(pts[cidx]).query(pts, k=1)
-        out[:] = clab[nn]
+        _, nn = cKDTree(pts[cidx]).query(pool, k=1)
+        pool_lab = clab[nn]
         if views:
             cen = np.stack([v.center_mm for v in views])
-            d = np.linalg.norm(pts[:, None, :] - cen[None], axis=2) if len(views) > 1 else None
+            d = np.sqrt(((pool[:, None, :] - cen[None]) ** 2).sum(-1))  # (P, joints)
+            owner = d.argmin(1)
             for j, (v, lab) in enumerate(zip(views, flabs)):
-                dj = np.linalg.norm(pts - v.center_mm, axis=1) if d is None else d[:, j]
-                m = dj < use_radius_mm
-                if d is not None:
-                    m &= d.argmin(1) == j
-                if not m.any():
+                m = np.flatnonzero((owner == j) & (d[:, j] < use_radius_mm))
+                if not len(m):
                     continue
                 fidx, flab = _unique_labels(v.index, lab)
-                _, nn = cKDTree(pts[fidx]).query(pts[m], k=1)
-                out[m] = flab[nn]
+                _, nn = cKDTree(pts[fidx]).query(pool[m], k=1)
+                pool_lab[m] = flab[nn]
+        out = pool_lab[inv]  # every input point takes its 2 mm voxel's label
         t["carry_back"] = time.perf_counter() - t3
     if info is not None:
         info["timing_ms"] = {k: 1000 * v for k, v in t.items()}

@@ -74,7 +74,7 @@ class SegMeter:
         self.total += c
         m = scores(c)["class_avg_iou"]
         self.scene_miou.append(m)
-        tags = list(conditions) or ["none"]
+        tags = list(conditions) or ["clean"]  # a scene without tags is a clean one
         for tag in tags:
             self.by_tag[tag] += c
             self.scene_miou_by_tag[tag].append(m)

@@ -19,8 +19,10 @@ Grouping, as in §2.1 of the paper and the PointNet++ paper:
     input points in the same ball, so a level sees both the coarse and the finest resolution.
 
 Input: coordinates only, ``(B, N, 3)`` float32 in the *normalised* frame documented in
-:mod:`pinpose.segment.data` (radii below are in those units). Optional extra per-point
-features (e.g. normals) go in ``features`` ``(B, C, N)`` with ``in_channels = C``.
+:mod:`pinpose.segment.data` (radii below are in those units: 0.25 = 25 mm). The coordinates
+are also each point's level-0 feature (``xyz_features``), so the last FP level can place a
+label boundary between SA centres. Optional extra per-point features (e.g. normals) go in
+``features`` ``(B, C, N)`` with ``in_channels = C``.
 """
 
 from __future__ import annotations
@@ -44,9 +46,9 @@ class ModelConfig:
     variant: str = "ssg"  # ssg | msg | mrg
     num_classes: int = NUM_CLASSES
     in_channels: int = 0
-    npoints: tuple[int, ...] = (1024, 256, 64, 16)
+    npoints: tuple[int, ...] = (512, 128, 32, 8)
     #: One tuple of radii per SA level (one radius for ssg/mrg, several for msg).
-    radii: tuple[tuple[float, ...], ...] = ((0.2,), (0.4,), (0.8,), (1.6,))
+    radii: tuple[tuple[float, ...], ...] = ((0.25,), (0.5,), (1.0,), (2.0,))
     nsamples: tuple[tuple[int, ...], ...] = ((32,), (32,), (32,), (32,))
     #: One MLP (tuple of widths) per SA level; msg uses the same MLP widths for every radius.
     sa_mlps: tuple[tuple[int, ...], ...] = ((16, 16, 32), (32, 32, 64), (64, 64, 128), (128, 128, 256))
@@ -55,7 +57,10 @@ class ModelConfig:
     #: Raw-point PointNet widths for the mrg branch.
     mrg_mlp: tuple[int, ...] = (16, 32)
     head: int = 64
-    dropout: float = 0.3
+    dropout: float = 0.0
+    #: Use each point's (normalised) xyz as its level-0 feature, so the last FP level sees where
+    #: a point is and not only what its SA neighbours say (fine label boundaries).
+    xyz_features: bool = True
     #: Normalisation used by the data pipeline (see pinpose.segment.data); stored for the record.
     scale_mm: float = 100.0
     extra: dict = field(default_factory=dict)
@@ -66,6 +71,7 @@ class ModelConfig:
     @classmethod
     def from_json(cls, text: str) -> "ModelConfig":
         d = json.loads(text)
+        d.setdefault("xyz_features", False)  # files written before the option existed
         for k in ("npoints", "mrg_mlp"):
             if k in d:
                 d[k] = tuple(d[k])
@@ -174,8 +180,8 @@ class PointNet2Seg(nn.Module):
         self.config = cfg = config or ModelConfig()
         cfg.validate()
         self.sa = nn.ModuleList()
-        chans = [cfg.in_channels]
-        ch = cfg.in_channels
+        ch = cfg.in_channels + (3 if cfg.xyz_features else 0)
+        chans = [ch]
         for i, npoint in enumerate(cfg.npoints):
             mrg = cfg.mrg_mlp if (cfg.variant == "mrg" and i > 0) else None
             sa = SetAbstraction(npoint, cfg.radii[i], cfg.nsamples[i], ch, cfg.sa_mlps[i], mrg)
@@ -192,12 +198,15 @@ class PointNet2Seg(nn.Module):
             nn.Conv1d(ch, cfg.head, 1, bias=False),
             nn.BatchNorm1d(cfg.head),
             nn.ReLU(inplace=True),
-            nn.Dropout(cfg.dropout),
+            nn.Dropout(cfg.dropout) if cfg.dropout > 0 else nn.Identity(),
             nn.Conv1d(cfg.head, cfg.num_classes, 1),
         )
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:
         xyz = xyz.contiguous()
+        if self.config.xyz_features:
+            t = xyz.transpose(1, 2)
+            features = t.contiguous() if features is None else torch.cat([t, features], 1)
         xyzs, feats = [xyz], [features]
         for sa in self.sa:
             x, f = sa(xyzs[-1], feats[-1], raw_xyz=xyz)
@@ -280,6 +289,9 @@ def load_weights(path) -> tuple[PointNet2Seg, dict]:
         raise
     except Exception as exc:
         raise PinposeError("BAD_FILE", f"{p}: not a pinpose segmentation weights file ({type(exc).__name__}: {exc})") from None
-    model = PointNet2Seg(cfg)
-    model.load_state_dict(state)
+    try:
+        model = PointNet2Seg(cfg)
+        model.load_state_dict(state)
+    except Exception as exc:
+        raise PinposeError("BAD_FILE", f"{p}: weights do not fit their model config ({type(exc).__name__}: {str(exc)[:200]})") from None
     return model.eval(), meta
