@@ -82,6 +82,8 @@ def preview(scene_dir: str | Path, out: str | Path | None = None) -> Path:
     ax.imshow(img, interpolation="nearest")
     for p in truth["pins"]:
         draw_truth(ax, cam, p, p["diameter_mm"])
+    ax.set_xlim(-0.5, W - 0.5)
+    ax.set_ylim(H - 0.5, -0.5)
     ax.set_title(f"{truth['scene']}  {cam['preset']}  {len(pts)} pts\n"
                  f"tags: {', '.join(truth['conditions']) or 'clean'}   d={truth['view']['distance_mm']:.0f} mm, "
                  f"view {truth['view']['view_angle_deg']:.0f}°", fontsize=9)
