@@ -128,6 +128,14 @@ def fit_circle(xy: np.ndarray, threshold_mm: float = 0.8, radius_range_mm: tuple
             "centre_sd_mm": float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))}
 
 
+def pull_in(xy: np.ndarray, centre: np.ndarray, by_mm: np.ndarray) -> np.ndarray:
+    """Move each point toward ``centre`` by ``by_mm`` (never past it)."""
+    d = xy - centre
+    r = np.hypot(d[:, 0], d[:, 1])
+    scale = np.clip(1.0 - by_mm / np.maximum(r, 1e-9), 0.0, 1.0)
+    return centre + d * scale[:, None]
+
+
 def rim_samples(xy: np.ndarray, centre: np.ndarray, bins: int = 180, quantile: float = 0.97) -> np.ndarray:
     """The face's rim: in each of ``bins`` angular sectors around ``centre``, the point at the
     ``quantile`` of the sector's radii (the outermost point when the sector holds few points; a

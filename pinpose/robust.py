@@ -20,6 +20,8 @@ from .pipeline import Timer, register_method
 MAX_AXIS_TILT_DEG = 3.0
 #: Pin radius range (mm) accepted by the circle fits (pins are 40–90 mm across; margins for damage).
 RADIUS_RANGE_MM = (12.0, 60.0)
+#: Radial run per unit of depth of a pin's end chamfer (45°: 1).
+CHAMFER_SLOPE = 1.0
 #: A hammered (mushroomed) end deforms the side wall this far below the face; the side-wall
 #: circle uses the wall below it when enough wall is seen.
 LIP_ZONE_MM = 9.0
@@ -102,7 +104,11 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     # 1. the rim of the end face (outermost face points per sector)
     rough = np.median(face_uv, axis=0)
     bins = int(np.clip(len(face_uv) / 25, 24, 180))  # ~25 face points a sector, so its outer end is the rim
-    rim = centre.rim_samples(face_uv, rough, bins=bins)
+    # the chamfer's upper part lies in the face layer, but only on the side the camera sees: pull
+    # each point in by its depth below the face (a 45° chamfer), so every side shows the same edge
+    w_face0 = float(np.median(w[face]))
+    rim_uv = centre.pull_in(face_uv, rough, CHAMFER_SLOPE * np.clip(w_face0 - w[face], 0.0, None))
+    rim = centre.rim_samples(rim_uv, rough, bins=bins)
     c_face = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed)
     if c_face is not None:
         fits.append(("face_rim", c_face))
@@ -136,7 +142,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         if c_side is not None and any(n == "side_wall" for n, _ in fits):
             radius = c_side["radius"]  # the cylinder itself
         else:  # the face's outer edge: the median over sectors of the outermost point
-            radius = float(np.median(np.linalg.norm(centre.rim_samples(face_uv, centre_uv, bins=bins, quantile=1.0) - centre_uv, axis=1)))
+            radius = float(np.median(np.linalg.norm(centre.rim_samples(rim_uv, centre_uv, bins=bins, quantile=1.0) - centre_uv, axis=1)))
         coverage = max(f["coverage"] for _, f in fits)
     # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
@@ -156,6 +162,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "end_face_points": int(face.sum()),
         "centre_source": source,
         "diameter_mm": float(2 * radius),
+        "diameter_source": "side_wall" if "side_wall" in source else "end_face",
         "circle_rms_mm": float(rms),
         "rim_fraction": float(coverage),
         "face_rim_fraction": float(c_face["coverage"]) if c_face is not None else 0.0,
