@@ -29,6 +29,7 @@ def locate_cmd(
     seed: int = typer.Option(0, "--seed", help="Seed of every random step."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="Segmentation weights (default: the shipped model)."),
     orientation: str = typer.Option("plate", "--orientation", help="robust: pose orientation from the plate normal or the end-face normal (plate|end-face)."),
+    model_dims: Optional[str] = typer.Option(None, "--model-dims", help="fpfh-ransac, fpfh-icp, ppf: the model pin's DIAMETER:PROTRUSION, mm (default 60:35)."),
     base_from_camera: Optional[Path] = typer.Option(None, "--base-from-camera", help='JSON {"matrix": 4x4} camera -> robot base, mm.'),
     robot_pose: Optional[str] = typer.Option(None, "--robot-pose", help="Eye-in-hand: the flange pose of the shot, X,Y,Z,RX,RY,RZ (mm, deg)."),
     euler: Optional[str] = typer.Option(None, "--euler", help="SciPy Euler sequence of --robot-pose (xyz, ZYX, ...; default the calibration's, else xyz)."),
@@ -47,7 +48,8 @@ def locate_cmd(
         try:
             result, truth_pins, points = _run(
                 cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations,
-                seed, base_from_camera, truth, orientation, robot_pose, euler, intrinsics, topic, index, weights)
+                seed, base_from_camera, truth, orientation, robot_pose, euler, intrinsics, topic, index, weights,
+                model_dims)
             _pictures(points, result, render, render_slices, intrinsics)
         except PinposeError as exc:
             fail(exc, as_json, out)
@@ -63,7 +65,7 @@ def locate_cmd(
 
 def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations, seed,
          base_from_camera, truth, orientation="plate", robot_pose=None, euler=None, intrinsics=None, topic=None, index=0,
-         weights=None):
+         weights=None, model_dims=None):
     from ..calib import load_hand_eye, resolve_base_from_camera
     from ..io_cell import load_any
     from ..options import make_options, parse_range
@@ -79,6 +81,7 @@ def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_t
         seed=seed,
         orientation=orientation,
         weights=str(weights) if weights else None,
+        model_dims_mm=parse_range(model_dims) if model_dims else None,
     )
     calibration = load_hand_eye(base_from_camera) if base_from_camera else None
     t_base = resolve_base_from_camera(calibration, robot_pose, euler)

@@ -1,0 +1,104 @@
+"""PPF: Drost et al.'s point-pair-feature matcher (OpenCV contrib ``cv2.ppf_match_3d``) + its ICP.
+
+The pin + lug-plate model (:mod:`pinpose.baselines.model`) is sampled to about
+:data:`MODEL_POINTS` points and trained once per geometry (cached for the life of the process).
+The scene's segmented cloud is sampled at the same spacing with normals (Open3D, oriented toward
+the camera); ``PPF3DDetector.match`` votes, the best :data:`TOP_POSES` pose clusters are refined
+by OpenCV's point-to-plane ``ICP`` and the one with the lowest residual is kept.
+
+Why ~500 and not ~1000 model points: OpenCV's trainer inserts every model point pair into a
+hash table whose insert walks the whole bucket chain, and the flat plate and end face put huge
+numbers of pairs in the same buckets, so training grows far faster than the square of the
+points (measured here: 500 points ≈ 1 s, 860 ≈ 18 s, 1300 ≈ 130 s). Pins of every size then
+train in about a second, which a benchmark with a different pin in every scene needs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import PinposeError
+from ..frame import frame_from_normal
+from ..pipeline import register_method
+from .model import make_model, model_dims, pose_from_transform
+
+#: Points of the sampled model the detector is trained on.
+MODEL_POINTS = 500
+#: Radial width (mm) of the modelled plate annulus around the bore.
+PLATE_RING_MM = 20.0
+#: Every k-th sampled scene point is a voting reference point (OpenCV's relativeSceneSampleStep = 1/k).
+SCENE_REFERENCE_STEP = 5
+#: Pose clusters refined by ICP.
+TOP_POSES = 5
+#: OpenCV ICP: iterations, tolerance, rejection scale, pyramid levels (8, the sample's, fails on clouds this small).
+ICP_PARAMS = (100, 0.005, 2.5, 4)
+
+_detectors: dict[tuple, tuple] = {}
+
+
+def model_spacing(diameter: float, protrusion: float, n_points: int = MODEL_POINTS) -> float:
+    """Sampling step (mm) that puts about ``n_points`` points on the model's surfaces."""
+    r = diameter / 2
+    area = np.pi * ((r + PLATE_RING_MM) ** 2 - (r + 1.0) ** 2) + np.pi * r * r + 2 * np.pi * r * protrusion
+    return float(np.sqrt(area / n_points))
+
+
+def trained_detector(dims: tuple[float, float]):
+    """``(model, model_pc (N×6 float32), detector, spacing_mm, trained_now)``, trained once per geometry."""
+    import cv2
+
+    key = (round(dims[0], 3), round(dims[1], 3))
+    if key in _detectors:
+        return (*_detectors[key], False)
+    d, p = dims
+    sp = model_spacing(d, p)
+    model = make_model(d, p, spacing_mm=sp, plate_radius_factor=(d / 2 + PLATE_RING_MM) / (d / 2))
+    pc = np.ascontiguousarray(np.hstack([model.points, model.normals]), dtype=np.float32)
+    det = cv2.ppf_match_3d.PPF3DDetector(0.9 * sp / model.extent_mm, 0.05)
+    det.trainModel(pc)
+    _detectors[key] = (model, pc, det, sp)
+    return (*_detectors[key], True)
+
+
+def scene_cloud(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Scene sampled on a ``spacing`` voxel grid with normals toward the camera, N×6 float32."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    down = pcd.voxel_down_sample(spacing)
+    if len(down.points) < 30:
+        raise PinposeError("TOO_FEW_POINTS", f"{len(down.points)} points after a {spacing:.1f} mm voxel grid (need 30)")
+    down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * spacing, max_nn=30))
+    down.orient_normals_towards_camera_location(np.zeros(3))
+    return np.ascontiguousarray(np.hstack([np.asarray(down.points), np.asarray(down.normals)]), dtype=np.float32)
+
+
+@register_method("ppf")
+def locate_ppf(points: np.ndarray, opts, timer) -> list[dict]:
+    """Point-pair-feature voting (Drost) then OpenCV ICP; centre and normal from the model's pose."""
+    import cv2
+
+    dims = model_dims(opts)
+    with timer.stage("train"):
+        model, model_pc, det, sp, trained_now = trained_detector(dims)
+    with timer.stage("features"):
+        scene = scene_cloud(points, sp)
+    with timer.stage("global"):
+        cv2.setRNGSeed(int(opts.seed))
+        poses = det.match(scene, 1.0 / SCENE_REFERENCE_STEP, 0.9 * sp / model.extent_mm)
+    if not poses:
+        raise PinposeError("NO_MATCH", "PPF voting found no pose")
+    top = list(poses[:TOP_POSES])
+    with timer.stage("refine"):
+        _, top = cv2.ppf_match_3d.ICP(*ICP_PARAMS).registerModelToScene(model_pc, scene, top)
+    ok = [q for q in top if np.isfinite(q.residual) and q.residual < 1e6]
+    if not ok:
+        raise PinposeError("NO_MATCH", "OpenCV ICP diverged from every PPF pose")
+    best = min(ok, key=lambda q: (q.residual, -q.numVotes))
+    centre, normal = pose_from_transform(np.asarray(best.pose), model)
+    fr = frame_from_normal(normal)
+    quality = {"model_dims_mm": list(dims), "model_points": int(len(model_pc)), "spacing_mm": sp,
+               "scene_points": int(len(scene)), "poses": len(poses), "votes": int(best.numVotes),
+               "icp_residual": float(best.residual), "trained_now": trained_now,
+               "reference_axis": fr.reference_axis}
+    return [{"center_mm": centre, "rotation": fr.rotation, "quality": quality}]
