@@ -117,10 +117,23 @@ def test_segment_labels_every_point_and_checks_input():
     lab = segment(sc["points"], model=m, n_points=512, seed=1)
     assert lab.dtype == np.uint8 and lab.shape == (len(sc["points"]),) and lab.max() <= 2
     assert np.array_equal(lab, segment(sc["points"], model=m, n_points=512, seed=1))
+    info = {}
+    lab2 = segment(sc["points"], model=m, n_points=512, seed=1, tiles=2, info=info)
+    assert lab2.shape == lab.shape and len(info["joints_mm"]) <= 4 + 2
     for bad, code in [(np.zeros((0, 3)), "EMPTY_CLOUD"), (np.full((100, 3), np.nan), "BAD_ARGUMENT"), (np.zeros((5, 3)), "TOO_FEW_POINTS")]:
         with pytest.raises(PinposeError) as e:
             segment(bad, model=m)
         assert e.value.code == code
+
+
+def test_cover_joint_spacing():
+    from pinpose.segment.infer import cover_joint
+
+    pts = np.random.default_rng(0).uniform(-300, 300, (4000, 3)) * [1, 1, 0]
+    extra = cover_joint(pts, [np.zeros(3)], 6, 100.0)
+    assert 1 <= len(extra) <= 6
+    cs = [np.zeros(3), *extra]
+    assert min(np.linalg.norm(a - b) for i, a in enumerate(cs) for b in cs[:i]) > 100.0
 
 
 def test_metrics():

@@ -74,6 +74,7 @@ def evaluate_cmd(
     limit: int = typer.Option(0, "--limit", help="Only the first N scenes (0: all)."),
     fine: bool = typer.Option(True, "--fine/--coarse-only", help="Run the fine pass around each joint."),
     json_out: Optional[Path] = typer.Option(None, "--json-out", help="Also write the metrics as JSON here."),
+    save_labels: Optional[Path] = typer.Option(None, "--save-labels", help="Write each scene's predicted labels here (<scene>.npy)."),
     as_json: bool = typer.Option(False, "--json", help="Print the metrics as one JSON object on stdout."),
 ) -> None:
     """mIoU, OA, class-average accuracy and IoU on full-resolution labels, per class and per condition."""
@@ -97,6 +98,9 @@ def evaluate_cmd(
             info: dict = {}
             pred = segment(sc.points, model=model, seed=seed, fine=fine, info=info)
             meter.add(sc.labels, pred, sc.conditions)
+            if save_labels:
+                Path(save_labels).mkdir(parents=True, exist_ok=True)
+                np.save(Path(save_labels) / f"{sc.name}.npy", pred)
             times.append(info["timing_ms"]["total"])
             prog.advance(task)
     summary = meter.summary()

@@ -28,7 +28,8 @@ dropout and, for coarse views, a random rectangular crop of the image-plane exte
 On disk (``pinpose synth``, see docs/CONTRACTS.md): ``DIR/scene_*/cloud.ply`` (float32 x, y, z mm),
 ``labels.npy`` (uint8 per point, 0 background, 1 plate, 2 pin), ``truth.json``. The training
 code turns each scene once into a cache (``DIR/.segcache/<scene>.npz``) of its coarse view
-points and of a generous fine crop around each pin (plus background crops), so epochs do not
+points and of a generous fine crop around each pin (plus crops centred on plate points and on
+background), so epochs do not
 re-read half-million-point clouds.
 """
 
@@ -50,7 +51,7 @@ CROP_RADIUS_MM = 128.0
 #: Extra radius kept around each pin in the cache, so training crops can be offset.
 CACHE_MARGIN_MM = 40.0
 N_POINTS = 16384
-CACHE_VERSION = 3
+CACHE_VERSION = 4
 
 
 # --------------------------------------------------------------------------- reading
@@ -279,7 +280,7 @@ def _cache_key(scene_dir: Path) -> str:
     return h.hexdigest()[:12]
 
 
-def build_cache(scene_dir: Path, cache_dir: Path, n_points: int = N_POINTS, n_background: int = 1) -> Path:
+def build_cache(scene_dir: Path, cache_dir: Path, n_points: int = N_POINTS, n_plate: int = 2, n_background: int = 1) -> Path:
     """Write (once) the reduced arrays training needs for one scene; return the .npz path."""
     scene_dir = Path(scene_dir)
     out = cache_dir / f"{scene_dir.name}-{_cache_key(scene_dir)}.npz"
@@ -300,16 +301,27 @@ def build_cache(scene_dir: Path, cache_dir: Path, n_points: int = N_POINTS, n_ba
     for c in centers:
         m = ((fp - c) ** 2).sum(1) < rad * rad
         crops.append((c, fp[m], fl[m]))
-    # Background crops: centred on a point far from every pin (so the network learns "no joint").
     rng = np.random.default_rng(int(hashlib.sha1(scene_dir.name.encode()).hexdigest()[:8], 16))
+    # Plate crops: centred on plate points away from the pins (the fine pass can tile a joint).
+    plate = np.flatnonzero(fl == 1)
+    if len(centers) and len(plate):
+        dmin = np.min([np.linalg.norm(fp[plate] - c, axis=1) for c in centers], axis=0)
+        plate = plate[dmin > 0.6 * CROP_RADIUS_MM]
+    for _ in range(n_plate if len(plate) else 0):
+        c = fp[rng.choice(plate)]
+        m = ((fp - c) ** 2).sum(1) < rad * rad
+        crops.append((c, fp[m], fl[m]))
+    n_plate_crops = len(crops) - len(centers)
+    # Background crops: centred on a point far from every pin (so the network learns "no joint").
     far = np.ones(len(fp), bool)
     for c in centers:
         far &= ((fp - c) ** 2).sum(1) > (CROP_RADIUS_MM * 1.5) ** 2
-    cand = np.flatnonzero(far)
+    cand = np.flatnonzero(far & (fl == 0))
     for _ in range(n_background if len(cand) else 0):
         c = fp[rng.choice(cand)]
         m = ((fp - c) ** 2).sum(1) < rad * rad
         crops.append((c, fp[m], fl[m]))
+    arrays["n_plate_crops"] = np.int64(n_plate_crops)
     arrays["n_crops"] = np.int64(len(crops))
     arrays["n_pins"] = np.int64(len(centers))
     for i, (c, p, l) in enumerate(crops):
@@ -331,8 +343,9 @@ def default_cache_dir(data_dir: str | os.PathLike) -> Path:
 class SegDataset:
     """Training / validation samples from a dataset folder.
 
-    Each item is one view: with probability ``p_fine`` a fine crop (around a pin, or around
-    background with probability ``p_background`` among fine views), else the coarse view.
+    Each item is one view: with probability ``p_fine`` a fine crop (around a pin; among fine
+    views with probability ``p_plate`` around a plate point away from the pin and with
+    ``p_background`` around background), else the coarse view.
     Returns ``(xyz (n, 3) float32, labels (n,) int64)``. ``augment=None`` gives the
     deterministic validation views (item ``i`` always the same).
     """
@@ -343,7 +356,8 @@ class SegDataset:
         n_points: int = N_POINTS,
         augment: Augment | None = None,
         p_fine: float = 0.6,
-        p_background: float = 0.1,
+        p_background: float = 0.12,
+        p_plate: float = 0.3,
         views_per_scene: int = 1,
         seed: int = 0,
         cache_dir=None,
@@ -357,6 +371,7 @@ class SegDataset:
         self.augment = augment
         self.p_fine = p_fine
         self.p_background = p_background
+        self.p_plate = p_plate
         self.views_per_scene = views_per_scene
         self.seed = seed
         self.epoch = 0
@@ -378,6 +393,16 @@ class SegDataset:
             return np.random.default_rng([self.seed, i])
         return np.random.default_rng([self.seed, self.epoch, i])
 
+    def _pick_crop(self, rng, n_pins: int, n_plate: int, n_crops: int) -> int:
+        """Crop index: a pin crop, else (``p_plate``) a plate crop, else (``p_background``) background."""
+        n_bg = n_crops - n_pins - n_plate
+        u = rng.random()
+        if n_bg and (u < self.p_background or (n_pins + n_plate) == 0):
+            return int(n_pins + n_plate + rng.integers(0, n_bg))
+        if n_plate and (u < self.p_background + self.p_plate or n_pins == 0):
+            return int(n_pins + rng.integers(0, n_plate))
+        return int(rng.integers(0, n_pins)) if n_pins else 0
+
     def __getitem__(self, i: int):
         rng = self._rng(i)
         z = np.load(self.files[i // self.views_per_scene], allow_pickle=False)
@@ -388,10 +413,7 @@ class SegDataset:
         else:
             kind = "fine" if rng.random() < self.p_fine else "coarse"
         if kind == "fine" and n_crops:
-            if n_crops > n_pins and (n_pins == 0 or rng.random() < self.p_background):
-                j = int(rng.integers(n_pins, n_crops))
-            else:
-                j = int(rng.integers(0, max(n_pins, 1))) if n_pins else 0
+            j = self._pick_crop(rng, n_pins, int(z["n_plate_crops"]) if "n_plate_crops" in z.files else 0, n_crops)
             pts = z[f"crop{j}_xyz"].astype(np.float64)
             lab = z[f"crop{j}_lab"]
             center = z[f"crop{j}_center"].copy()

@@ -130,6 +130,22 @@ def find_joints(points_mm: np.ndarray, labels: np.ndarray, link_mm: float, min_p
     return []
 
 
+def cover_joint(points: np.ndarray, centres: list, k: int, spacing_mm: float) -> list[np.ndarray]:
+    """Up to ``k`` more crop centres among ``points``, farthest-first from ``centres``, while the
+    farthest point is more than ``spacing_mm`` from every centre."""
+    if not len(points) or k <= 0:
+        return []
+    d = np.min([np.linalg.norm(points - c, axis=1) for c in centres], axis=0)
+    out = []
+    for _ in range(k):
+        i = int(np.argmax(d))
+        if d[i] <= spacing_mm:
+            break
+        out.append(points[i].copy())
+        d = np.minimum(d, np.linalg.norm(points - points[i], axis=1))
+    return out
+
+
 def segment(
     points_mm: np.ndarray,
     weights: str | os.PathLike | None = None,
@@ -141,6 +157,7 @@ def segment(
     use_radius_mm: float = 0.9 * D.CROP_RADIUS_MM,
     threads: int | None = None,
     max_joints: int = 4,
+    tiles: int = 0,
     info: dict | None = None,
 ) -> np.ndarray:
     """One label per input point (uint8: 0 background, 1 plate, 2 pin), in input order.
@@ -152,7 +169,9 @@ def segment(
     seed : seeds the point sampling (same seed, same labels).
     model : an already loaded model (overrides ``weights``).
     fine : run the fine pass on a crop around each joint (else coarse labels only).
-    max_joints : at most this many fine crops (the biggest pin clusters).
+    max_joints : at most this many fine crops on pins (the biggest pin clusters).
+    tiles : at most this many further fine crops, placed farthest-first over the points the
+        coarse pass calls plate or pin, so the fine pass also covers the plate far from the pin.
     threads : torch intra-op threads for this call (default :func:`default_threads`).
     info : if a dict, filled with timings (ms) and the joint centres found.
     """
@@ -186,6 +205,8 @@ def segment(
         cidx, clab = _unique_labels(cview.index, clab)
         centres = find_joints(pts[cidx], clab, link_mm=max(2.5 * cvox, 12.0)) if fine else []
         centres = centres[:max_joints]
+        if tiles > 0 and centres:
+            centres = centres + cover_joint(pts[cidx][clab > 0], centres, tiles, 0.8 * use_radius_mm)
         views = []
         t2 = time.perf_counter()
         for c in centres:

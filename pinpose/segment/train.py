@@ -269,6 +269,8 @@ def train(cfg: TrainConfig, console=None) -> dict:
                 losses.append(float(loss.detach()))
                 if task is not None:
                     progress.update(task, advance=1, loss=float(np.mean(losses[-20:])))
+                elif rank == 0 and len(losses) % 20 == 0:
+                    log(f"  epoch {epoch + 1} batch {len(losses)}/{len(batches)}  loss {np.mean(losses[-20:]):.4f}  {time.perf_counter() - t0:.0f} s")
                 if cfg.max_steps and step >= cfg.max_steps:
                     stop = True
                     break
