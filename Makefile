@@ -22,7 +22,10 @@ $(STAMP): pyproject.toml | libusb
 	@touch $(STAMP)
 
 demo: setup
-	$(VENV)/bin/pinpose locate examples/scan.ply --pin-range 28:40 --truth examples/scan_truth.json
+	@echo "== the paper's method (slab centroid, pin range given) =="
+	$(VENV)/bin/pinpose locate examples/scan.ply --method paper --pin-range 28:40 --truth examples/scan_truth.json
+	@echo "== pinpose's robust method (rim circle, no pin range needed) =="
+	$(VENV)/bin/pinpose locate examples/scan.ply --method robust --truth examples/scan_truth.json
 
 test: setup
 	$(PY) -m pytest

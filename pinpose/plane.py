@@ -80,7 +80,7 @@ def refine_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 #: RANSAC hypotheses are scored on at most this many points (a seeded random subset).
-SCORE_POINTS = 40_000
+SCORE_POINTS = 30_000
 
 
 def ransac_plane(points: np.ndarray, threshold_mm: float, iterations: int, seed: int) -> np.ndarray:
@@ -103,11 +103,17 @@ def ransac_plane(points: np.ndarray, threshold_mm: float, iterations: int, seed:
     if len(normals) == 0:
         return np.zeros(0, dtype=np.int64)
     score_pts = pts if n <= SCORE_POINTS else pts[rng.choice(n, SCORE_POINTS, replace=False)]
-    block = max(1, int(2e6 // len(score_pts)))
+    centre = score_pts.mean(axis=0)  # float32 scoring is exact enough once centred
+    local = (score_pts - centre).astype(np.float32)
+    off32 = (offsets + normals @ centre).astype(np.float32)
+    nrm32 = normals.astype(np.float32)
+    block = max(1, int(2e6 // len(local)))
     counts = np.empty(len(normals), dtype=np.int64)
     for i in range(0, len(normals), block):
-        d = score_pts @ normals[i : i + block].T + offsets[i : i + block]
-        counts[i : i + block] = (np.abs(d) <= threshold_mm).sum(axis=0)
+        d = local @ nrm32[i : i + block].T
+        d += off32[i : i + block]
+        np.abs(d, out=d)
+        counts[i : i + block] = np.count_nonzero(d <= threshold_mm, axis=0)
     best = int(np.argmax(counts))  # ties: the first drawn
     return np.flatnonzero(np.abs(pts @ normals[best] + offsets[best]) <= threshold_mm)
 
