@@ -36,6 +36,7 @@ _PLUGINS: tuple[str, ...] = (
     "pinpose.commands.segment",
     "pinpose.commands.cell",
     "pinpose.commands.synth",
+    "pinpose.commands.bench",
 )
 
 

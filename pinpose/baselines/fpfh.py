@@ -83,7 +83,7 @@ def register(points: np.ndarray, dims: tuple[float, float], voxel: float, seed: 
     n_corr = len(glob.correspondence_set)
     if n_corr < MIN_CORRESPONDENCES:
         raise PinposeError("NO_MATCH", f"FPFH + RANSAC found {n_corr} inlier correspondences (need {MIN_CORRESPONDENCES})")
-    T = np.asarray(glob.transformation)
+    T = T_global = np.asarray(glob.transformation)
     quality = {"voxel_mm": voxel, "model_dims_mm": list(dims), "model_points": len(m_down.points),
                "scene_points": len(s_down.points), "ransac_fitness": float(glob.fitness),
                "ransac_inlier_rmse_mm": float(glob.inlier_rmse), "ransac_correspondences": n_corr}
@@ -96,12 +96,13 @@ def register(points: np.ndarray, dims: tuple[float, float], voxel: float, seed: 
     centre, normal = pose_from_transform(T, model)
     fr = frame_from_normal(normal)
     quality["reference_axis"] = fr.reference_axis
-    return {"center_mm": centre, "rotation": fr.rotation, "quality": quality, "transform": T}
+    return {"center_mm": centre, "rotation": fr.rotation, "quality": quality, "transform": T, "global_transform": T_global}
 
 
 def _method(points, opts, timer, refine: bool) -> list[dict]:
     out = register(points, model_dims(opts), VOXEL_MM, opts.seed, refine, timer)
     out.pop("transform")
+    out.pop("global_transform")
     return [out]
 
 

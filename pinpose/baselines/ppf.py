@@ -32,6 +32,9 @@ SCENE_REFERENCE_STEP = 5
 TOP_POSES = 5
 #: OpenCV ICP: iterations, tolerance, rejection scale, pyramid levels (8, the sample's, fails on clouds this small).
 ICP_PARAMS = (100, 0.005, 2.5, 4)
+#: ICP refines a denser copy of the model against the scene sampled at this spacing (mm): voting needs
+#: a sparse model, the final fit does not.
+REFINE_SPACING_MM = 2.0
 
 _detectors: dict[tuple, tuple] = {}
 
@@ -44,7 +47,7 @@ def model_spacing(diameter: float, protrusion: float, n_points: int = MODEL_POIN
 
 
 def trained_detector(dims: tuple[float, float]):
-    """``(model, model_pc (N×6 float32), detector, spacing_mm, trained_now)``, trained once per geometry."""
+    """``(model, dense_model_pc (N×6 float32, for ICP), detector, spacing_mm, trained_now)``, trained once per geometry."""
     import cv2
 
     key = (round(dims[0], 3), round(dims[1], 3))
@@ -56,7 +59,9 @@ def trained_detector(dims: tuple[float, float]):
     pc = np.ascontiguousarray(np.hstack([model.points, model.normals]), dtype=np.float32)
     det = cv2.ppf_match_3d.PPF3DDetector(0.9 * sp / model.extent_mm, 0.05)
     det.trainModel(pc)
-    _detectors[key] = (model, pc, det, sp)
+    dense = make_model(d, p, spacing_mm=REFINE_SPACING_MM, plate_radius_factor=(d / 2 + PLATE_RING_MM) / (d / 2))
+    dense_pc = np.ascontiguousarray(np.hstack([dense.points, dense.normals]), dtype=np.float32)
+    _detectors[key] = (model, dense_pc, det, sp)
     return (*_detectors[key], True)
 
 
@@ -83,6 +88,7 @@ def locate_ppf(points: np.ndarray, opts, timer) -> list[dict]:
         model, model_pc, det, sp, trained_now = trained_detector(dims)
     with timer.stage("features"):
         scene = scene_cloud(points, sp)
+        scene_dense = scene_cloud(points, REFINE_SPACING_MM)
     with timer.stage("global"):
         cv2.setRNGSeed(int(opts.seed))
         poses = det.match(scene, 1.0 / SCENE_REFERENCE_STEP, 0.9 * sp / model.extent_mm)
@@ -90,14 +96,14 @@ def locate_ppf(points: np.ndarray, opts, timer) -> list[dict]:
         raise PinposeError("NO_MATCH", "PPF voting found no pose")
     top = list(poses[:TOP_POSES])
     with timer.stage("refine"):
-        _, top = cv2.ppf_match_3d.ICP(*ICP_PARAMS).registerModelToScene(model_pc, scene, top)
+        _, top = cv2.ppf_match_3d.ICP(*ICP_PARAMS).registerModelToScene(model_pc, scene_dense, top)
     ok = [q for q in top if np.isfinite(q.residual) and q.residual < 1e6]
     if not ok:
         raise PinposeError("NO_MATCH", "OpenCV ICP diverged from every PPF pose")
     best = min(ok, key=lambda q: (q.residual, -q.numVotes))
     centre, normal = pose_from_transform(np.asarray(best.pose), model)
     fr = frame_from_normal(normal)
-    quality = {"model_dims_mm": list(dims), "model_points": int(len(model_pc)), "spacing_mm": sp,
+    quality = {"model_dims_mm": list(dims), "model_points": int(len(model.points)), "refine_model_points": int(len(model_pc)), "spacing_mm": sp,
                "scene_points": int(len(scene)), "poses": len(poses), "votes": int(best.numVotes),
                "icp_residual": float(best.residual), "trained_now": trained_now,
                "reference_axis": fr.reference_axis}

@@ -1,0 +1,200 @@
+"""``report.md`` and PNG plots of a benchmark run folder (read back from its predictions)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from .metrics import AXES_DEG, AXES_MM, TOLERANCES, summarize_all
+
+
+def _f(x, nd=2) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "–"
+    return f"{x:.{nd}f}"
+
+
+def _pct(rate) -> str:
+    return "–" if rate is None or math.isnan(rate) else f"{100 * rate:.1f}%"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def tables(summary: dict, methods: list[str]) -> dict[str, str]:
+    """The report's markdown tables by name (``overall``, ``mse_mae``, ``conditions``, ``timing``, ``failures``)."""
+    ov = summary["overall"]
+    t = {}
+    rows = []
+    for m in methods:
+        s = ov[m]
+        rows.append([f"`{m}`", str(s["n"]),
+                     *(f"{_pct(s['success'][f'{a:g}/{b:g}']['rate'])} ({s['success'][f'{a:g}/{b:g}']['count']})"
+                       for a, b in TOLERANCES),
+                     str(s["failures"]), _f(s["centre_median"]), _f(s["centre_p90"]), _f(s["normal_median"]),
+                     _f(s["normal_p90"]), _f(s["time_ms"].get("total", {}).get("median"), 0),
+                     _f(s["time_ms"].get("total", {}).get("p90"), 0)])
+    t["overall"] = _table(["method", "pins", "success 1.5 mm/1.5°", "success 0.5 mm/0.5°", "reported failures",
+                           "median \\|Δc\\| mm", "p90 \\|Δc\\| mm", "median normal err °", "p90 normal err °",
+                           "median time ms", "p90 time ms"], rows)
+    rows = []
+    for m in methods:
+        s = ov[m]
+        rows.append([f"`{m}`", str(s["posed"]), *(f"{_f(s['mse'][k], 3)} / {_f(s['mae'][k], 3)}" for k in AXES_MM + AXES_DEG)])
+    t["mse_mae"] = _table(["method", "poses", *(f"{k} MSE / MAE ({'mm' if k in AXES_MM else '°'})" for k in AXES_MM + AXES_DEG)],
+                          rows)
+    rows = []
+    for cond, by_m in summary["by_condition"].items():
+        for m in methods:
+            if m not in by_m:
+                continue
+            s = by_m[m]
+            rows.append([cond, f"`{m}`", str(s["n"]), *(_pct(s["success"][f"{a:g}/{b:g}"]["rate"]) for a, b in TOLERANCES),
+                         str(s["failures"]), *(_f(s["mae"][k]) for k in AXES_MM + AXES_DEG)])
+    t["conditions"] = _table(["condition", "method", "pins", "success 1.5/1.5", "success 0.5/0.5", "reported failures",
+                              *(f"MAE {k}" for k in AXES_MM + AXES_DEG)], rows)
+    rows = []
+    for m in methods:
+        for stage, v in ov[m]["time_ms"].items():
+            rows.append([f"`{m}`", stage, _f(v["median"], 1), _f(v["p90"], 1), str(v["n"])])
+    t["timing"] = _table(["method", "stage", "median ms", "p90 ms", "runs"], rows)
+    rows = [[f"`{m}`", ", ".join(f"{c} {k}" for c, k in sorted(ov[m]["failure_codes"].items())) or "none"] for m in methods]
+    t["failures"] = _table(["method", "reported failures by code"], rows)
+    return t
+
+
+def plot_errors(records: dict[str, list[dict]], path: Path) -> None:
+    """Cumulative distributions of the centre and normal errors per method (failures at +∞)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for m, recs in records.items():
+        n = len(recs)
+        for ax, key in zip(axes, ("centre", "normal")):
+            v = np.sort([r["errors"][key] for r in recs if r.get("errors") and r.get("status") == "ok"])
+            if n and len(v):
+                ax.step(np.maximum(v, 1e-3), np.arange(1, len(v) + 1) / n, where="post", label=m)
+    for ax, unit, title in zip(axes, ("mm", "°"), ("end-face centre error |Δc|", "normal error")):
+        for tol, ls in ((0.5, ":"), (1.5, "--")):
+            ax.axvline(tol, color="grey", ls=ls, lw=1)
+        ax.set_xscale("log")
+        ax.set_xlim(1e-2, 1e3)
+        ax.set_ylim(0, 1)
+        ax.set_xlabel(f"{title} ({unit}, log)")
+        ax.set_ylabel("fraction of pins with error ≤ x")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8)
+    fig.suptitle("Error distributions (reported failures never reach 1); dashed 1.5, dotted 0.5")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_axis_errors(records: dict[str, list[dict]], path: Path) -> None:
+    """Box plots of the signed per-axis errors (X, Y, Z mm; Rx, Ry, Rz deg), clipped to ±10."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = list(records)
+    fig, axes = plt.subplots(1, 6, figsize=(15, 4), sharey=False)
+    for ax, k in zip(axes, AXES_MM + AXES_DEG):
+        data = [np.clip([r["errors"][k] for r in records[m] if r.get("errors") and r.get("status") == "ok"] or [np.nan],
+                        -10, 10) for m in methods]
+        ax.boxplot(data, showfliers=True, flierprops={"markersize": 2})
+        ax.set_xticks(range(1, len(methods) + 1), methods, rotation=45, ha="right", fontsize=8)
+        ax.axhline(0, color="grey", lw=0.8)
+        for tol in (-1.5, 1.5):
+            ax.axhline(tol, color="grey", ls="--", lw=0.8)
+        ax.set_title(f"{k} ({'mm' if k in AXES_MM else '°'})")
+        ax.set_ylim(-10.5, 10.5)
+    fig.suptitle("Signed errors per axis, clipped to ±10 (dashed ±1.5)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_conditions(summary: dict, methods: list[str], path: Path) -> None:
+    """Grouped bars: success at 1.5 mm / 1.5° by condition tag and method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    conds = list(summary["by_condition"])
+    x = np.arange(len(conds))
+    w = 0.8 / max(1, len(methods))
+    fig, ax = plt.subplots(figsize=(max(8, 1.1 * len(conds) + 2), 4.5))
+    for i, m in enumerate(methods):
+        rates = [summary["by_condition"][c].get(m, {}).get("success", {}).get("1.5/1.5", {}).get("rate", np.nan)
+                 for c in conds]
+        ax.bar(x + (i - (len(methods) - 1) / 2) * w, np.nan_to_num(rates) * 100, w, label=m)
+    n = [max((summary["by_condition"][c][m]["n"] for m in summary["by_condition"][c]), default=0) for c in conds]
+    ax.set_xticks(x, [f"{c}\n(n={k})" for c, k in zip(conds, n)], fontsize=8)
+    ax.set_ylabel("success at 1.5 mm / 1.5° (%)")
+    ax.set_ylim(0, 105)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, ncol=len(methods))
+    ax.set_title("Success rate by condition (a pin with several tags counts in each)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(out: str | Path, run: Optional[dict] = None, records: Optional[dict] = None) -> dict:
+    """Write ``report.md``, ``summary.json`` and the PNGs into the run folder ``out``; return the summary."""
+    from .runner import read_predictions
+
+    out = Path(out)
+    if run is None or records is None:
+        run, records = read_predictions(out)
+    methods = list(run["methods"])
+    summary = summarize_all(records)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    plot_errors(records, out / "errors.png")
+    plot_axis_errors(records, out / "axis_errors.png")
+    plot_conditions(summary, methods, out / "success_by_condition.png")
+    t = tables(summary, methods)
+    cfg = run["config"]
+    n_scenes = len(run["scenes"])
+    text = f"""# pinpose bench report
+
+Data `{cfg['data']}` ({n_scenes} scenes, {summary['overall'][methods[0]]['n']} pins), segmentation
+`{cfg['segmentation']}`, seed {cfg['seed']}, {cfg['workers']} worker(s); wall time {run['wall_s']:.0f} s on
+{run['cpu_count']} CPUs. Success: every one of X, Y, Z within the distance and every one of Rx, Ry, Rz within
+the angle (paper §3.6); reported failures are never successes. MSE/MAE are over the poses returned.
+
+## Overall
+{t['overall']}
+
+## Per-axis MSE / MAE (Table 9)
+{t['mse_mae']}
+
+## By condition
+{t['conditions']}
+
+## Reported failures
+{t['failures']}
+
+## Time per stage
+{t['timing']}
+
+![errors](errors.png)
+
+![axis errors](axis_errors.png)
+
+![success by condition](success_by_condition.png)
+"""
+    (out / "report.md").write_text(text)
+    return summary

@@ -1,0 +1,251 @@
+"""Run pose methods over a dataset (docs/CONTRACTS.md layout) and write ``predictions-<method>.jsonl``.
+
+One job is one scene: the worker loads the scene once and runs every method on every truth pin.
+``segmentation="none"`` gives each method the pin's own true pin + lug-plate points (labels 1 and
+2 of that pin's instance: the paper's data1); ``"auto"`` gives it the whole cloud and
+``pinpose.locate(..., segmentation="auto")``, the predicted pin nearest the truth pin being scored.
+Every method gets the scene's truth ``pin_range_mm`` (nominal protrusion ± 6 mm) and its nominal
+``model_dims_mm`` (diameter, protrusion); methods that do not use them ignore them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+from ..errors import PinposeError
+
+#: Methods of ``pinpose bench`` when ``--methods`` is not given.
+DEFAULT_METHODS = ("paper", "fpfh-ransac", "fpfh-icp", "ppf")
+
+
+@dataclass
+class BenchConfig:
+    """What one benchmark run does (written to ``run.json`` beside the predictions)."""
+
+    data: str
+    methods: tuple[str, ...] = DEFAULT_METHODS
+    segmentation: str = "none"
+    seed: int = 0
+    workers: int = 1
+    limit: Optional[int] = None
+    scenes: list[str] = field(default_factory=list)
+
+
+def list_scenes(data: str | Path, limit: Optional[int] = None) -> list[Path]:
+    """Scene folders of a dataset, in the manifest's order (else sorted), at most ``limit``."""
+    d = Path(data)
+    if not d.is_dir():
+        raise PinposeError("FILE_NOT_FOUND", f"{d}: no such dataset folder")
+    names: list[str] = []
+    mf = d / "manifest.json"
+    if mf.is_file():
+        try:
+            for s in json.loads(mf.read_text()).get("scenes", []):
+                names.append(s["scene"] if isinstance(s, dict) else str(s))
+        except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
+            names = []
+    if not names:
+        names = sorted(p.name for p in d.iterdir() if (p / "truth.json").is_file())
+    scenes = [d / n for n in names if (d / n / "truth.json").is_file()]
+    if not scenes:
+        raise PinposeError("BAD_DATASET", f"{d}: no scene folders with truth.json (see docs/CONTRACTS.md)")
+    return scenes[:limit] if limit else scenes
+
+
+def check_methods(methods: Sequence[str]) -> tuple[str, ...]:
+    """Every name must be a registered method (loading the optional ones first)."""
+    from ..pipeline import METHODS, _load_optional_methods
+
+    _load_optional_methods()
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not methods:
+        raise PinposeError("BAD_ARGUMENT", f"unknown method(s) {bad or list(methods)}; known: {', '.join(sorted(METHODS))}")
+    return tuple(methods)
+
+
+def load_scene(folder: Path) -> dict:
+    """Points (mm), labels, instances (None if absent) and truth of one scene folder."""
+    from ..io import load_cloud
+
+    truth = json.loads((folder / "truth.json").read_text())
+    points = load_cloud(folder / "cloud.ply").points
+    labels = np.load(folder / "labels.npy") if (folder / "labels.npy").is_file() else None
+    inst = np.load(folder / "instances.npy") if (folder / "instances.npy").is_file() else None
+    for name, arr in (("labels.npy", labels), ("instances.npy", inst)):
+        if arr is not None and len(arr) != len(points):
+            raise PinposeError("BAD_DATASET", f"{folder / name}: {len(arr)} entries for {len(points)} points")
+    return {"points": points, "labels": labels, "instances": inst, "truth": truth}
+
+
+def pin_points(scene: dict, pin_id: int) -> np.ndarray:
+    """The oracle cloud of one pin: its pin + own lug-plate points (all labelled points if no instances)."""
+    labels, inst = scene["labels"], scene["instances"]
+    if labels is None:
+        raise PinposeError("BAD_DATASET", "--segmentation none needs labels.npy (the true labels)")
+    keep = labels > 0
+    if inst is not None and len(scene["truth"]["pins"]) > 1:
+        keep &= inst == pin_id
+    return scene["points"][keep]
+
+
+def pin_conditions(truth: dict, pin: dict) -> list[str]:
+    """The pin's condition tags (truth.json ``pins[i].conditions``, else the scene's)."""
+    c = pin.get("conditions")
+    return list(c if c is not None else truth.get("conditions", []))
+
+
+def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int) -> list[dict]:
+    """Every method on every pin of one scene; one record per (pin, method)."""
+    from ..pipeline import locate
+    from .metrics import pose_errors
+
+    folder = Path(folder)
+    t0 = time.perf_counter()
+    try:
+        scene = load_scene(folder)
+    except PinposeError as exc:
+        return [_error_record(folder.name, -1, m, exc.code, exc.message, []) for m in methods]
+    load_ms = (time.perf_counter() - t0) * 1e3
+    truth = scene["truth"]
+    out = []
+    for tp in truth["pins"]:
+        pid = int(tp.get("id", 0))
+        conds = pin_conditions(truth, tp)
+        if segmentation == "none":
+            pts = pin_points(scene, pid)
+        else:
+            pts = scene["points"]
+        opts = dict(segmentation=segmentation, seed=seed, pin_range_mm=tuple(tp["pin_range_mm"]),
+                    model_dims_mm=(float(tp["diameter_mm"]), float(tp["protrusion_mm"])))
+        for m in methods:
+            try:
+                res = locate(pts, method=m, **opts)
+            except PinposeError as exc:
+                out.append(_error_record(folder.name, pid, m, exc.code, exc.message, conds, load_ms, len(pts)))
+                continue
+            except Exception as exc:  # a method's internal fault is a failure of that method, not of the run
+                out.append(_error_record(folder.name, pid, m, "INTERNAL", f"{type(exc).__name__}: {exc}", conds,
+                                         load_ms, len(pts)))
+                continue
+            if not res.pins:
+                out.append(_error_record(folder.name, pid, m, "NO_PIN", "the method returned no pin", conds,
+                                         load_ms, len(pts)))
+                continue
+            p = min(res.pins, key=lambda q: float(np.linalg.norm(np.subtract(q.center_mm, tp["center_mm"]))))
+            rec = {
+                "scene": folder.name, "pin_id": pid, "method": m, "status": p.status, "code": None,
+                "message": p.reason, "center_mm": p.center_mm, "normal": p.normal,
+                "euler_deg": p.euler_deg.model_dump(), "confidence": p.confidence,
+                "timing_ms": {**res.timing_ms}, "load_ms": load_ms, "n_points": len(pts),
+                "n_pins_returned": len(res.pins), "conditions": conds,
+                "quality": _small(p.quality),
+            }
+            rec["errors"] = pose_errors(p.center_mm, p.normal, tp)
+            if p.status != "ok":
+                rec["code"] = "REJECTED"
+            out.append(rec)
+    return out
+
+
+def _small(q: dict) -> dict:
+    """The scalar entries of a quality dict (lists of slab counts etc. left out of the JSONL)."""
+    return {k: v for k, v in q.items() if isinstance(v, (int, float, str, bool)) or v is None}
+
+
+def _error_record(scene, pid, method, code, message, conds, load_ms=0.0, n_points=0) -> dict:
+    return {"scene": scene, "pin_id": pid, "method": method, "status": "error", "code": code, "message": message,
+            "center_mm": None, "normal": None, "euler_deg": None, "confidence": None, "timing_ms": {},
+            "load_ms": load_ms, "n_points": n_points, "n_pins_returned": 0, "conditions": conds, "errors": None,
+            "quality": {}}
+
+
+def _worker_init(threads: int) -> None:
+    """One BLAS/OpenMP thread per worker process when several share the cores."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(threads)
+    try:
+        import cv2
+
+        cv2.setNumThreads(threads)
+    except Exception:  # pragma: no cover
+        pass
+    try:
+        import torch
+
+        torch.set_num_threads(threads)
+    except Exception:  # pragma: no cover
+        pass
+
+
+def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[int, int, str], None]] = None) -> dict:
+    """Run ``cfg`` and write ``predictions-<method>.jsonl`` and ``run.json`` into ``out``.
+
+    Returns ``{method: [records]}`` sorted by (scene, pin).
+    """
+    methods = check_methods(cfg.methods)
+    if cfg.segmentation not in ("none", "auto"):
+        raise PinposeError("BAD_ARGUMENT", f"--segmentation must be none or auto, got {cfg.segmentation!r}")
+    if cfg.workers < 1:
+        raise PinposeError("BAD_ARGUMENT", f"--workers must be >= 1, got {cfg.workers}")
+    scenes = list_scenes(cfg.data, cfg.limit)
+    cfg.scenes = [s.name for s in scenes]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    partial = {m: open(out / f"predictions-{m}.jsonl.partial", "w") for m in methods}
+    records: dict[str, list[dict]] = {m: [] for m in methods}
+    t0 = time.perf_counter()
+
+    def take(recs: list[dict], name: str, done: int) -> None:
+        for r in recs:
+            records[r["method"]].append(r)
+            partial[r["method"]].write(json.dumps(r) + "\n")
+            partial[r["method"]].flush()
+        if progress:
+            progress(done, len(scenes), name)
+
+    try:
+        if cfg.workers == 1:
+            for i, s in enumerate(scenes):
+                take(run_scene(str(s), methods, cfg.segmentation, cfg.seed), s.name, i + 1)
+        else:
+            import multiprocessing as mp
+
+            threads = max(1, (os.cpu_count() or 1) // cfg.workers)
+            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+                                     initargs=(threads,)) as pool:
+                futs = {pool.submit(run_scene, str(s), methods, cfg.segmentation, cfg.seed): s for s in scenes}
+                for i, f in enumerate(as_completed(futs)):
+                    take(f.result(), futs[f].name, i + 1)
+    finally:
+        for fh in partial.values():
+            fh.close()
+    wall = time.perf_counter() - t0
+    for m in methods:
+        records[m].sort(key=lambda r: (r["scene"], r["pin_id"]))
+        with open(out / f"predictions-{m}.jsonl", "w") as fh:
+            for r in records[m]:
+                fh.write(json.dumps(r) + "\n")
+        (out / f"predictions-{m}.jsonl.partial").unlink(missing_ok=True)
+    run = {"config": {k: v for k, v in cfg.__dict__.items() if k != "scenes"}, "scenes": cfg.scenes,
+           "wall_s": wall, "cpu_count": os.cpu_count(), "methods": list(methods)}
+    (out / "run.json").write_text(json.dumps(run, indent=1) + "\n")
+    return records
+
+
+def read_predictions(out: str | Path) -> tuple[dict, dict]:
+    """``(run.json, {method: records})`` of a finished run folder."""
+    out = Path(out)
+    run = json.loads((out / "run.json").read_text())
+    recs = {}
+    for m in run["methods"]:
+        with open(out / f"predictions-{m}.jsonl") as fh:
+            recs[m] = [json.loads(line) for line in fh if line.strip()]
+    return run, recs

@@ -1,0 +1,116 @@
+"""``pinpose bench`` on a tiny dataset written in the docs/CONTRACTS.md layout from analytic scenes."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pinpose.bench.metrics import attitude_deg, is_success, pose_errors, summarize, wrap_deg
+from pinpose.frame import frame_from_normal
+from pinpose.io import write_ply
+from pinpose.testing import analytic_scene
+
+SCENES = [  # (tilt, conditions)
+    ((6.0, -4.0, 20.0), []),
+    ((12.0, 8.0, 70.0), ["far"]),
+]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    d = tmp_path_factory.mktemp("data")
+    names = []
+    for i, (tilt, conds) in enumerate(SCENES):
+        s = analytic_scene(seed=i, tilt_deg=tilt, width=240, height=180, distance_mm=450)
+        name = f"scene_{i:04d}"
+        f = d / name
+        f.mkdir()
+        write_ply(f / "cloud.ply", s["points"])
+        np.save(f / "labels.npy", s["labels"])
+        np.save(f / "instances.npy", np.zeros(len(s["labels"]), np.int16))
+        pin = {"id": 0, "center_mm": s["center_mm"].tolist(), "normal": s["normal"].tolist(),
+               "euler_deg": frame_from_normal(s["normal"]).euler_deg, "diameter_mm": s["diameter_mm"],
+               "protrusion_mm": s["protrusion_mm"], "pin_range_mm": list(s["pin_range_mm"]), "conditions": conds}
+        (f / "truth.json").write_text(json.dumps({"scene": name, "seed": i, "conditions": conds, "pins": [pin]}))
+        names.append(name)
+    (d / "manifest.json").write_text(json.dumps({"seed": 0, "scenes": [{"scene": n} for n in names]}))
+    return d
+
+
+def test_metrics_conventions():
+    assert np.allclose(attitude_deg([0, 0, 1]), [0, 0, -90])
+    t = np.radians(20)
+    assert np.allclose(attitude_deg([0, np.sin(t), np.cos(t)]), [0, -20, -90])
+    assert np.allclose(wrap_deg([179.0 + 2.0, -181.0, 360.0, 180.0]), [-179.0, 179.0, 0.0, 180.0])
+    truth = {"center_mm": [0, 0, 500], "normal": [0, 0, 1]}
+    e = pose_errors([1.0, -0.2, 500.3], [0, np.sin(np.radians(1)), np.cos(np.radians(1))], truth)
+    assert e["X"] == pytest.approx(1.0) and e["Y"] == pytest.approx(-0.2) and e["Z"] == pytest.approx(0.3)
+    assert e["Ry"] == pytest.approx(-1.0) and abs(e["Rx"]) < 1e-9 and e["normal"] == pytest.approx(1.0)
+    rec = {"status": "ok", "errors": e}
+    assert is_success(rec, 1.5, 1.5) and not is_success(rec, 0.5, 0.5)
+    assert not is_success({"status": "rejected", "errors": e}, 1.5, 1.5)
+    s = summarize([rec, {"status": "error", "code": "NO_PIN", "errors": None, "timing_ms": {}}])
+    assert s["n"] == 2 and s["failures"] == 1 and s["failure_codes"] == {"NO_PIN": 1}
+    assert s["success"]["1.5/1.5"]["rate"] == 0.5 and s["mae"]["X"] == pytest.approx(1.0)
+
+
+def test_bench_cli_end_to_end(dataset, tmp_path):
+    out = tmp_path / "res"
+    r = subprocess.run([sys.executable, "-m", "pinpose", "bench", "--data", str(dataset), "--methods", "paper,fpfh-icp",
+                        "--out", str(out), "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    for m in ("paper", "fpfh-icp"):
+        recs = [json.loads(line) for line in (out / f"predictions-{m}.jsonl").read_text().splitlines()]
+        assert [x["scene"] for x in recs] == ["scene_0000", "scene_0001"]
+        assert all(x["status"] == "ok" and x["timing_ms"]["total"] > 0 for x in recs)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["overall"]["paper"]["success"]["1.5/1.5"]["rate"] == 1.0
+    assert set(summary["by_condition"]) == {"clean", "far"}
+    report = (out / "report.md").read_text()
+    assert "success 1.5 mm/1.5°" in report and "`fpfh-icp`" in report
+    for png in ("errors.png", "axis_errors.png", "success_by_condition.png"):
+        assert (out / png).stat().st_size > 1000
+
+
+def test_bench_workers_and_limit(dataset, tmp_path):
+    from pinpose.bench import BenchConfig, run_bench
+
+    recs = run_bench(BenchConfig(data=str(dataset), methods=("paper",), workers=2, limit=1), tmp_path)
+    assert len(recs["paper"]) == 1 and recs["paper"][0]["errors"]["centre"] < 1.0
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["scenes"] == ["scene_0000"] and run["config"]["workers"] == 2
+
+
+def test_bench_errors(dataset, tmp_path):
+    def bench(*args):
+        return subprocess.run([sys.executable, "-m", "pinpose", "bench", *map(str, args)], capture_output=True,
+                              text=True, timeout=120)
+
+    r = bench("--data", dataset, "--methods", "nope", "--out", tmp_path / "x")
+    assert r.returncode == 2 and "unknown method" in r.stderr
+    r = bench("--data", tmp_path / "missing", "--out", tmp_path / "x")
+    assert r.returncode == 2
+    r = bench("--ablation", "nope", "--out", tmp_path / "x")
+    assert r.returncode == 2 and "unknown ablation" in r.stderr
+
+
+def test_orbit_pose_turns_the_camera_about_its_x_axis():
+    """The rotation ablation's camera: square to the plate, then turned about its X through the end face."""
+    from pinpose.bench.ablations import orbit_pose
+
+    T_cam_pin = np.eye(4)
+    T_cam_pin[:3, :3] = np.diag([1.0, -1.0, -1.0])  # plate facing the camera, pin +z toward it
+    T_cam_pin[:3, 3] = [10, -5, 600]
+    truth = {"T_world_cam": np.eye(4).tolist(),
+             "pins": [{"T_cam_pin": T_cam_pin.tolist(), "protrusion_mm": 30.0, "normal": [0, 0, 1.0]}]}
+    centre_w = np.array([10, -5, 570.0])
+    for a in (0.0, 20.0, 40.0):
+        T = orbit_pose(truth, a)
+        R, C = T[:3, :3], T[:3, 3]
+        n_cam = R.T @ np.array([0, 0, 1.0])
+        assert np.allclose(attitude_deg(n_cam), [0, -a, -90], atol=1e-9)
+        assert np.linalg.norm(C - centre_w) == pytest.approx(np.linalg.norm(centre_w))  # distance kept
+        c_cam = R.T @ (centre_w - C)
+        assert np.allclose(c_cam[:2], 0, atol=1e-9)  # the end face stays on the optical axis
