@@ -26,6 +26,7 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     ("plane_inliers", "<", 200, "FEW_PLATE_POINTS"),
     ("end_face_points", "<", 40, "FEW_END_FACE_POINTS"),
     ("rim_fraction", "<", 0.12, "RIM_NOT_SEEN"),
+    ("end_face_height_mm", "<", 5.0, "NOT_A_PIN"),
 )
 
 

@@ -27,6 +27,9 @@ CHAMFER_SLOPE = 1.0
 LIP_ZONE_MM = 9.0
 #: Off-plate groups wider than this (mm) are other plates or members, searched for pins of their own.
 MAX_PIN_EXTENT_MM = 180.0
+#: A plate that carries a pin is at least this wide (bore plus two ligaments); narrower planes
+#: (a plate's edge, a flange) are not searched for pins.
+MIN_PLATE_WIDTH_MM = 60.0
 
 
 def _plate_points(points: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
@@ -175,6 +178,15 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     return {"center_mm": c3, "quality": quality, "end_face_normal": face_normal}
 
 
+def plate_width_mm(inliers: np.ndarray) -> float:
+    """Width of a planar patch across its narrow direction (4 standard deviations of its points)."""
+    if len(inliers) < 10:
+        return 0.0
+    sv = np.linalg.svd(inliers[:: max(1, len(inliers) // 5000)] - inliers.mean(axis=0), compute_uv=False)
+    n = min(len(inliers), 5000)
+    return float(4.0 * sv[1] / np.sqrt(n))
+
+
 def find_pins(points: np.ndarray, labels: np.ndarray | None, opts: LocateOptions, timer: Timer,
               depth: int = 0) -> tuple[list[dict], list[PinposeError]]:
     """Pins standing off the dominant plate of ``points``, and those of other plates (recursively).
@@ -186,6 +198,8 @@ def find_pins(points: np.ndarray, labels: np.ndarray | None, opts: LocateOptions
     with timer.stage("plane"):
         pl = plane.fit_plane(plate_pts, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
                              opts.min_plane_inliers)
+    if depth > 0 and plate_width_mm(plate_pts[pl.inliers]) < MIN_PLATE_WIDTH_MM:
+        return [], []  # a plate's edge, a flange or a strip: nothing that carries a pin
     with timer.stage("pin"):
         if labels is not None and (labels == 2).sum() >= 30:
             cand = np.flatnonzero(labels == 2)
