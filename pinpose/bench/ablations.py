@@ -30,6 +30,8 @@ from ..errors import PinposeError
 ABLATIONS = ("ransac-threshold", "repeatability", "slice-thickness", "rotation")
 THRESHOLDS_MM = (0.5, 1.0, 2.0, 5.0)
 REPEATS = 20
+#: The paper fits Table 3 on a down-sampled cloud (~460–710 inliers); the ablation also fits a random subset this big.
+SUBSET_POINTS = 800
 RECAPTURES = 10
 THICKNESSES_MM = (2.0, 4.0, 6.0, 8.0, 10.0)
 ROTATIONS_DEG = (0.0, 10.0, 20.0, 30.0, 40.0)
@@ -134,15 +136,23 @@ def ransac_threshold(scenes, methods, segmentation, log) -> dict:
     from ..plane import fit_plane
 
     rows = {t: [] for t in THRESHOLDS_MM}
-    for sc in scenes:
+    rows_sub = {t: [] for t in THRESHOLDS_MM}
+    for i, sc in enumerate(scenes):
         cap = _capture_of(sc)
         pts = _segment_if(_cloud(cap, segmentation), segmentation, 0)
+        sub = pts[np.random.default_rng(i).choice(len(pts), min(SUBSET_POINTS, len(pts)), replace=False)]
         for t in THRESHOLDS_MM:
             fits = [fit_plane(pts, t, 50, seed=k) for k in range(REPEATS)]
             rows[t].append(_plane_stats(fits, cap["truth_pin"]["normal"]))
+            fits = [fit_plane(sub, t, 50, seed=k, min_inliers=3) for k in range(REPEATS)]
+            rows_sub[t].append(_plane_stats(fits, cap["truth_pin"]["normal"]))
         log(f"{sc.truth['scene']}: done")
-    table = {str(t): {k: float(np.mean([r[k] for r in v])) for k in v[0]} for t, v in rows.items()}
-    return {"thresholds_mm": list(THRESHOLDS_MM), "repeats": REPEATS, "iterations": 50, "table": table,
+
+    def mean_table(r):
+        return {str(t): {k: float(np.mean([x[k] for x in v])) for k in v[0]} for t, v in r.items()}
+
+    return {"thresholds_mm": list(THRESHOLDS_MM), "repeats": REPEATS, "iterations": 50, "table": mean_table(rows),
+            "subset_points": SUBSET_POINTS, "table_subset": mean_table(rows_sub),
             "per_scene": {str(t): v for t, v in rows.items()}}
 
 
@@ -268,11 +278,17 @@ def _f(x, nd=3):
 def to_markdown(name: str, res: dict, methods: Sequence[str]) -> str:
     """The ablation's table(s) in markdown."""
     if name == "ransac-threshold":
-        lines = ["| Threshold (mm) | Average inliers | RMSE (mm) | RMSE std (mm) | Normal fluctuation (°) | Normal error vs truth (°) |",
-                 "|---|---|---|---|---|---|"]
-        for t, r in res["table"].items():
-            lines.append(f"| {float(t):g} | {r['inliers']:.0f} | {_f(r['rmse_mm'])} | {_f(r['rmse_std_mm'])} | "
-                         f"{_f(r['normal_fluctuation_deg'])} | {_f(r['normal_error_deg'])} |")
+        lines = []
+        for key, title in (("table", "Full oracle cloud"), ("table_subset", f"A random {res.get('subset_points')}-point subset (the paper's scale)")):
+            if key not in res:
+                continue
+            lines += [f"{title}, {res['repeats']} RANSAC seeds × {res['iterations']} iterations, mean over scenes:", "",
+                      "| Threshold (mm) | Average inliers | RMSE (mm) | RMSE std (mm) | Normal fluctuation (°) | Normal error vs truth (°) |",
+                      "|---|---|---|---|---|---|"]
+            for t, r in res[key].items():
+                lines.append(f"| {float(t):g} | {r['inliers']:.0f} | {_f(r['rmse_mm'])} | {_f(r['rmse_std_mm'])} | "
+                             f"{_f(r['normal_fluctuation_deg'])} | {_f(r['normal_error_deg'])} |")
+            lines.append("")
         return "\n".join(lines)
     if name == "repeatability":
         r = res["table"]

@@ -93,7 +93,8 @@ def plot_errors(records: dict[str, list[dict]], path: Path) -> None:
         ax.set_xlabel(f"{title} ({unit}, log)")
         ax.set_ylabel("fraction of pins with error ≤ x")
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper left", fontsize=8)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(loc="upper left", fontsize=8)
     fig.suptitle("Error distributions (reported failures never reach 1); dashed 1.5, dotted 0.5")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -101,7 +102,7 @@ def plot_errors(records: dict[str, list[dict]], path: Path) -> None:
 
 
 def plot_axis_errors(records: dict[str, list[dict]], path: Path) -> None:
-    """Box plots of the signed per-axis errors (X, Y, Z mm; Rx, Ry, Rz deg), clipped to ±10."""
+    """Box plots of the signed per-axis errors (X, Y, Z mm; Rx, Ry, Rz deg), clipped to ±100, symmetric log scale."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -111,15 +112,19 @@ def plot_axis_errors(records: dict[str, list[dict]], path: Path) -> None:
     fig, axes = plt.subplots(1, 6, figsize=(15, 4), sharey=False)
     for ax, k in zip(axes, AXES_MM + AXES_DEG):
         data = [np.clip([r["errors"][k] for r in records[m] if r.get("errors") and r.get("status") == "ok"] or [np.nan],
-                        -10, 10) for m in methods]
+                        -100, 100) for m in methods]
         ax.boxplot(data, showfliers=True, flierprops={"markersize": 2})
         ax.set_xticks(range(1, len(methods) + 1), methods, rotation=45, ha="right", fontsize=8)
         ax.axhline(0, color="grey", lw=0.8)
         for tol in (-1.5, 1.5):
             ax.axhline(tol, color="grey", ls="--", lw=0.8)
         ax.set_title(f"{k} ({'mm' if k in AXES_MM else '°'})")
-        ax.set_ylim(-10.5, 10.5)
-    fig.suptitle("Signed errors per axis, clipped to ±10 (dashed ±1.5)")
+        ax.set_yscale("symlog", linthresh=0.5)
+        ax.set_ylim(-120, 120)
+        ticks = [-100, -10, -1.5, 0, 1.5, 10, 100]
+        ax.set_yticks(ticks, [f"{t:g}" for t in ticks])
+        ax.minorticks_off()
+    fig.suptitle("Signed errors per axis (symmetric log scale, linear within ±0.5, clipped to ±100; dashed ±1.5)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -36,6 +36,7 @@ class BenchConfig:
     seed: int = 0
     workers: int = 1
     limit: Optional[int] = None
+    weights: Optional[str] = None
     scenes: list[str] = field(default_factory=list)
 
 
@@ -102,7 +103,8 @@ def pin_conditions(truth: dict, pin: dict) -> list[str]:
     return list(c if c is not None else truth.get("conditions", []))
 
 
-def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int) -> list[dict]:
+def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
+              weights: Optional[str] = None) -> list[dict]:
     """Every method on every pin of one scene; one record per (pin, method)."""
     from ..pipeline import locate
     from .metrics import pose_errors
@@ -123,7 +125,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int)
             pts = pin_points(scene, pid)
         else:
             pts = scene["points"]
-        opts = dict(segmentation=segmentation, seed=seed, pin_range_mm=tuple(tp["pin_range_mm"]),
+        opts = dict(segmentation=segmentation, seed=seed, weights=weights, pin_range_mm=tuple(tp["pin_range_mm"]),
                     model_dims_mm=(float(tp["diameter_mm"]), float(tp["protrusion_mm"])))
         for m in methods:
             try:
@@ -167,6 +169,15 @@ def _error_record(scene, pid, method, code, message, conds, load_ms=0.0, n_point
             "quality": {}}
 
 
+def _check_segmentation(weights: Optional[str]) -> None:
+    """``--segmentation auto`` needs the network and its weights: say so before running anything."""
+    try:
+        from ..segment.infer import resolve_weights
+    except ImportError as exc:
+        raise PinposeError("NOT_AVAILABLE", f"segmentation is not available in this install ({exc})") from None
+    resolve_weights(weights)
+
+
 def _worker_init(threads: int) -> None:
     """One BLAS/OpenMP thread per worker process when several share the cores."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -196,6 +207,8 @@ def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[in
     if cfg.workers < 1:
         raise PinposeError("BAD_ARGUMENT", f"--workers must be >= 1, got {cfg.workers}")
     scenes = list_scenes(cfg.data, cfg.limit)
+    if cfg.segmentation == "auto":
+        _check_segmentation(cfg.weights)
     cfg.scenes = [s.name for s in scenes]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -214,14 +227,14 @@ def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[in
     try:
         if cfg.workers == 1:
             for i, s in enumerate(scenes):
-                take(run_scene(str(s), methods, cfg.segmentation, cfg.seed), s.name, i + 1)
+                take(run_scene(str(s), methods, cfg.segmentation, cfg.seed, cfg.weights), s.name, i + 1)
         else:
             import multiprocessing as mp
 
             threads = max(1, (os.cpu_count() or 1) // cfg.workers)
             with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
                                      initargs=(threads,)) as pool:
-                futs = {pool.submit(run_scene, str(s), methods, cfg.segmentation, cfg.seed): s for s in scenes}
+                futs = {pool.submit(run_scene, str(s), methods, cfg.segmentation, cfg.seed, cfg.weights): s for s in scenes}
                 for i, f in enumerate(as_completed(futs)):
                     take(f.result(), futs[f].name, i + 1)
     finally:

@@ -22,6 +22,7 @@ def bench_cmd(
     segmentation: str = typer.Option("none", "--segmentation", help="none: each pin's true pin + plate points (oracle); auto: the network."),
     ablation: Optional[str] = typer.Option(None, "--ablation", help="ransac-threshold | repeatability | slice-thickness | rotation (scenes from pinpose.synth)."),
     limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N scenes."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="--segmentation auto: network weights (default: the shipped ones)."),
     seed: int = typer.Option(0, "--seed", help="Seed of every method's random steps (ablations: the first scene seed)."),
     scenes: int = typer.Option(0, "--scenes", help="Ablations: scenes drawn (0: the ablation's default)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
@@ -49,7 +50,8 @@ def bench_cmd(
     from ..bench.report import write_report
     from ..bench.runner import BenchConfig, run_bench
 
-    cfg = BenchConfig(data=str(data), methods=names, segmentation=segmentation, seed=seed, workers=workers, limit=limit)
+    cfg = BenchConfig(data=str(data), methods=names, segmentation=segmentation, seed=seed, workers=workers, limit=limit,
+                      weights=str(weights) if weights else None)
     if progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
