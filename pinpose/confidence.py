@@ -48,6 +48,8 @@ def score(quality: dict) -> tuple[float, str | None]:
         return 0.0, "NO_RIM_CIRCLE"
     conf = 1.0
     for key, good, bad in RAMPS:
+        if key == "rim_wall_disagreement_mm" and quality.get("face_rim_fraction", 0.0) >= 0.5:
+            continue  # a well-seen rim overrules the wall (a mushroomed lip, flying pixels): no doubt left
         if key in quality:
             conf *= ramp(quality[key], good, bad)
     conf = float(conf)
