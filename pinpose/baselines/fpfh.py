@@ -19,7 +19,7 @@ from ..pipeline import register_method
 from .model import PinModel, make_model, model_dims, pose_from_transform
 
 #: Voxel size (mm) of both clouds; the one tuned parameter (see docs/results.md).
-VOXEL_MM = 3.0
+VOXEL_MM = 4.0
 #: Fewer RANSAC inlier correspondences than this is reported as NO_MATCH.
 MIN_CORRESPONDENCES = 10
 

@@ -78,6 +78,20 @@ def scene_cloud(points: np.ndarray, spacing: float) -> np.ndarray:
     return np.ascontiguousarray(np.hstack([np.asarray(down.points), np.asarray(down.normals)]), dtype=np.float32)
 
 
+def _best_pose(candidates: list, model_pts: np.ndarray, scene_pts: np.ndarray) -> tuple[np.ndarray, float]:
+    """The candidate pose putting the most model points within 1.5 refine spacings of a scene point."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(np.asarray(scene_pts, dtype=np.float64))
+    best, best_f = candidates[0], -1.0
+    for T in candidates:
+        d, _ = tree.query(model_pts @ T[:3, :3].T + T[:3, 3], distance_upper_bound=1.5 * REFINE_SPACING_MM)
+        f = float(np.isfinite(d).mean())
+        if f > best_f:
+            best, best_f = T, f
+    return best, best_f
+
+
 @register_method("ppf")
 def locate_ppf(points: np.ndarray, opts, timer) -> list[dict]:
     """Point-pair-feature voting (Drost) then OpenCV ICP; centre and normal from the model's pose."""
@@ -94,17 +108,18 @@ def locate_ppf(points: np.ndarray, opts, timer) -> list[dict]:
         poses = det.match(scene, 1.0 / SCENE_REFERENCE_STEP, 0.9 * sp / model.extent_mm)
     if not poses:
         raise PinposeError("NO_MATCH", "PPF voting found no pose")
-    top = list(poses[:TOP_POSES])
+    voted = [np.array(q.pose, dtype=np.float64) for q in poses[:TOP_POSES]]
     with timer.stage("refine"):
-        _, top = cv2.ppf_match_3d.ICP(*ICP_PARAMS).registerModelToScene(model_pc, scene_dense, top)
-    ok = [q for q in top if np.isfinite(q.residual) and q.residual < 1e6]
-    if not ok:
-        raise PinposeError("NO_MATCH", "OpenCV ICP diverged from every PPF pose")
-    best = min(ok, key=lambda q: (q.residual, -q.numVotes))
-    centre, normal = pose_from_transform(np.asarray(best.pose), model)
+        _, top = cv2.ppf_match_3d.ICP(*ICP_PARAMS).registerModelToScene(model_pc, scene_dense, list(poses[:TOP_POSES]))
+        refined = [np.array(q.pose, dtype=np.float64) for q in top
+                   if np.isfinite(q.residual) and q.residual < 1e6 and np.isfinite(q.pose).all()]
+        # OpenCV's ICP now and then runs away (its residual stays small on the few points it keeps), so the
+        # candidates, voted and refined, are ranked by the share of model points that land on the scene
+        best, fitness = _best_pose(voted + refined, model_pc[:, :3].astype(np.float64), scene_dense[:, :3])
+    centre, normal = pose_from_transform(best, model)
     fr = frame_from_normal(normal)
     quality = {"model_dims_mm": list(dims), "model_points": int(len(model.points)), "refine_model_points": int(len(model_pc)), "spacing_mm": sp,
-               "scene_points": int(len(scene)), "poses": len(poses), "votes": int(best.numVotes),
-               "icp_residual": float(best.residual), "trained_now": trained_now,
+               "scene_points": int(len(scene)), "poses": len(poses), "votes_top": int(poses[0].numVotes),
+               "fitness": fitness, "trained_now": trained_now,
                "reference_axis": fr.reference_axis}
     return [{"center_mm": centre, "rotation": fr.rotation, "quality": quality}]
