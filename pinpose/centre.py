@@ -29,7 +29,7 @@ def circle_from_3(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def circle_ransac(
     xy: np.ndarray, threshold_mm: float, radius_range_mm: tuple[float, float], iterations: int = 300,
-    rng: np.random.Generator | None = None, max_eval: int = 3000,
+    rng: np.random.Generator | None = None, max_eval: int = 1200,
 ) -> np.ndarray:
     """RANSAC circle: inlier mask of the 3-point circle with most points within ``threshold_mm``.
 

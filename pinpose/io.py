@@ -98,9 +98,10 @@ def check_points(points: np.ndarray, source: str = "<array>") -> np.ndarray:
     pts = cloud.points
     if len(pts) < 3:
         raise PinposeError("TOO_FEW_POINTS", f"{source}: {len(pts)} finite points; at least 3 are needed")
-    centred = pts - pts.mean(axis=0)
-    sv = np.linalg.svd(centred[:: max(1, len(pts) // 20000)], compute_uv=False)
-    if sv[1] <= 1e-9 * max(sv[0], 1e-12):
+    sub = pts[:: max(1, len(pts) // 20000)]
+    centred = sub - sub.mean(axis=0)
+    ev = np.linalg.eigvalsh(centred.T @ centred)  # ascending: ev[1] is the second-largest spread
+    if ev[1] <= 1e-18 * max(ev[2], 1e-24):
         raise PinposeError("DEGENERATE_CLOUD", f"{source}: the points are collinear (or all equal); no plane fits them")
     return pts
 

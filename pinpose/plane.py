@@ -63,7 +63,7 @@ def iterations_needed(inlier_ratio: float, p: float = 0.99, s: int = 3) -> float
 
 def signed_distance(points: np.ndarray, normal: np.ndarray, point: np.ndarray) -> np.ndarray:
     """Signed distance (mm) of each point to the plane; positive on the side ``normal`` points to."""
-    return (np.asarray(points) - point) @ normal
+    return np.asarray(points) @ normal - float(np.dot(point, normal))
 
 
 def orient_away_from_camera(normal: np.ndarray, point: np.ndarray) -> np.ndarray:
@@ -73,10 +73,16 @@ def orient_away_from_camera(normal: np.ndarray, point: np.ndarray) -> np.ndarray
 
 
 def refine_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Total least-squares plane through ``points`` (SVD): returns ``(unit normal, centroid)``."""
+    """Total least-squares plane through ``points``: returns ``(unit normal, centroid)``.
+
+    The normal is the eigenvector of the smallest eigenvalue of the 3×3 scatter matrix (the same
+    answer as the SVD of the centred points, in O(N) with a 3×3 eigenproblem).
+    """
     centroid = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
-    return vt[2] / np.linalg.norm(vt[2]), centroid
+    c = points - centroid
+    _, vecs = np.linalg.eigh(c.T @ c)
+    n = vecs[:, 0]
+    return n / np.linalg.norm(n), centroid
 
 
 #: RANSAC hypotheses are scored on at most this many points (a seeded random subset).

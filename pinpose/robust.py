@@ -40,10 +40,23 @@ def _plate_points(points: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
 
 def local_plane(plate_pts: np.ndarray, around: np.ndarray, radius_mm: float, opts: LocateOptions,
                 fallback: plane.Plane) -> plane.Plane:
-    """The plate plane fitted on plate points within ``radius_mm`` (in 3-D) of ``around``; else ``fallback``."""
-    near = plate_pts[np.linalg.norm(plate_pts - around, axis=1) < radius_mm]
+    """The plate plane fitted on plate points within ``radius_mm`` (in 3-D) of ``around``; else ``fallback``.
+
+    When most of those points already lie on ``fallback`` (one plate), the plane is only refined on
+    them; otherwise (another plate, a bent plate) RANSAC is run on the neighbourhood.
+    """
+    d2 = np.einsum("ij,ij->i", plate_pts - around, plate_pts - around)
+    near = plate_pts[d2 < radius_mm**2]
     if len(near) < max(200, opts.min_plane_inliers):
         return fallback
+    on = np.abs(plane.signed_distance(near, fallback.normal, fallback.point)) <= opts.ransac_threshold_mm
+    if on.mean() >= 0.7:
+        n, c = plane.refine_plane(near[on])
+        n = plane.orient_away_from_camera(n, c)
+        dist = plane.signed_distance(near, n, c)
+        inl = np.abs(dist) <= opts.ransac_threshold_mm
+        return plane.Plane(n, c, inl, float(np.sqrt(np.mean(dist[inl] ** 2))), fallback.ransac_iterations,
+                           plane.iterations_needed(inl.mean()))
     try:
         return plane.fit_plane(near, opts.ransac_threshold_mm, max(opts.ransac_iterations, 100), opts.seed,
                                opts.min_plane_inliers)
