@@ -101,7 +101,7 @@ def check_points(points: np.ndarray, source: str = "<array>") -> np.ndarray:
     sub = pts[:: max(1, len(pts) // 20000)]
     centred = sub - sub.mean(axis=0)
     ev = np.linalg.eigvalsh(centred.T @ centred)  # ascending: ev[1] is the second-largest spread
-    if ev[1] <= 1e-18 * max(ev[2], 1e-24):
+    if ev[1] <= 1e-12 * max(ev[2], 1e-24):  # spread ratio below 1e-6
         raise PinposeError("DEGENERATE_CLOUD", f"{source}: the points are collinear (or all equal); no plane fits them")
     return pts
 
