@@ -49,7 +49,7 @@ class ModelConfig:
     npoints: tuple[int, ...] = (512, 128, 32, 8)
     #: One tuple of radii per SA level (one radius for ssg/mrg, several for msg).
     radii: tuple[tuple[float, ...], ...] = ((0.25,), (0.5,), (1.0,), (2.0,))
-    nsamples: tuple[tuple[int, ...], ...] = ((32,), (32,), (32,), (32,))
+    nsamples: tuple[tuple[int, ...], ...] = ((16,), (32,), (32,), (32,))
     #: One MLP (tuple of widths) per SA level; msg uses the same MLP widths for every radius.
     sa_mlps: tuple[tuple[int, ...], ...] = ((16, 16, 32), (32, 32, 64), (64, 64, 128), (128, 128, 256))
     #: One MLP per FP level, from the coarsest back to the input points.

@@ -77,7 +77,12 @@ class TrainConfig:
     threads: int = 1
     resume: bool = False
     val_fraction: float = 0.1
-    p_fine: float = 0.6
+    p_fine: float = 0.5
+    #: Among fine views: crops centred on plate points away from the pin / on background.
+    #: 0 by default: inference only crops around pins, and a 128 mm crop of plate with no pin
+    #: in it looks like any other steel face (the label is not decidable from the crop).
+    p_plate: float = 0.0
+    p_background: float = 0.0
     max_steps: int = 0  # stop after this many optimizer steps (0: no limit); for smoke tests
     cache_dir: str | None = None
     progress: bool = True
@@ -192,7 +197,8 @@ def train(cfg: TrainConfig, console=None) -> dict:
     log(f"train: {len(tr_scenes)} scenes, val: {len(va_scenes)} scenes, {world} process(es), {cfg.threads} thread(s)")
     t_cache = time.perf_counter()
     aug = D.Augment()
-    train_ds = D.SegDataset(scenes=tr_scenes, cache_dir=cache, n_points=cfg.points, augment=aug, p_fine=cfg.p_fine, seed=cfg.seed)
+    train_ds = D.SegDataset(scenes=tr_scenes, cache_dir=cache, n_points=cfg.points, augment=aug, p_fine=cfg.p_fine,
+                          p_plate=cfg.p_plate, p_background=cfg.p_background, seed=cfg.seed)
     val_ds = D.SegDataset(scenes=va_scenes, cache_dir=vcache, n_points=cfg.points, augment=None, views_per_scene=2, seed=cfg.seed + 1)
     log(f"caches ready in {time.perf_counter() - t_cache:.1f} s")
 
@@ -350,7 +356,7 @@ def main(argv: list[str] | None = None) -> None:
         ap.add_argument(f"--{name.replace('_', '-')}", default=None)
     for name in ("epochs", "batch", "lr_step", "seed", "points", "threads", "max_steps"):
         ap.add_argument(f"--{name.replace('_', '-')}", type=int, default=getattr(defaults, name))
-    for name in ("lr", "lr_gamma", "weight_decay", "val_fraction", "p_fine"):
+    for name in ("lr", "lr_gamma", "weight_decay", "val_fraction", "p_fine", "p_plate", "p_background"):
         ap.add_argument(f"--{name.replace('_', '-')}", type=float, default=getattr(defaults, name))
     ap.add_argument("--preset", default=defaults.preset, choices=sorted(PRESETS))
     ap.add_argument("--variant", default=defaults.variant, choices=["ssg", "msg", "mrg"])
