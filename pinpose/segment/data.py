@@ -208,9 +208,16 @@ def coarse_view(points_mm: np.ndarray, n_points: int = N_POINTS, rng=None) -> Vi
     """Whole-scene view (see module docstring)."""
     rng = rng if rng is not None else np.random.default_rng(0)
     _, keep, v = scene_pools(points_mm, n_points)
+    return coarse_view_from_pool(points_mm, keep, n_points, rng, v)
+
+
+def coarse_view_from_pool(points_mm, pool, n_points, rng, voxel_mm) -> View:
+    """The coarse view of a coarse pool: its ``n_points`` points nearest its mean (all of them
+    when the pool is no larger), centred on their mean."""
+    keep = nearest(points_mm, pool, points_mm[pool].mean(0), n_points)
     sel = keep[sample_fixed(len(keep), n_points, rng)]
     center = points_mm[keep].mean(0)
-    return View(normalise(points_mm[sel], center), sel, center, v)
+    return View(normalise(points_mm[sel], center), sel, center, voxel_mm)
 
 
 def fine_view(
@@ -235,8 +242,21 @@ def fine_view(
         return None
     if candidates is None:
         inside = inside[voxel_downsample(points_mm[inside], voxel_mm)]
+    inside = nearest(points_mm, inside, center_mm, n_points)
     sel = inside[sample_fixed(len(inside), n_points, rng)]
     return View(normalise(points_mm[sel], center_mm), sel, center_mm, voxel_mm)
+
+
+def nearest(points_mm: np.ndarray, idx: np.ndarray, center_mm: np.ndarray, n: int) -> np.ndarray:
+    """The (at most) ``n`` of ``idx`` nearest to ``center_mm``, in their original order.
+
+    Views larger than the network input are cut to the points nearest their centre, never
+    thinned: the density the network sees is the pool's, whatever the input size.
+    """
+    if len(idx) <= n:
+        return idx
+    d2 = ((points_mm[idx] - center_mm) ** 2).sum(1)
+    return np.sort(idx[np.argpartition(d2, n - 1)[:n]])
 
 
 # --------------------------------------------------------------------------- augmentation
@@ -378,7 +398,7 @@ class SegDataset:
         cdir = Path(cache_dir) if cache_dir else default_cache_dir(data_dir if data_dir is not None else self.scenes[0].parent)
         self.files = []
         for s in self.scenes:
-            self.files.append(build_cache(s, cdir, n_points))
+            self.files.append(build_cache(s, cdir))  # pools sized for the inference input (N_POINTS)
             if progress is not None:
                 progress()
 
@@ -393,6 +413,15 @@ class SegDataset:
             return np.random.default_rng([self.seed, i])
         return np.random.default_rng([self.seed, self.epoch, i])
 
+    def _load(self, k: int) -> dict:
+        """The cached arrays of scene ``k`` (kept in memory after the first read)."""
+        if not hasattr(self, "_mem"):
+            self._mem = {}
+        if k not in self._mem:
+            with np.load(self.files[k], allow_pickle=False) as z:
+                self._mem[k] = {name: z[name] for name in z.files}
+        return self._mem[k]
+
     def _pick_crop(self, rng, n_pins: int, n_plate: int, n_crops: int) -> int:
         """Crop index: a pin crop, else (``p_plate``) a plate crop, else (``p_background``) background."""
         n_bg = n_crops - n_pins - n_plate
@@ -405,7 +434,7 @@ class SegDataset:
 
     def __getitem__(self, i: int):
         rng = self._rng(i)
-        z = np.load(self.files[i // self.views_per_scene], allow_pickle=False)
+        z = self._load(i // self.views_per_scene)
         aug = self.augment
         n_pins, n_crops = int(z["n_pins"]), int(z["n_crops"])
         if self.augment is None:
@@ -413,7 +442,7 @@ class SegDataset:
         else:
             kind = "fine" if rng.random() < self.p_fine else "coarse"
         if kind == "fine" and n_crops:
-            j = self._pick_crop(rng, n_pins, int(z["n_plate_crops"]) if "n_plate_crops" in z.files else 0, n_crops)
+            j = self._pick_crop(rng, n_pins, int(z["n_plate_crops"]) if "n_plate_crops" in z else 0, n_crops)
             pts = z[f"crop{j}_xyz"].astype(np.float64)
             lab = z[f"crop{j}_lab"]
             center = z[f"crop{j}_center"].copy()
@@ -432,6 +461,14 @@ class SegDataset:
             keep = _dropout(len(pts), aug, rng)
             if aug is not None and rng.random() < aug.crop_prob:
                 keep = _rect_crop(pts, keep, rng)
+            if len(keep) > self.n_points:
+                # a view smaller than the scene: the points nearest a centre near a pin (half of
+                # the time) or anywhere; at inference the coarse pool (~16k) is seen whole
+                if n_pins and rng.random() < 0.5:
+                    c = z["crop0_center"] + rng.normal(0, 60.0, 3)
+                else:
+                    c = pts[keep[rng.integers(len(keep))]]
+                keep = nearest(pts, keep, c, self.n_points)
             sel = keep[sample_fixed(len(keep), self.n_points, rng)]
             center = pts[keep].mean(0)
             v = View(normalise(pts[sel], center), sel, center, float(z["coarse_voxel"]))

@@ -195,9 +195,7 @@ def segment(
     with torch_threads(threads or default_threads()):
         fine_pool, coarse_pool, cvox, inv = D.scene_pools(pts, n_points, return_inverse=True)
         pool = pts[fine_pool]  # the scene at FINE_VOXEL_MM: labels are decided here
-        sel = coarse_pool[D.sample_fixed(len(coarse_pool), n_points, rng)]
-        centre = pts[coarse_pool].mean(0)
-        cview = D.View(D.normalise(pts[sel], centre), sel, centre, cvox)
+        cview = D.coarse_view_from_pool(pts, coarse_pool, n_points, rng, cvox)
         t["prepare"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         (clab,) = predict_views(model, [cview])

@@ -47,6 +47,11 @@ class ModelConfig:
     num_classes: int = NUM_CLASSES
     in_channels: int = 0
     npoints: tuple[int, ...] = (512, 128, 32, 8)
+    #: If set, each SA level samples ``max(4, round(N * ratio))`` centres of an N-point input
+    #: instead of ``npoints``: the centres' density per unit area then does not depend on N, so
+    #: a network trained on small views runs unchanged on larger ones (npoints are then the
+    #: counts at N = 16384, for the record).
+    npoint_ratios: tuple[float, ...] | None = (1 / 32, 1 / 128, 1 / 512, 1 / 2048)
     #: One tuple of radii per SA level (one radius for ssg/mrg, several for msg).
     radii: tuple[tuple[float, ...], ...] = ((0.25,), (0.5,), (1.0,), (2.0,))
     nsamples: tuple[tuple[int, ...], ...] = ((16,), (32,), (32,), (32,))
@@ -72,8 +77,9 @@ class ModelConfig:
     def from_json(cls, text: str) -> "ModelConfig":
         d = json.loads(text)
         d.setdefault("xyz_features", False)  # files written before the option existed
-        for k in ("npoints", "mrg_mlp"):
-            if k in d:
+        d.setdefault("npoint_ratios", None)  # files written before the option existed
+        for k in ("npoints", "mrg_mlp", "npoint_ratios"):
+            if k in d and d[k] is not None:
                 d[k] = tuple(d[k])
         for k in ("radii", "nsamples", "sa_mlps", "fp_mlps"):
             if k in d:
@@ -142,8 +148,8 @@ class SetAbstraction(nn.Module):
         self.mrg = _mlp2d([3, *mrg_mlp]) if mrg_mlp else None
         self.out_ch = mlp[-1] * len(self.radii) + (mrg_mlp[-1] if mrg_mlp else 0)
 
-    def forward(self, xyz, feats, raw_xyz=None):
-        idx = ops.furthest_point_sampling(xyz, self.npoint)
+    def forward(self, xyz, feats, raw_xyz=None, npoint=None):
+        idx = ops.furthest_point_sampling(xyz, min(npoint or self.npoint, xyz.shape[1]))
         centers = gather_points(xyz, idx)
         outs = [
             mlp(group(xyz, feats, centers, r, k)).amax(dim=3)
@@ -208,8 +214,11 @@ class PointNet2Seg(nn.Module):
             t = xyz.transpose(1, 2)
             features = t.contiguous() if features is None else torch.cat([t, features], 1)
         xyzs, feats = [xyz], [features]
-        for sa in self.sa:
-            x, f = sa(xyzs[-1], feats[-1], raw_xyz=xyz)
+        n_in = xyz.shape[1]
+        ratios = self.config.npoint_ratios
+        for i, sa in enumerate(self.sa):
+            npoint = max(4, int(round(n_in * ratios[i]))) if ratios else None
+            x, f = sa(xyzs[-1], feats[-1], raw_xyz=xyz, npoint=npoint)
             xyzs.append(x)
             feats.append(f)
         f = feats[-1]

@@ -43,6 +43,7 @@ from .model import ModelConfig, build_model, count_parameters, save_weights
 PRESETS: dict[str, dict] = {
     "tiny": dict(
         npoints=(128, 32),
+        npoint_ratios=None,
         radii=((0.3,), (0.8,)),
         nsamples=((8,), (8,)),
         sa_mlps=((8, 16), (16, 32)),
