@@ -18,8 +18,8 @@ class LocateOptions(BaseModel):
     Attributes
     ----------
     method : str
-        ``"paper"`` (the paper's §2.2–2.3); other methods register themselves in
-        :mod:`pinpose.pipeline`.
+        ``"robust"`` (default: rim circle, automatic pin range, several pins, confidence),
+        ``"paper"`` (the paper's §2.2–2.3), or any method registered in :mod:`pinpose.pipeline`.
     segmentation : {"none", "auto"}
         ``"none"``: the cloud is already pin + lug plate (the paper's data1).
         ``"auto"``: run the shipped PointNet++ network first.
@@ -40,7 +40,7 @@ class LocateOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    method: str = "paper"
+    method: str = "robust"
     segmentation: Literal["none", "auto"] = "none"
     pin_range_mm: Optional[tuple[float, float]] = None
     slice_thickness_mm: float = Field(5.0)

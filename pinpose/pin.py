@@ -74,7 +74,8 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
     h = height_mm[np.isfinite(height_mm)]
     if len(h) < 10:
         return None
-    edges = np.arange(h.min() - bin_mm, h.max() + 2 * bin_mm, bin_mm)
+    n_bins = int(np.ceil((h.max() - h.min()) / bin_mm)) + 4  # two empty bins each side: every peak is interior
+    edges = h.min() - 2 * bin_mm + bin_mm * np.arange(n_bins + 1)
     counts, _ = np.histogram(h, edges)
     smooth = np.convolve(counts, [0.25, 0.5, 0.25], mode="same")
     peaks = [i for i in range(1, len(smooth) - 1) if smooth[i] >= smooth[i - 1] and smooth[i] > smooth[i + 1]]

@@ -103,9 +103,10 @@ def test_locate_no_plane_and_degenerate(tmp_path):
 def test_demo_example_is_accurate():
     root = Path(__file__).resolve().parents[1]
     truth = json.loads((root / "examples/scan_truth.json").read_text())["pins"][0]
-    r = run("locate", root / "examples/scan.ply", "--pin-range", "28:40", "--json")
-    pin = json.loads(r.stdout)["pins"][0]
-    assert np.linalg.norm(np.subtract(pin["center_mm"], truth["center_mm"])) < 0.5
+    for args in (["--method", "paper", "--pin-range", "28:40"], []):  # the paper's method, then the default (robust)
+        r = run("locate", root / "examples/scan.ply", "--json", *args)
+        pin = json.loads(r.stdout)["pins"][0]
+        assert np.linalg.norm(np.subtract(pin["center_mm"], truth["center_mm"])) < 0.5
 
 
 def test_locate_eye_in_hand_robot_pose_and_pictures(files, scene, tmp_path):
@@ -116,8 +117,8 @@ def test_locate_eye_in_hand_robot_pose_and_pictures(files, scene, tmp_path):
     x[:3, 3] = [10, 20, 150]
     (tmp_path / "eih.json").write_text(json.dumps({"matrix": x.tolist(), "setup": "eye-in-hand", "euler": "xyz"}))
     pose = [400, -200, 800, 180, 0, 90]
-    r = run("locate", files / "scene.ply", "--pin-range", f"{a}:{b}", "--json", "--base-from-camera", tmp_path / "eih.json",
-            "--robot-pose", ",".join(map(str, pose)), "--render", tmp_path / "r.png", "--render-slices", tmp_path / "s.png")
+    r = run("locate", files / "scene.ply", "--method", "paper", "--pin-range", f"{a}:{b}", "--json",
+            "--base-from-camera", tmp_path / "eih.json", "--robot-pose", ",".join(map(str, pose)), "--render", tmp_path / "r.png", "--render-slices", tmp_path / "s.png")
     assert r.returncode == 0, r.stdout + r.stderr
     pin = json.loads(r.stdout)["pins"][0]
     t = pose_to_matrix(pose, "xyz") @ x

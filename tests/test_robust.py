@@ -35,7 +35,7 @@ def test_robust_with_a_missing_sector_of_the_end_face():
     ang = np.arctan2(d @ v, d @ u)
     hole = on_face & (ang > 0.2) & (ang < 1.6)  # ~80° of the face returns nothing
     pts = pts[~hole]
-    paper = pinpose.locate(pts, pin_range_mm=s["pin_range_mm"]).pins[0]
+    paper = pinpose.locate(pts, method="paper", pin_range_mm=s["pin_range_mm"]).pins[0]
     robust = pinpose.locate(pts, method="robust").pins[0]
     assert _err(robust, s) < 0.4
     assert _err(paper, s) > 2 * _err(robust, s)
@@ -87,3 +87,8 @@ def test_plate_without_pin_is_refused(scene):
     with pytest.raises(PinposeError) as exc:
         pinpose.locate(scene["points"][scene["labels"] == 1], method="robust")
     assert exc.value.code == "NO_PIN"
+
+
+def test_end_face_height_of_a_noise_free_face():
+    assert find_end_face_height(np.full(500, 35.0)) == pytest.approx(35.0)
+    assert find_end_face_height(np.r_[np.full(500, 35.0), np.linspace(0, 35, 50)]) == pytest.approx(35.0)

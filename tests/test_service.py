@@ -120,7 +120,8 @@ def test_good_cloud_matches_python_api(client, files, scene, fmt, how):
 
 def test_options_and_base_frame(client, files, scene):
     r = client.post("/v1/locate", content=files["ply"],
-                    params={"pin_range_mm": _range(scene), "slice_thickness_mm": 4, "robot_pose": ROBOT_POSE})
+                    params={"method": "paper", "pin_range_mm": _range(scene), "slice_thickness_mm": 4,
+                            "robot_pose": ROBOT_POSE})
     assert r.status_code == 200, r.text
     pin = r.json()["pins"][0]
     assert pin["quality"]["slab_edges_mm"][1] - pin["quality"]["slab_edges_mm"][0] <= 4.0 + 1e-9
@@ -147,7 +148,7 @@ def _bad_inputs(files, scene):
         ("all NaN", _npy_bytes(np.full((100, 3), np.nan)), {"pin_range_mm": rng}, "application/x-npy", 400, "NO_FINITE_POINTS"),
         ("metres read as mm", _npy_bytes(scene["points"] / 1000.0), {"pin_range_mm": rng}, "application/x-npy", 400, "UNIT_MISMATCH"),
         ("bad npy shape", _npy_bytes(np.zeros((10, 2))), {"pin_range_mm": rng}, "application/x-npy", 400, "BAD_FILE"),
-        ("no pin range", ply, {}, "application/x-ply", 400, "BAD_ARGUMENT"),
+        ("no pin range for the paper method", ply, {"method": "paper"}, "application/x-ply", 400, "BAD_ARGUMENT"),
         ("bad range", ply, {"pin_range_mm": "45:25"}, "application/x-ply", 400, "BAD_ARGUMENT"),
         ("non-numeric option", ply, {"pin_range_mm": rng, "ransac_iterations": "many"}, "application/x-ply", 400, "BAD_ARGUMENT"),
         ("zero iterations", ply, {"pin_range_mm": rng, "ransac_iterations": 0}, "application/x-ply", 400, "BAD_ARGUMENT"),
@@ -309,14 +310,15 @@ def test_tcp_without_calibration_or_cloud(tmp_path, scene):
     empty.mkdir()
     from pinpose.robot_tcp import RobotTCPServer
 
-    srv = RobotTCPServer(Engine(watcher=Watcher(empty, settle_s=0.1, wait_s=0.2)), "127.0.0.1", 0).start()
+    srv = RobotTCPServer(Engine(watcher=Watcher(empty, settle_s=0.1, wait_s=0.2), defaults={"method": "paper"}),
+                         "127.0.0.1", 0).start()
     try:
         r = _Robot(srv.port)
         assert r.ask("LOCATE\n") == "4,0,NOT_CALIBRATED"
         assert r.ask(f"LOCATE,{ROBOT_POSE}\n") == "4,0,NOT_CALIBRATED"
         assert r.ask("LOCATE_CAM\n") == "3,0,FILE_NOT_FOUND"
         write_ply(empty / "a.ply", scene["points"])
-        assert r.ask("LOCATE_CAM\n") == "2,0,BAD_ARGUMENT"  # no pin range in the defaults
+        assert r.ask("LOCATE_CAM\n") == "2,0,BAD_ARGUMENT"  # the paper method without a pin range
         r.close()
     finally:
         srv.stop()

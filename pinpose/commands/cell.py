@@ -71,7 +71,7 @@ def serve_cmd(
     unit: str = typer.Option("mm", "--unit", help="Unit of incoming clouds: mm or m."),
     segmentation: str = typer.Option("none", "--segmentation", help="Default: none or auto (network loaded once at start)."),
     weights: Optional[str] = typer.Option(None, "--weights", help="Segmentation weights (default: shipped)."),
-    method: str = typer.Option("paper", "--method", help="Default pose method."),
+    method: str = typer.Option("robust", "--method", help="Default pose method."),
     pin_range: Optional[str] = typer.Option(None, "--pin-range", help="Default A:B, end-face height above the plate, mm."),
     slice_thickness: float = typer.Option(5.0, "--slice-thickness", help="Default slab thickness, mm."),
 ) -> None:
@@ -146,7 +146,7 @@ def view_cmd(
         from ..pipeline import locate
 
         try:
-            result = locate(c.points, pin_range_mm=rng)
+            result = locate(c.points, method="paper", pin_range_mm=rng)
         except PinposeError as exc:
             if exc.code not in ("NO_PLANE", "NO_PIN"):
                 raise
