@@ -2,8 +2,9 @@
 
 A method is a function ``(points_mm, options, timer[, labels]) -> list[dict]`` registered with
 :func:`register_method`; each returned dict holds ``center_mm``, ``rotation`` and ``quality``
-(and optionally ``status``, ``reason``, ``confidence``). ``labels`` (1 plate, 2 pin, aligned with
-``points_mm``) is passed to methods that accept it when the network segmented the scene.
+(and optionally ``status``, ``reason``, ``confidence``). Methods that accept ``labels`` get the
+whole cloud and the network's labels (0 background, 1 plate, 2 pin; ``None`` without
+segmentation); the others get the paper's data1, the points labelled plate or pin.
 The CLI, the service and the benchmark all call :func:`locate`.
 """
 
@@ -140,12 +141,13 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
     if opts.segmentation == "auto":
         with timer.stage("segment"):
             labels = segment_scene(pts, opts)
-            keep = labels > 0  # the paper's data1: pin + lug plate
-            pts, labels = pts[keep], labels[keep]
-        if len(pts) < 3:
+        if (labels > 0).sum() < 3:
             raise PinposeError("NO_SEGMENT", "the network found no pin or lug plate in the cloud")
     fn = METHODS[opts.method]
-    found = fn(pts, opts, timer, labels=labels) if _takes_labels(fn) else fn(pts, opts, timer)
+    if _takes_labels(fn):  # the whole cloud and the network's labels (None without segmentation)
+        found = fn(pts, opts, timer, labels=labels)
+    else:  # the paper's data1: the points labelled pin or lug plate
+        found = fn(pts if labels is None else pts[labels > 0], opts, timer)
     with timer.stage("pose"):
         pins = [make_pin_pose(f["center_mm"], f["rotation"], f["quality"], i, t_base) for i, f in enumerate(found)]
         for p, f in zip(pins, found):

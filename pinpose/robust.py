@@ -27,15 +27,15 @@ CHAMFER_SLOPE = 1.0
 LIP_ZONE_MM = 9.0
 #: Off-plate groups wider than this (mm) are other plates or members, searched for pins of their own.
 MAX_PIN_EXTENT_MM = 180.0
+#: With the network: the search region reaches this far (mm) beyond its pin and plate points.
+ROI_MARGIN_MM = 40.0
+#: With the network: the search region around its pin points (a pin's radius plus plate for its plane).
+PIN_ROI_MM = 90.0
+#: With the network: a candidate is a pin when at least this share of its points is labelled pin.
+MIN_PIN_VOTE = 0.3
 #: A plate that carries a pin is at least this wide (bore plus two ligaments); narrower planes
 #: (a plate's edge, a flange) are not searched for pins.
 MIN_PLATE_WIDTH_MM = 60.0
-
-
-def _plate_points(points: np.ndarray, labels: np.ndarray | None) -> np.ndarray:
-    if labels is not None and (labels == 1).sum() >= 30:
-        return points[labels == 1]
-    return points
 
 
 def local_plane(plate_pts: np.ndarray, around: np.ndarray, radius_mm: float, opts: LocateOptions,
@@ -200,25 +200,23 @@ def plate_width_mm(inliers: np.ndarray) -> float:
     return float(4.0 * sv[1] / np.sqrt(n))
 
 
-def find_pins(points: np.ndarray, labels: np.ndarray | None, opts: LocateOptions, timer: Timer,
-              depth: int = 0) -> tuple[list[dict], list[PinposeError]]:
+def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int = 0,
+              votes: np.ndarray | None = None) -> tuple[list[dict], list[PinposeError]]:
     """Pins standing off the dominant plate of ``points``, and those of other plates (recursively).
+
+    ``votes`` (the network's labels of ``points``, optional) drop candidates it does not call pin.
 
     Off-plate groups no wider than a pin are measured against their own local plate plane; wider
     groups (another joint's plate, a member) are searched again with a plane of their own.
     """
-    plate_pts = _plate_points(points, labels)
     with timer.stage("plane"):
-        pl = plane.fit_plane(plate_pts, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
+        pl = plane.fit_plane(points, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
                              opts.min_plane_inliers)
-    if depth > 0 and plate_width_mm(plate_pts[pl.inliers]) < MIN_PLATE_WIDTH_MM:
+    if depth > 0 and plate_width_mm(points[pl.inliers]) < MIN_PLATE_WIDTH_MM:
         return [], []  # a plate's edge, a flange or a strip: nothing that carries a pin
     with timer.stage("pin"):
-        if labels is not None and (labels == 2).sum() >= 30:
-            cand = np.flatnonzero(labels == 2)
-        else:
-            h = pin.height_above_plate(points, pl)
-            cand = np.flatnonzero(np.abs(h) > 2.5 * opts.ransac_threshold_mm)
+        h = pin.height_above_plate(points, pl)
+        cand = np.flatnonzero(np.abs(h) > 2.5 * opts.ransac_threshold_mm)
         g = frame.frame_from_normal(pl.normal).rotation
         groups = pin.instances_2d((points[cand] - pl.point) @ g[:, :2])
     found, errors = [], []
@@ -227,9 +225,10 @@ def find_pins(points: np.ndarray, labels: np.ndarray | None, opts: LocateOptions
         pts = points[idx]
         ext = float(np.ptp((pts - pl.point) @ g[:, :2], axis=0).max())
         if ext > MAX_PIN_EXTENT_MM:
-            if depth < 2 and labels is None and len(pts) >= 500:
+            if depth < 2 and len(pts) >= 500:
                 try:
-                    more, errs = find_pins(pts, None, opts, timer, depth + 1)
+                    more, errs = find_pins(pts, opts, timer, depth + 1,
+                                           votes=None if votes is None else votes[idx])
                     found += more
                     errors += errs
                 except PinposeError as exc:
@@ -237,11 +236,13 @@ def find_pins(points: np.ndarray, labels: np.ndarray | None, opts: LocateOptions
             continue
         if float(np.median(pin.height_above_plate(pts, pl))) <= 0:
             continue  # behind the plate: not a pin standing toward the camera
+        vote = None if votes is None else pin_vote(votes[idx])
+        if vote is not None and vote < MIN_PIN_VOTE:
+            continue  # the network does not call it a pin
         with timer.stage("plane"):
             others = np.ones(len(points), bool)
             others[idx] = False
-            support = points[others] if labels is None else plate_pts
-            lp = local_plane(support, np.median(pts, axis=0), ext + 60.0, opts, pl)
+            lp = local_plane(points[others], np.median(pts, axis=0), ext + 60.0, opts, pl)
         try:
             with timer.stage("centre"):
                 m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth)
@@ -249,14 +250,56 @@ def find_pins(points: np.ndarray, labels: np.ndarray | None, opts: LocateOptions
             errors.append(exc)
             continue
         m["plate_normal"] = lp.normal
+        if vote is not None:
+            m["quality"]["network_pin_vote"] = vote
         found.append(m)
     return found, errors
 
 
+def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_MARGIN_MM) -> np.ndarray:
+    """Mask of the points within ``PIN_ROI_MM`` of what the network calls pin (or within
+    ``margin_mm`` of its plate points when it sees no pin).
+
+    The network is asked only where the joints are; the geometry inside that region decides which
+    points are plate and pin, so coarse or ragged network boundaries do not move the pose.
+    """
+    from scipy.spatial import cKDTree
+
+    fg = points[labels == 2]
+    if len(fg) >= 50:
+        margin_mm = max(margin_mm, PIN_ROI_MM)  # around the pins: enough plate for their local planes
+    else:
+        fg = points[labels > 0]
+    if len(fg) == 0:
+        return np.zeros(len(points), bool)
+    seeds = fg[:: max(1, len(fg) // 4000)]
+    lo, hi = seeds.min(axis=0) - margin_mm, seeds.max(axis=0) + margin_mm
+    box = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))  # cheap pre-cut, then exact
+    dist, _ = cKDTree(seeds).query(points[box], k=1, distance_upper_bound=margin_mm)
+    mask = np.zeros(len(points), bool)
+    mask[box[np.isfinite(dist)]] = True
+    return mask
+
+
+def pin_vote(labels: np.ndarray) -> float:
+    """Share of a candidate pin's points that the network calls pin."""
+    return float((labels == 2).mean()) if len(labels) else 0.0
+
+
 @register_method("robust")
 def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels: np.ndarray | None = None) -> list[dict]:
-    """Every pin in the cloud: local plate plane, rim-circle centre, end-face normal, confidence."""
-    found, errors = find_pins(points, labels, opts, timer)
+    """Every pin in the cloud: local plate plane, rim-circle centre, end-face normal, confidence.
+
+    Without labels the cloud is taken as pin + plate (data1). With the network's labels, the
+    search runs on the region around its pin and plate points, and a candidate that the network
+    does not call pin (``MIN_PIN_VOTE``) is dropped: a bolt head or a member's end is not a pin.
+    """
+    if labels is not None:
+        with timer.stage("segment"):
+            roi = joint_region(points, labels)
+        found, errors = find_pins(points[roi], opts, timer, votes=labels[roi])
+    else:
+        found, errors = find_pins(points, opts, timer)
     if not found:
         raise errors[0] if errors else PinposeError("NO_PIN", "no pin stands off the plate")
     results = []
