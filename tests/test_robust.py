@@ -92,3 +92,26 @@ def test_plate_without_pin_is_refused(scene):
 def test_end_face_height_of_a_noise_free_face():
     assert find_end_face_height(np.full(500, 35.0)) == pytest.approx(35.0)
     assert find_end_face_height(np.r_[np.full(500, 35.0), np.linspace(0, 35, 50)]) == pytest.approx(35.0)
+
+
+def test_network_labels_mark_the_region_and_veto_non_pins(scene):
+    from pinpose.errors import PinposeError
+    from pinpose.options import make_options
+    from pinpose.pipeline import Timer
+    from pinpose.robust import locate_robust
+
+    rng = np.random.default_rng(0)
+    pts = scene["points"]
+    clutter = rng.uniform([-300, -300, 700], [300, 300, 900], (20000, 3))  # a background the network rejects
+    allp = np.vstack([pts, clutter])
+    ragged = np.r_[scene["labels"], np.zeros(len(clutter), np.uint8)]
+    flip = rng.uniform(size=len(pts)) < 0.3  # 30% of the pin / plate points mislabelled
+    ragged[: len(pts)][flip] = rng.integers(0, 3, flip.sum())
+    opts = make_options(method="robust")
+    found = locate_robust(allp, opts, Timer(), labels=ragged)
+    assert np.linalg.norm(found[0]["center_mm"] - scene["center_mm"]) < 0.3
+    assert found[0]["quality"]["network_pin_vote"] > 0.5
+    no_pin = np.where(ragged == 2, 1, ragged).astype(np.uint8)  # the network sees plate but no pin
+    with pytest.raises(PinposeError) as exc:
+        locate_robust(allp, opts, Timer(), labels=no_pin)
+    assert exc.value.code == "NO_PIN"
