@@ -78,11 +78,7 @@ def locate_paper(points: np.ndarray, opts: LocateOptions, timer: Timer) -> list[
     with timer.stage("centre"):
         c = centre.slab_centroid(slab_pts)
     quality = {
-        "plane_inliers": pl.inlier_count,
-        "plane_inlier_ratio": float(pl.inliers.mean()),
-        "plane_rmse_mm": pl.rmse_mm,
-        "ransac_iterations": pl.ransac_iterations,
-        "ransac_iterations_needed": pl.iterations_needed,
+        **pl.quality(),
         "reference_axis": fr.reference_axis,
         "pin_range_mm": [a, b],
         "band_points": int(band.sum()),

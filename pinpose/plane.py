@@ -46,6 +46,16 @@ class Plane:
     def inlier_count(self) -> int:
         return int(self.inliers.sum())
 
+    def quality(self) -> dict:
+        """The plane's figures as ``locate`` reports them (inliers, ratio, RMSE, iterations run and needed)."""
+        return {
+            "plane_inliers": self.inlier_count,
+            "plane_inlier_ratio": float(self.inliers.mean()),
+            "plane_rmse_mm": self.rmse_mm,
+            "ransac_iterations": self.ransac_iterations,
+            "ransac_iterations_needed": self.iterations_needed,
+        }
+
 
 def iterations_needed(inlier_ratio: float, p: float = 0.99, s: int = 3) -> float:
     """RANSAC iterations for success probability ``p`` (paper Eq. 19).

@@ -167,11 +167,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     w_c = float(np.median(w[face][ring])) if ring.sum() >= 20 else w_face
     c3 = pl.point + rot[:, 0] * centre_uv[0] + rot[:, 1] * centre_uv[1] - axis * w_c
     quality = {
-        "plane_inliers": pl.inlier_count,
-        "plane_inlier_ratio": float(pl.inliers.mean()),
-        "plane_rmse_mm": pl.rmse_mm,
-        "ransac_iterations": pl.ransac_iterations,
-        "ransac_iterations_needed": pl.iterations_needed,
+        **pl.quality(),
         "pin_points": int(len(pts)),
         "end_face_height_mm": float(w_c),
         "pin_range_mm": [max(0.5, face_h - 6.0), face_h + 6.0] if opts.pin_range_mm is None else list(opts.pin_range_mm),
