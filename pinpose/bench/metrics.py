@@ -70,17 +70,19 @@ def _pct(x: Sequence[float], q: float) -> float:
 def summarize(records: Sequence[dict]) -> dict:
     """Aggregates of one method's records (one per pin).
 
-    ``n``; ``failures`` (reported: errors and rejections) with counts by code; ``success`` at each
+    ``n`` (pins in view; ``not_visible`` ones are counted apart and left out); ``failures`` (reported: errors and rejections) with counts by code; ``success`` at each
     tolerance (fraction of all pins); ``mse``/``mae`` per axis over the poses returned; medians and
     90th percentiles of the centre and normal errors; time per stage (median, p90, ms).
     """
+    hidden = sum(r.get("status") == "not_visible" for r in records)
+    records = [r for r in records if r.get("status") != "not_visible"]
     n = len(records)
     posed = [r for r in records if r.get("errors") and r.get("status") == "ok"]
     codes: dict[str, int] = {}
     for r in records:
         if r.get("status") != "ok":
             codes[r.get("code") or "REJECTED"] = codes.get(r.get("code") or "REJECTED", 0) + 1
-    out = {"n": n, "posed": len(posed), "failures": n - len(posed), "failure_codes": codes, "success": {}}
+    out = {"n": n, "not_visible": hidden, "posed": len(posed), "failures": n - len(posed), "failure_codes": codes, "success": {}}
     for tm, td in TOLERANCES:
         k = sum(is_success(r, tm, td) for r in records)
         out["success"][f"{tm:g}/{td:g}"] = {"count": int(k), "rate": k / n if n else float("nan")}
@@ -130,6 +132,7 @@ def summarize_all(records_by_method: dict[str, list[dict]]) -> dict:
     tags = ["clean", *TAGS]
     by: dict[str, dict] = {}
     for m, recs in records_by_method.items():
+        recs = [r for r in recs if r.get("status") != "not_visible"]
         for t, g in condition_groups(recs, TAGS).items():
             if g:
                 by.setdefault(t, {})[m] = summarize(g)

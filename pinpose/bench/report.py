@@ -70,6 +70,39 @@ def tables(summary: dict, methods: list[str]) -> dict[str, str]:
     return t
 
 
+VIEW_BINS_DEG = ((0, 15), (15, 30), (30, 46))
+
+
+def view_angles(data: str, scenes: list[str]) -> dict[str, float]:
+    """``truth.json["view"]["view_angle_deg"]`` (optical axis vs plate normal) per scene, where recorded."""
+    out = {}
+    for name in scenes:
+        try:
+            out[name] = float(json.loads((Path(data) / name / "truth.json").read_text())["view"]["view_angle_deg"])
+        except (OSError, KeyError, TypeError, ValueError):
+            continue
+    return out
+
+
+def view_table(records: dict[str, list[dict]], angles: dict[str, float], methods: list[str]) -> str:
+    """Success at both tolerances and median centre error by the camera's view angle to the plate normal."""
+    from .metrics import summarize
+
+    rows = []
+    for lo, hi in VIEW_BINS_DEG:
+        for m in methods:
+            g = [r for r in records[m] if r["scene"] in angles and lo <= angles[r["scene"]] < hi
+                 and r.get("status") != "not_visible"]
+            if not g:
+                continue
+            s = summarize(g)
+            rows.append([f"{lo}–{min(hi, 45)}°", f"`{m}`", str(s["n"]),
+                         *(_pct(s["success"][f"{a:g}/{b:g}"]["rate"]) for a, b in TOLERANCES), str(s["failures"]),
+                         _f(s["centre_median"]), _f(s["normal_median"])])
+    return _table(["view angle", "method", "pins", "success 1.5/1.5", "success 0.5/0.5", "reported failures",
+                   "median \\|Δc\\| mm", "median normal err °"], rows)
+
+
 def plot_errors(records: dict[str, list[dict]], path: Path) -> None:
     """Cumulative distributions of the centre and normal errors per method (failures at +∞)."""
     import matplotlib
@@ -79,6 +112,7 @@ def plot_errors(records: dict[str, list[dict]], path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for m, recs in records.items():
+        recs = [r for r in recs if r.get("status") != "not_visible"]
         n = len(recs)
         for ax, key in zip(axes, ("centre", "normal")):
             v = np.sort([r["errors"][key] for r in recs if r.get("errors") and r.get("status") == "ok"])
@@ -172,10 +206,13 @@ def write_report(out: str | Path, run: Optional[dict] = None, records: Optional[
     plot_conditions(summary, methods, out / "success_by_condition.png")
     t = tables(summary, methods)
     cfg = run["config"]
+    angles = view_angles(cfg["data"], run["scenes"])
+    t["view"] = view_table(records, angles, methods) if angles else "(no view angles in the truth)"
+    (out / "view_table.md").write_text(t["view"] + "\n")
     n_scenes = len(run["scenes"])
     text = f"""# pinpose bench report
 
-Data `{cfg['data']}` ({n_scenes} scenes, {summary['overall'][methods[0]]['n']} pins), segmentation
+Data `{cfg['data']}` ({n_scenes} scenes, {summary['overall'][methods[0]]['n']} pins in view; {summary['overall'][methods[0]]['not_visible']} more pins of the truth are out of view and not scored), segmentation
 `{cfg['segmentation']}`, seed {cfg['seed']}, {cfg['workers']} worker(s); wall time {run['wall_s']:.0f} s on
 {run['cpu_count']} CPUs. Success: every one of X, Y, Z within the distance and every one of Rx, Ry, Rz within
 the angle (paper §3.6); reported failures are never successes. MSE/MAE are over the poses returned.
@@ -188,6 +225,9 @@ the angle (paper §3.6); reported failures are never successes. MSE/MAE are over
 
 ## By condition
 {t['conditions']}
+
+## By view angle (camera axis vs plate normal, truth.json `view`)
+{t['view']}
 
 ## Reported failures
 {t['failures']}

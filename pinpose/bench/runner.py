@@ -22,6 +22,9 @@ import numpy as np
 
 from ..errors import PinposeError
 
+#: A truth pin with fewer returns than this on the pin itself (true labels) is out of view: recorded as
+#: ``not_visible`` and left out of every metric (other joints of a scene are often outside the image).
+MIN_VISIBLE_PIN_POINTS = 30
 #: Methods of ``pinpose bench`` when ``--methods`` is not given.
 DEFAULT_METHODS = ("paper", "fpfh-ransac", "fpfh-icp", "ppf")
 
@@ -97,6 +100,17 @@ def pin_points(scene: dict, pin_id: int) -> np.ndarray:
     return scene["points"][keep]
 
 
+def visible_pin_points(scene: dict, pin_id: int) -> Optional[int]:
+    """Returns on the pin itself (label 2 of its instance); None without labels."""
+    labels, inst = scene["labels"], scene["instances"]
+    if labels is None:
+        return None
+    keep = labels == 2
+    if inst is not None:
+        keep &= inst == pin_id
+    return int(keep.sum())
+
+
 def pin_conditions(truth: dict, pin: dict) -> list[str]:
     """The pin's condition tags (truth.json ``pins[i].conditions``, else the scene's)."""
     c = pin.get("conditions")
@@ -121,6 +135,13 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
     for tp in truth["pins"]:
         pid = int(tp.get("id", 0))
         conds = pin_conditions(truth, tp)
+        n_pin = visible_pin_points(scene, pid)
+        if n_pin is not None and n_pin < MIN_VISIBLE_PIN_POINTS:
+            for m in methods:
+                rec = _error_record(folder.name, pid, m, None, f"{n_pin} returns on the pin: out of view", conds, load_ms)
+                rec["status"] = "not_visible"
+                out.append(rec)
+            continue
         if segmentation == "none":
             pts = pin_points(scene, pid)
         else:
