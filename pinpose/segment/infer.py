@@ -7,7 +7,10 @@
    cluster with enough points is a joint, its centre the cluster's centroid (plate clusters are
    used when no pin is found).
 3. Fine pass: for each joint a crop of radius 128 mm at 2 mm resolution, all crops in one
-   batch.
+   batch; then each crop is re-centred on the pin its fine pass found and run once more
+   (training crops sit within a few cm of the end face; the coarse cluster's centroid may not).
+   Pin clusters under 30% of the largest are not cropped (a crop anywhere tends to be read as
+   having a pin at its centre, which is what every training crop has).
 4. Carry-back: every point of the 2 mm pool takes the label of its nearest network point:
    from the fine crop whose centre is nearest when it lies within ``use_radius_mm`` of one,
    else from the coarse pass; every input point then takes its pool voxel's label.
@@ -88,14 +91,23 @@ def torch_threads(n: int | None):
             torch.set_num_threads(old)
 
 
-def predict_views(model: PointNet2Seg, views: list[D.View]) -> list[np.ndarray]:
-    """Logits -> class ids for a list of views (one batch); returns one label array per view."""
+def predict_views(model: PointNet2Seg, views: list[D.View], tta: int = 1) -> list[np.ndarray]:
+    """Class ids for a list of views (one batch); one label array per view.
+
+    ``tta > 1`` averages the softmax over that many rotations about the view axis (the
+    training augmentation), at ``tta`` times the cost.
+    """
     if not views:
         return []
     x = torch.from_numpy(np.stack([v.xyz for v in views])).float()
     with torch.inference_mode():
-        logits = model(x)
-    return [lab for lab in logits.argmax(1).to(torch.uint8).numpy()]
+        prob = None
+        for k in range(max(1, tta)):
+            a = 2 * np.pi * k / max(1, tta)
+            r = torch.tensor([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]], dtype=torch.float32)
+            p = torch.softmax(model(x @ r.T if k else x), 1)
+            prob = p if prob is None else prob + p
+    return [lab for lab in prob.argmax(1).to(torch.uint8).numpy()]
 
 
 def _unique_labels(index: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -104,8 +116,14 @@ def _unique_labels(index: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, n
     return u, labels[first]
 
 
-def find_joints(points_mm: np.ndarray, labels: np.ndarray, link_mm: float, min_points: int = 6) -> list[np.ndarray]:
-    """Centres of joints: clusters of pin points (else of plate points), largest first."""
+def find_joints(
+    points_mm: np.ndarray, labels: np.ndarray, link_mm: float, min_points: int = 6, min_fraction: float = 0.0
+) -> list[np.ndarray]:
+    """Centres of joints: clusters of pin points (else of plate points), largest first.
+
+    Clusters smaller than ``min_fraction`` of the largest are dropped (stray pin labels of the
+    coarse pass: a fine crop there would be read as a pin, since training crops have one).
+    """
     from scipy.sparse.csgraph import connected_components  # noqa: PLC0415
     from scipy.spatial import cKDTree  # noqa: PLC0415
 
@@ -120,7 +138,8 @@ def find_joints(points_mm: np.ndarray, labels: np.ndarray, link_mm: float, min_p
         n, comp = connected_components(g, directed=False)
         sizes = np.bincount(comp, minlength=n)
         order = np.argsort(-sizes, kind="stable")
-        centres = [pts[comp == c].mean(0) for c in order if sizes[c] >= min_points]
+        big = max(min_points, min_fraction * sizes.max())
+        centres = [pts[comp == c].mean(0) for c in order if sizes[c] >= big]
         kept: list[np.ndarray] = []
         for c in centres:  # one crop per joint: drop centres already covered by a bigger cluster
             if all(np.linalg.norm(c - k) > 0.5 * D.CROP_RADIUS_MM for k in kept):
@@ -158,6 +177,9 @@ def segment(
     threads: int | None = None,
     max_joints: int = 4,
     tiles: int = 0,
+    recentre: int = 1,
+    tta: int = 1,
+    min_joint_fraction: float = 0.3,
     info: dict | None = None,
 ) -> np.ndarray:
     """One label per input point (uint8: 0 background, 1 plate, 2 pin), in input order.
@@ -172,6 +194,10 @@ def segment(
     max_joints : at most this many fine crops on pins (the biggest pin clusters).
     tiles : at most this many further fine crops, placed farthest-first over the points the
         coarse pass calls plate or pin, so the fine pass also covers the plate far from the pin.
+    recentre : re-centre each pin crop on the pin found by its fine pass and run it again,
+        up to this many times.
+    tta : coarse pass averaged over this many rotations about the view axis.
+    min_joint_fraction : drop pin clusters smaller than this fraction of the largest.
     threads : torch intra-op threads for this call (default :func:`default_threads`).
     info : if a dict, filled with timings (ms) and the joint centres found.
     """
@@ -198,11 +224,12 @@ def segment(
         cview = D.coarse_view_from_pool(pts, coarse_pool, n_points, rng, cvox)
         t["prepare"] = time.perf_counter() - t0
         t1 = time.perf_counter()
-        (clab,) = predict_views(model, [cview])
+        (clab,) = predict_views(model, [cview], tta=tta)
         t["coarse"] = time.perf_counter() - t1
         cidx, clab = _unique_labels(cview.index, clab)
-        centres = find_joints(pts[cidx], clab, link_mm=max(2.5 * cvox, 12.0)) if fine else []
+        centres = find_joints(pts[cidx], clab, link_mm=max(2.5 * cvox, 12.0), min_fraction=min_joint_fraction) if fine else []
         centres = centres[:max_joints]
+        n_pin_crops = len(centres)
         if tiles > 0 and centres:
             centres = centres + cover_joint(pts[cidx][clab > 0], centres, tiles, 0.8 * use_radius_mm)
         views = []
@@ -212,6 +239,24 @@ def segment(
             if v is not None:
                 views.append(v)
         flabs = predict_views(model, views)
+        for _ in range(recentre):
+            # re-centre each pin crop on the pin its fine pass found (training crops are centred
+            # within a few cm of the end face), and run the fine pass again
+            moved = []
+            for j, (v, lab) in enumerate(zip(views, flabs)):
+                pin = v.index[lab == 2]
+                if j < n_pin_crops and len(pin) >= 20:
+                    c = pts[np.unique(pin)].mean(0)
+                    if np.linalg.norm(c - v.center_mm) > 5.0:
+                        nv = D.fine_view(pts, c, n_points, rng, candidates=fine_pool)
+                        if nv is not None:
+                            views[j] = nv
+                            moved.append(j)
+            if not moved:
+                break
+            new = predict_views(model, [views[j] for j in moved])
+            for j, lab in zip(moved, new):
+                flabs[j] = lab
         t["fine"] = time.perf_counter() - t2
         t3 = time.perf_counter()
         _, nn = cKDTree(pts[cidx]).query(pool, k=1)
