@@ -103,7 +103,7 @@ def arc_coverage(xy: np.ndarray, centre: np.ndarray, bins: int = 36) -> float:
 
 
 def fit_circle(xy: np.ndarray, threshold_mm: float = 0.8, radius_range_mm: tuple[float, float] = (10.0, 60.0),
-               seed: int = 0, iterations: int = 300) -> dict | None:
+               seed: int = 0, iterations: int = 200) -> dict | None:
     """Robust circle: RANSAC inliers → Hyper fit → geometric refinement on the inliers (re-selected once).
 
     Returns ``None`` when fewer than 8 inliers are found, else a dict with ``centre``, ``radius``,

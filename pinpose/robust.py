@@ -38,15 +38,19 @@ MIN_PIN_VOTE = 0.3
 MIN_PLATE_WIDTH_MM = 60.0
 
 
-def local_plane(plate_pts: np.ndarray, around: np.ndarray, radius_mm: float, opts: LocateOptions,
-                fallback: plane.Plane) -> plane.Plane:
-    """The plate plane fitted on plate points within ``radius_mm`` (in 3-D) of ``around``; else ``fallback``.
+def local_plane(points: np.ndarray, around: np.ndarray, radius_mm: float, opts: LocateOptions,
+                fallback: plane.Plane, exclude: np.ndarray | None = None) -> plane.Plane:
+    """The plate plane fitted on the points within ``radius_mm`` (in 3-D) of ``around`` (less the
+    indices ``exclude``: the pin itself); ``fallback`` when there are too few.
 
     When most of those points already lie on ``fallback`` (one plate), the plane is only refined on
     them; otherwise (another plate, a bent plate) RANSAC is run on the neighbourhood.
     """
-    d2 = np.einsum("ij,ij->i", plate_pts - around, plate_pts - around)
-    near = plate_pts[d2 < radius_mm**2]
+    d = points - around
+    keep = np.einsum("ij,ij->i", d, d) < radius_mm**2
+    if exclude is not None:
+        keep[exclude] = False
+    near = points[keep]
     if len(near) < max(200, opts.min_plane_inliers):
         return fallback
     on = np.abs(plane.signed_distance(near, fallback.normal, fallback.point)) <= opts.ransac_threshold_mm
@@ -221,7 +225,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         pts = points[idx]
         ext = float(np.ptp((pts - pl.point) @ g[:, :2], axis=0).max())
         if ext > MAX_PIN_EXTENT_MM:
-            if depth < 2 and len(pts) >= 500:
+            if depth < 2 and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
                 try:
                     more, errs = find_pins(pts, opts, timer, depth + 1,
                                            votes=None if votes is None else votes[idx])
@@ -236,9 +240,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         if vote is not None and vote < MIN_PIN_VOTE:
             continue  # the network does not call it a pin
         with timer.stage("plane"):
-            others = np.ones(len(points), bool)
-            others[idx] = False
-            lp = local_plane(points[others], np.median(pts, axis=0), ext + 60.0, opts, pl)
+            lp = local_plane(points, np.median(pts, axis=0), ext + 60.0, opts, pl, exclude=idx)
         try:
             with timer.stage("centre"):
                 m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth)
