@@ -1,36 +1,40 @@
 """Datasets, sampling and normalisation for the segmentation network.
 
 The network never sees a raw scene: it sees a *view*, a fixed number of points taken from the
-scene in one of two ways, identical in training and in inference:
+scene in one of two ways, identical in training and in inference. Both start from the scene's
+*pool*: the cloud voxelized at ``FINE_VOXEL_MM`` (2 mm), one real point per voxel (the first in
+file order, so its label is exact).
 
 ``coarse`` view (the whole scene)
-    voxel-downsample the whole cloud with the voxel size that leaves about ``n_points`` voxels
-    (never finer than ``FINE_VOXEL_MM``; see :func:`coarse_voxel_size`), keep one real point per
-    voxel (the first in file order, so its label is exact), then sample or pad to ``n_points``.
+    the pool voxelized again with the voxel size that leaves about ``N_POINTS`` (16,384) points
+    (:func:`coarse_voxel_size`); of those, the ``n_points`` nearest their mean (all of them at
+    inference, where ``n_points = N_POINTS``; a sub-region when training with fewer points).
     Centre: the mean of the kept points.
 ``fine`` view (a crop around one joint)
-    the points within ``CROP_RADIUS_MM`` of a centre (at inference the centroid of a joint
-    found by the coarse pass; in training the true end-face centre plus a random offset),
-    voxel-downsampled at ``FINE_VOXEL_MM``, then sampled or padded to ``n_points``.
-    Centre: the crop centre.
+    the pool points within ``CROP_RADIUS_MM`` (128 mm) of a centre, cut to the ``n_points``
+    nearest it (at inference the centroid of a pin found by the coarse pass; in training the
+    true end-face centre plus a random offset up to 35 mm). Centre: the crop centre.
+
+Views are never thinned at random, only cut to the nearest points, so the density the network
+sees is the pool's whatever the input size; a view with fewer points is padded by repeating
+randomly chosen points.
 
 Normalisation (both views): ``xyz_n = (xyz_mm - centre_mm) / SCALE_MM`` with ``SCALE_MM = 100``
 (so coordinates are in decimetres about the centre, not rescaled per scene: a pin of 60 mm
 is 0.6 units in every view and the ball radii of :mod:`pinpose.segment.model` are fixed
-lengths, 0.2 = 20 mm). Points are then put in a random order (the ball query takes the first
-neighbours in index order, and furthest point sampling starts at index 0). Padding repeats
-randomly chosen kept points.
+lengths, 0.25 = 25 mm). Points are then put in a random order (the ball query takes the first
+neighbours in index order, and furthest point sampling starts at index 0).
 
 Augmentation (training only): rotation about the camera's view axis (+Z) through the centre,
 a small tilt (±``tilt_deg`` about X and Y), isotropic scale, Gaussian jitter, random point
 dropout and, for coarse views, a random rectangular crop of the image-plane extent.
 
 On disk (``pinpose synth``, see docs/CONTRACTS.md): ``DIR/scene_*/cloud.ply`` (float32 x, y, z mm),
-``labels.npy`` (uint8 per point, 0 background, 1 plate, 2 pin), ``truth.json``. The training
-code turns each scene once into a cache (``DIR/.segcache/<scene>.npz``) of its coarse view
-points and of a generous fine crop around each pin (plus crops centred on plate points and on
-background), so epochs do not
-re-read half-million-point clouds.
+``labels.npy`` (uint8 per point, 0 background, 1 plate, 2 pin), ``truth.json`` (written last:
+a scene folder without it is incomplete and skipped). The training code turns each scene once
+into a cache (``DIR/.segcache/<scene>-<key>.npz``) of its coarse pool and of a generous crop of the
+2 mm pool around each pin (plus crops centred on plate points and on background, used only with
+``--p-plate`` / ``--p-background``), so epochs do not re-read million-point clouds.
 """
 
 from __future__ import annotations
