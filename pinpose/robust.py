@@ -27,8 +27,12 @@ CHAMFER_SLOPE = 1.0
 LIP_ZONE_MM = 9.0
 #: Off-plate groups wider than this (mm) are other plates or members, searched for pins of their own.
 MAX_PIN_EXTENT_MM = 180.0
+#: A pin's local plate plane is fitted on at most this many of its neighbours (a seeded subset).
+LOCAL_PLANE_POINTS = 30_000
 #: With the network: the search region reaches this far (mm) beyond its pin and plate points.
 ROI_MARGIN_MM = 40.0
+#: A pin's local plate plane is fitted on at most this many of its neighbours (a seeded subset).
+LOCAL_PLANE_POINTS = 30_000
 #: With the network: the search region around its pin points (a pin's radius plus plate for its plane).
 PIN_ROI_MM = 90.0
 #: With the network: a candidate is a pin when at least this share of its points is labelled pin.
@@ -53,6 +57,8 @@ def local_plane(points: np.ndarray, around: np.ndarray, radius_mm: float, opts: 
     near = points[keep]
     if len(near) < max(200, opts.min_plane_inliers):
         return fallback
+    if len(near) > LOCAL_PLANE_POINTS:  # a seeded subset fits the plane as well, at a fraction of the cost
+        near = near[np.random.default_rng(opts.seed).choice(len(near), LOCAL_PLANE_POINTS, replace=False)]
     on = np.abs(plane.signed_distance(near, fallback.normal, fallback.point)) <= opts.ransac_threshold_mm
     if on.mean() >= 0.7:
         n, c = plane.refine_plane(near[on])
@@ -128,7 +134,9 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     # each point in by its depth below the face (a 45° chamfer), so every side shows the same edge
     w_face0 = float(np.median(w[face]))
     rim_uv = centre.pull_in(face_uv, rough, CHAMFER_SLOPE * np.clip(w_face0 - w[face], 0.0, None))
-    rim = centre.rim_samples(rim_uv, rough, bins=bins)
+    r_rough = np.hypot(*(rim_uv - rough).T)
+    outer = rim_uv[r_rough >= 0.5 * np.percentile(r_rough, 99)]  # the rim is among the outer points
+    rim = centre.rim_samples(outer, rough, bins=bins)
     c_face = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed)
     if c_face is not None:
         fits.append(("face_rim", c_face))
@@ -162,7 +170,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         if c_side is not None and any(n == "side_wall" for n, _ in fits):
             radius = c_side["radius"]  # the cylinder itself
         else:  # the face's outer edge: the median over sectors of the outermost point
-            radius = float(np.median(np.linalg.norm(centre.rim_samples(rim_uv, centre_uv, bins=bins, quantile=1.0) - centre_uv, axis=1)))
+            radius = float(np.median(np.linalg.norm(centre.rim_samples(outer, centre_uv, bins=bins, quantile=1.0) - centre_uv, axis=1)))
         coverage = max(f["coverage"] for _, f in fits)
     # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
