@@ -18,7 +18,29 @@ def main() -> None:
     ap.add_argument("--tuning", required=True)
     ap.add_argument("--ablations", required=True)
     ap.add_argument("--commands", required=True, help="a text file with the exact commands that were run")
+    ap.add_argument("--auto", default=None, help="a bench run folder with --segmentation auto (the shipped network)")
     a = ap.parse_args()
+    auto_md = ""
+    if a.auto:
+        arun, _ = read_predictions(a.auto)
+        asum = json.loads((Path(a.auto) / "summary.json").read_text())
+        at = tables(asum, arun["methods"])
+        auto_md = f"""## With the shipped network (`--segmentation auto`)
+The same test set, raw scenes in: the network (docs/model-card.md) labels every point; `paper` gets
+the points it calls pin or plate (data1), `robust` gets the whole cloud with the labels (the network
+marks the joint region and vetoes non-pins, the geometry does the rest). Wall time
+{arun['wall_s']:.0f} s, {arun['config']['workers']} worker(s).
+
+{at['overall']}
+
+{at['mse_mae']}
+
+{at['conditions']}
+
+{at['failures']}
+
+{at['timing']}
+"""
     run, _ = read_predictions(a.bench)
     summary = json.loads((Path(a.bench) / "summary.json").read_text())
     methods = run["methods"]
@@ -106,6 +128,7 @@ Angle between the camera's optical axis and the plate normal (truth.json `view`,
 ## Time per stage (ms)
 {t['timing']}
 
+{auto_md}
 ## Tuning of the baselines (seed-7000 split, oracle segmentation)
 FPFH + RANSAC / FPFH + ICP: only the voxel size was tuned (normal radius 2v, FPFH radius 5v with 100
 neighbours, RANSAC 1.5v with the 0.9 edge-length and 1.5v distance checkers, 100000 iterations at

@@ -117,6 +117,25 @@ def pin_conditions(truth: dict, pin: dict) -> list[str]:
     return list(c if c is not None else truth.get("conditions", []))
 
 
+#: A returned pin farther than this (or half the pin's diameter) from a true pin is not that pin.
+MATCH_GATE_MM = 20.0
+#: Methods that are given the scene's nominal pin range (the paper's a, b set by hand per pin type).
+NEEDS_PIN_RANGE = frozenset({"paper"})
+#: Methods that are given the nominal model dimensions (the registration baselines).
+NEEDS_MODEL = frozenset({"fpfh-ransac", "fpfh-icp", "ppf"})
+
+
+def method_options(method: str, pin: dict, segmentation: str, seed: int, weights: Optional[str]) -> dict:
+    """What the bench tells a method about a pin: the paper its range, the baselines their model,
+    pinpose's robust method nothing (it finds the end face itself)."""
+    opts = dict(segmentation=segmentation, seed=seed, weights=weights)
+    if method in NEEDS_PIN_RANGE:
+        opts["pin_range_mm"] = tuple(pin["pin_range_mm"])
+    if method in NEEDS_MODEL:
+        opts["model_dims_mm"] = (float(pin["diameter_mm"]), float(pin["protrusion_mm"]))
+    return opts
+
+
 def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
               weights: Optional[str] = None) -> list[dict]:
     """Every method on every pin of one scene; one record per (pin, method)."""
@@ -132,6 +151,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
     load_ms = (time.perf_counter() - t0) * 1e3
     truth = scene["truth"]
     out = []
+    cache: dict = {}
     for tp in truth["pins"]:
         pid = int(tp.get("id", 0))
         conds = pin_conditions(truth, tp)
@@ -146,11 +166,13 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
             pts = pin_points(scene, pid)
         else:
             pts = scene["points"]
-        opts = dict(segmentation=segmentation, seed=seed, weights=weights, pin_range_mm=tuple(tp["pin_range_mm"]),
-                    model_dims_mm=(float(tp["diameter_mm"]), float(tp["protrusion_mm"])))
         for m in methods:
+            opts = method_options(m, tp, segmentation, seed, weights)
+            key = (m, segmentation == "none" and pid)  # a whole-scene, range-free run serves every pin
             try:
-                res = locate(pts, method=m, **opts)
+                if key not in cache or "pin_range_mm" in opts or "model_dims_mm" in opts:
+                    cache[key] = locate(pts, method=m, **opts)
+                res = cache[key]
             except PinposeError as exc:
                 out.append(_error_record(folder.name, pid, m, exc.code, exc.message, conds, load_ms, len(pts)))
                 continue
@@ -163,6 +185,12 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
                                          load_ms, len(pts)))
                 continue
             p = min(res.pins, key=lambda q: float(np.linalg.norm(np.subtract(q.center_mm, tp["center_mm"]))))
+            gate = max(MATCH_GATE_MM, 0.5 * float(tp["diameter_mm"]))
+            if float(np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"]))) > gate:
+                # the poses returned belong to other pins: this one was missed, not located wrongly
+                out.append(_error_record(folder.name, pid, m, "MISSED", f"no returned pin within {gate:.0f} mm",
+                                         conds, load_ms, len(pts)))
+                continue
             rec = {
                 "scene": folder.name, "pin_id": pid, "method": m, "status": p.status, "code": None,
                 "message": p.reason, "center_mm": p.center_mm, "normal": p.normal,
