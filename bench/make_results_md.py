@@ -77,8 +77,8 @@ seed {manifest.get('seed', '?')}, {len(run['scenes'])} scenes, {n_pins} pins in 
 tuned on a separate split (seed 7000, {len(json.loads((Path(tune['data']) / 'manifest.json').read_text())['scenes'])} scenes) and never on the test set.
 
 Segmentation `{cfg['segmentation']}`{seg_note}.
-Every method gets the scene's truth pin range (nominal protrusion ± 6 mm) and the nominal model
-dimensions (diameter, protrusion); seed {cfg['seed']}.
+The paper method gets each pin's nominal range (protrusion ± 6 mm, its hand-set a and b), the
+registration baselines the nominal model dimensions (diameter, protrusion), `robust` neither; seed {cfg['seed']}.
 
 **Success** (paper §3.6, Table 10): every one of X, Y, Z within 1.5 mm and every one of Rx, Ry, Rz
 within 1.5° (strict: 0.5 mm / 0.5°); a reported failure is never a success. Positions are the
@@ -92,6 +92,11 @@ jobs: the whole benchmark ({len(run['scenes'])} scenes × {len(methods)} methods
 ({wall / 60:.1f} min)** wall clock, loading included.
 
 ## Reading the numbers (no figures typed here: see the tables)
+- `robust` is pinpose's own method (`--method robust`, the default): it is given no pin range (it
+  finds the end face in the height histogram) and takes the centre from circle fits of the rim and
+  the side wall, not from a point mean, so neither the view angle nor a missing part of the face
+  moves it; its reported failures are refusals (`REJECTED` with a reason, or `NO_PIN`), which the
+  success rate counts against it.
 - The paper method's attitude (the RANSAC plate normal) is essentially exact; its failures are of
   position: the densest slab's centroid drifts toward the seen side of the pin as the view turns
   away from the plate normal (table *By view angle*), and a partial end face moves it off the axis
