@@ -6,7 +6,8 @@ For every scene: the paper method (``pinpose.locate``, ``method="paper"``, the p
 the scene's nominal protrusion ± 6 mm as in truth.json) on the points the network labels plate
 or pin, and on the points the *true* labels call plate or pin. The located pin nearest the
 first true pin is scored: success = every axis within 1.5 mm and the normal within 1.5° (the
-paper's Table 10 criterion). ``--labels DIR`` reuses labels saved by
+paper's Table 10 criterion). The paper method returns one pin per scene (from the dominant
+plane); it is scored against the true pin nearest it. ``--labels DIR`` reuses labels saved by
 ``pinpose evaluate-seg --save-labels DIR`` instead of running the network again.
 Prints a markdown table per condition tag (a scene counts under each of its tags).
 """
@@ -23,7 +24,7 @@ import numpy as np
 DAMAGE = {"partial_end_face", "oil_stains", "hammered", "grease", "tilted_pin"}
 
 
-def score(points, keep, tp):
+def score(points, keep, tp, pins):
     from pinpose import locate
     from pinpose.errors import PinposeError
 
@@ -31,8 +32,11 @@ def score(points, keep, tp):
         res = locate(points[keep], segmentation="none", method="paper", pin_range_mm=tuple(tp["pin_range_mm"]))
     except PinposeError as exc:
         return {"ok": False, "code": exc.code}
+    # the paper method gives one pin (from the dominant plane): score it against the true pin
+    # it is nearest to (scenes with several joints), pin range from the first pin
+    best = res.pins[0]
+    tp = min(pins, key=lambda q: np.linalg.norm(np.asarray(q["center_mm"]) - np.asarray(best.center_mm)))
     c_true = np.asarray(tp["center_mm"])
-    best = min(res.pins, key=lambda p: np.linalg.norm(np.asarray(p.center_mm) - c_true))
     d = np.abs(np.asarray(best.center_mm) - c_true)
     n = np.asarray(best.normal) / np.linalg.norm(best.normal)
     ang = float(np.degrees(np.arccos(np.clip(n @ np.asarray(tp["normal"]), -1, 1))))
@@ -65,8 +69,9 @@ def main() -> None:
         else:
             pred = segment(sc.points, model=model)
         r = {"scene": sc.name, "conditions": sc.conditions or ["clean"]}
-        r["net"] = score(sc.points, pred > 0, tp)
-        r["true"] = score(sc.points, sc.labels > 0, tp)
+        pins = sc.truth["pins"]
+        r["net"] = score(sc.points, pred > 0, tp, pins)
+        r["true"] = score(sc.points, sc.labels > 0, tp, pins)
         rows.append(r)
         print(json.dumps(r), flush=True)
     groups = defaultdict(list)

@@ -151,3 +151,18 @@ def test_metrics():
     out = meter.summary()
     assert out["miou"] == pytest.approx((s["class_avg_iou"] + 1) / 2)
     assert out["by_condition"]["clean"]["miou"] == 1.0 and set(out["by_condition"]) == {"clean", "dark", "far"}
+
+
+def test_shipped_weights_load_and_segment_points():
+    from pinpose.segment import segment_points
+    from pinpose.segment.infer import default_weights_path, get_model
+
+    if not default_weights_path().exists():
+        pytest.skip("no shipped weights in this checkout")
+    m1, meta = get_model()
+    m2, _ = get_model()
+    assert m1 is m2  # loaded once, cached
+    assert meta.get("n_points") == D.N_POINTS and m1.config.num_classes == 3
+    sc = make_fake_scene(8)
+    lab = segment_points(sc["points"][::4])
+    assert lab.dtype == np.uint8 and len(lab) == len(sc["points"][::4])
