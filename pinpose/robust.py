@@ -27,8 +27,6 @@ CHAMFER_SLOPE = 1.0
 LIP_ZONE_MM = 9.0
 #: Off-plate groups wider than this (mm) are other plates or members, searched for pins of their own.
 MAX_PIN_EXTENT_MM = 180.0
-#: A face rim this much wider (mm) than the side wall is a mushroomed (hammered) end.
-MUSHROOM_MM = 0.5
 #: A pin's local plate plane is fitted on at most this many of its neighbours (a seeded subset).
 LOCAL_PLANE_POINTS = 30_000
 #: With the network: the search region reaches this far (mm) beyond its pin and plate points.
@@ -150,7 +148,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         if c_side is not None and _side_wall_plausible(c_side, c_face):
             fits.append(("side_wall", c_side))
     centroid_uv = face_uv.mean(axis=0)
-    disagreement, mushroomed = 0.0, False
+    disagreement = 0.0
     if not fits:
         centre_uv, source, radius, rms, coverage = centroid_uv, "centroid", float("nan"), float("nan"), 0.0
     else:
@@ -159,11 +157,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         weights = 1.0 / sds**2
         cs = np.array([f["centre"] for _, f in fits])
         disagreement = float(np.linalg.norm(cs[0] - cs[-1]))
-        mushroomed = len(fits) == 2 and fits[0][1]["radius"] > fits[1][1]["radius"] + MUSHROOM_MM
-        if mushroomed:
-            # a rim wider than the shaft has been hammered out (unevenly): the shaft below it is the axis
-            centre_uv, source = cs[1], "side_wall"
-        elif len(fits) == 2 and disagreement > 1.0 + 3.0 * np.hypot(*sds):
+        if len(fits) == 2 and disagreement > 1.0 + 3.0 * np.hypot(*sds):
             # they cannot both be right: trust the face's rim when most of it is seen
             k = 0 if fits[0][1]["coverage"] >= 0.5 else int(np.argmax(weights))
             centre_uv, source = cs[k], fits[k][0]
@@ -197,7 +191,6 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "side_wall_fraction": float(c_side["coverage"]) if c_side is not None else 0.0,
         "centroid_offset_mm": float(np.linalg.norm(centroid_uv - centre_uv)),
         "rim_wall_disagreement_mm": disagreement,
-        "mushroomed": bool(mushroomed),
         "end_face_normal": face_normal.tolist(),
         "tilt_deg": tilt,
     }
