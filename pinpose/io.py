@@ -224,11 +224,16 @@ def _is_numeric_row(row: str) -> bool:
         return False
 
 
-def _read_npy(path: Path) -> Cloud:
+def read_npy(path: str | os.PathLike) -> np.ndarray:
+    """``numpy.load`` without pickles; an unreadable file is ``BAD_FILE``."""
     try:
-        arr = np.load(str(path), allow_pickle=False)
+        return np.load(str(path), allow_pickle=False)
     except Exception as exc:
         raise PinposeError("BAD_FILE", f"{path}: not a readable NPY file ({type(exc).__name__}: {exc})") from None
+
+
+def _read_npy(path: Path) -> Cloud:
+    arr = read_npy(path)
     if arr.ndim == 2 and arr.shape[1] >= 3:
         return finite_points(arr[:, :3], source=str(path))
     if arr.ndim == 3 and arr.shape[2] >= 3:

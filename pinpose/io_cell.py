@@ -21,7 +21,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .errors import PinposeError
-from .io import UNIT_SCALE, Cloud, finite_points, load_cloud, to_mm
+from .io import UNIT_SCALE, Cloud, finite_points, load_cloud, read_npy, to_mm
 
 DEPTH_EXTENSIONS = (".png", ".tif", ".tiff")
 BAG_EXTENSIONS = (".bag", ".mcap", ".db3")
@@ -74,10 +74,7 @@ def load_depth_image(path: str | os.PathLike, intrinsics, unit: Optional[str] = 
     intr = parse_intrinsics(intrinsics)
     suffix = p.suffix.lower()
     if suffix == ".npy":
-        try:
-            depth = np.load(str(p), allow_pickle=False)
-        except Exception as exc:
-            raise PinposeError("BAD_FILE", f"{p}: not a readable NPY file ({type(exc).__name__}: {exc})") from None
+        depth = read_npy(p)
         if depth.ndim == 3 and depth.shape[2] == 1:
             depth = depth[..., 0]
         if depth.ndim != 2 or not (np.issubdtype(depth.dtype, np.floating) or np.issubdtype(depth.dtype, np.integer)):

@@ -57,6 +57,7 @@ from typing import Iterable, Mapping, Optional
 import numpy as np
 
 from .errors import PinposeError
+from .io import read_npy
 
 BACKGROUND, PLATE, PIN = 0, 1, 2
 CLASS_NAMES = {BACKGROUND: "background", PLATE: "plate", PIN: "pin"}
@@ -189,10 +190,7 @@ def read_label_file(labels_path: str | os.PathLike, field: Optional[str] = None,
         raise PinposeError("FILE_NOT_FOUND", f"{p}: no such labels file")
     ext = p.suffix.lower()
     if ext == ".npy":
-        try:
-            arr = np.load(str(p), allow_pickle=False)
-        except Exception as exc:
-            raise PinposeError("BAD_FILE", f"{p}: not a readable NPY file ({type(exc).__name__}: {exc})") from None
+        arr = read_npy(p)
         if arr.ndim == 2 and arr.shape[1] == 1:
             arr = arr[:, 0]
         if arr.ndim not in (1, 2) or arr.size == 0:

@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import PinposeError
 from ..frame import frame_from_normal
 from ..pipeline import register_method
-from .model import PinModel, make_model, model_dims, pose_from_transform
+from .model import PinModel, downsample_with_normals, make_model, model_dims, pose_from_transform
 
 #: Voxel size (mm) of both clouds; the one tuned parameter (see docs/results.md).
 VOXEL_MM = 4.0
@@ -55,13 +55,7 @@ def prepared_model(dims: tuple[float, float], voxel: float):
 
 def prepared_scene(points: np.ndarray, voxel: float):
     """Down-sampled scene cloud, normals within 2v oriented toward the camera, and its FPFH."""
-    o3d = _o3d()
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    down = pcd.voxel_down_sample(voxel)
-    if len(down.points) < 30:
-        raise PinposeError("TOO_FEW_POINTS", f"{len(down.points)} points after a {voxel} mm voxel grid (need 30)")
-    down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
-    down.orient_normals_towards_camera_location(np.zeros(3))
+    down = downsample_with_normals(points, voxel)
     return down, _features(down, voxel)
 
 

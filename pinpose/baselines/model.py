@@ -99,3 +99,20 @@ def model_dims(opts) -> tuple[float, float]:
     """``opts.model_dims_mm`` or the default 60:35."""
     dims = getattr(opts, "model_dims_mm", None)
     return (float(dims[0]), float(dims[1])) if dims is not None else DEFAULT_DIMS_MM
+
+
+def downsample_with_normals(points: np.ndarray, voxel_mm: float, min_points: int = 30):
+    """The scene as the baselines see it: an Open3D cloud on a ``voxel_mm`` grid with normals
+    (radius 2 voxels) oriented toward the camera; ``TOO_FEW_POINTS`` below ``min_points``."""
+    import open3d as o3d
+
+    from ..errors import PinposeError
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    down = pcd.voxel_down_sample(voxel_mm)
+    if len(down.points) < min_points:
+        raise PinposeError("TOO_FEW_POINTS",
+                           f"{len(down.points)} points after a {voxel_mm:.1f} mm voxel grid (need {min_points})")
+    down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel_mm, max_nn=30))
+    down.orient_normals_towards_camera_location(np.zeros(3))
+    return down

@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import PinposeError
 from ..frame import frame_from_normal
 from ..pipeline import register_method
-from .model import make_model, model_dims, pose_from_transform
+from .model import downsample_with_normals, make_model, model_dims, pose_from_transform
 
 #: Points of the sampled model the detector is trained on.
 MODEL_POINTS = 500
@@ -67,14 +67,7 @@ def trained_detector(dims: tuple[float, float]):
 
 def scene_cloud(points: np.ndarray, spacing: float) -> np.ndarray:
     """Scene sampled on a ``spacing`` voxel grid with normals toward the camera, N×6 float32."""
-    import open3d as o3d
-
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    down = pcd.voxel_down_sample(spacing)
-    if len(down.points) < 30:
-        raise PinposeError("TOO_FEW_POINTS", f"{len(down.points)} points after a {spacing:.1f} mm voxel grid (need 30)")
-    down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * spacing, max_nn=30))
-    down.orient_normals_towards_camera_location(np.zeros(3))
+    down = downsample_with_normals(points, spacing)
     return np.ascontiguousarray(np.hstack([np.asarray(down.points), np.asarray(down.normals)]), dtype=np.float32)
 
 
