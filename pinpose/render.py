@@ -212,13 +212,7 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
     keep = _subsample(len(pts))
     uv = cam(pts[keep])
     if labels is not None:
-        lab = np.asarray(labels).reshape(-1)
-        if len(lab) != len(pts):
-            raise PinposeError("BAD_LABELS", f"{len(lab)} labels for {len(pts)} points")
-        for value, colour in SEGMENT_COLOURS.items():
-            m = lab[keep] == value
-            if m.any():
-                ax.scatter(uv[m, 0], uv[m, 1], s=1.0, c=colour, lw=0, label=SEGMENT_NAMES[value], rasterized=True)
+        _scatter_labels(ax, uv, labels, keep, len(pts), counts=False)
     parts = [segment_points(pts, p) for p in pins]
     if labels is None:
         plate = np.zeros(len(pts), bool)
@@ -268,6 +262,18 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
     ax.set_title(title or "pinpose locate — camera view")
     _legend(ax)
     return _save(fig, plt, path, dpi)
+
+
+def _scatter_labels(ax, uv: np.ndarray, labels: np.ndarray, keep: np.ndarray, n_points: int, counts: bool) -> None:
+    """Draw the kept points coloured by segment label (legend entries with point counts if asked)."""
+    lab = np.asarray(labels).reshape(-1)
+    if len(lab) != n_points:
+        raise PinposeError("BAD_LABELS", f"{len(lab)} labels for {n_points} points")
+    for value, colour in SEGMENT_COLOURS.items():
+        m = lab[keep] == value
+        if m.any():
+            name = f"{SEGMENT_NAMES[value]} ({int((lab == value).sum())})" if counts else SEGMENT_NAMES[value]
+            ax.scatter(uv[m, 0], uv[m, 1], s=1.0, c=colour, lw=0, label=name, rasterized=True)
 
 
 def _legend(ax) -> None:
@@ -326,14 +332,7 @@ def render_cloud(points: np.ndarray, path: str | Path, labels: Optional[np.ndarr
     uv = cam(pts[keep])
     fig, ax = plt.subplots(figsize=(10, 7.5))
     if labels is not None:
-        lab = np.asarray(labels).reshape(-1)
-        if len(lab) != len(pts):
-            raise PinposeError("BAD_LABELS", f"{len(lab)} labels for {len(pts)} points")
-        for value, colour in SEGMENT_COLOURS.items():
-            m = lab[keep] == value
-            if m.any():
-                ax.scatter(uv[m, 0], uv[m, 1], s=1.0, c=colour, lw=0, label=f"{SEGMENT_NAMES[value]} ({int((lab == value).sum())})",
-                           rasterized=True)
+        _scatter_labels(ax, uv, labels, keep, len(pts), counts=True)
     else:
         sc = ax.scatter(uv[:, 0], uv[:, 1], s=1.0, c=pts[keep, 2], cmap="viridis_r", lw=0, rasterized=True)
         fig.colorbar(sc, ax=ax, label="depth Z (mm)", shrink=0.7)
