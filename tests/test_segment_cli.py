@@ -116,3 +116,16 @@ def test_torchrun_two_processes(ds, tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     res = json.loads(p.stdout.strip().splitlines()[-1])
     assert res["world"] == 2 and out.exists()
+
+
+def test_train_init_fine_tunes_from_weights_and_reports_the_move(ds, weights, tmp_path):
+    from pinpose.segment.train import TrainConfig, train
+
+    out = tmp_path / "ft.safetensors"
+    res = train(TrainConfig(data=str(ds), out=str(out), epochs=1, batch=2, points=512, preset="tiny", seed=2,
+                            init=str(weights), progress=False, max_steps=2))
+    assert 0.0 <= res["init_val_miou"] <= 1.0 and res["best_val_miou"] >= 0.0
+    assert out.exists()
+    r = runner.invoke(app, [*TRAIN, "--data", str(ds), "--out", str(tmp_path / "x.safetensors"), "--epochs", "1",
+                            "--init", str(weights), "--preset", "small", "--max-steps", "1"])
+    assert r.exit_code == 2 and "different model" in r.output  # a small model cannot start from tiny weights

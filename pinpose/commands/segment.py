@@ -40,6 +40,7 @@ def train_cmd(
     lr_step: int = typer.Option(20, "--lr-step", help="Decay the learning rate every this many epochs."),
     lr_gamma: float = typer.Option(0.7, "--lr-gamma", help="Learning-rate decay factor."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT's .ckpt.pt."),
+    init: Optional[Path] = typer.Option(None, "--init", help="Fine-tune: start from these weights (fresh optimizer); reports how val mIoU moved."),
     seed: int = typer.Option(0, "--seed", help="Seeds weights, scene order, sampling and augmentation."),
     val: Optional[Path] = typer.Option(None, "--val", help="Validation dataset (default: 10% of --data held out)."),
     points: int = typer.Option(16384, "--points", help="Points per view."),
@@ -58,7 +59,7 @@ def train_cmd(
     cfg = TrainConfig(
         data=str(data), out=str(out), val=str(val) if val else None, epochs=epochs, batch=batch, lr=lr,
         lr_step=lr_step, lr_gamma=lr_gamma, seed=seed, points=points, preset=preset, variant=variant.value,
-        threads=threads, resume=resume, max_steps=max_steps, cache_dir=str(cache_dir) if cache_dir else None,
+        threads=threads, resume=resume, init=str(init) if init else None, max_steps=max_steps, cache_dir=str(cache_dir) if cache_dir else None,
         progress=progress,
     )
     res = train(cfg, console=Console(stderr=True))

@@ -37,7 +37,7 @@ import torch.nn.functional as F
 from ..errors import PinposeError
 from . import data as D
 from .metrics import SegMeter
-from .model import ModelConfig, build_model, count_parameters, save_weights
+from .model import ModelConfig, build_model, count_parameters, load_weights, save_weights
 
 #: Named model sizes. ``tiny`` is for tests; ``small`` is the shipped model.
 PRESETS: dict[str, dict] = {
@@ -77,6 +77,8 @@ class TrainConfig:
     variant: str = "ssg"
     threads: int = 1
     resume: bool = False
+    #: Start from these weights (fine-tuning): fresh optimizer and schedule, epoch 0.
+    init: str | None = None
     val_fraction: float = 0.1
     p_fine: float = 0.5
     #: Among fine views: crops centred on plate points away from the pin / on background.
@@ -211,6 +213,17 @@ def train(cfg: TrainConfig, console=None) -> dict:
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
     start_epoch, best, step = 0, -1.0, 0
+    init_val = None
+    if cfg.init and cfg.resume:
+        raise PinposeError("BAD_ARGUMENT", "--init starts a new run from weights; --resume continues one: not both")
+    if cfg.init:
+        start, _ = load_weights(cfg.init)
+        if start.config.to_json() != model.config.to_json():
+            raise PinposeError("BAD_ARGUMENT", f"--init: {cfg.init} is a different model than --preset/--variant "
+                                               f"({start.config.to_json()})")
+        model.load_state_dict(start.state_dict())
+        init_val = evaluate_views(model, val_ds, cfg.batch, rank, world)
+        log(f"starting weights {cfg.init}: val mIoU {init_val['miou']:.4f}")
     if cfg.resume:
         if not paths["ckpt"].exists():
             raise PinposeError("FILE_NOT_FOUND", f"--resume: no checkpoint at {paths['ckpt']}")
@@ -335,7 +348,11 @@ def train(cfg: TrainConfig, console=None) -> dict:
         import torch.distributed as dist  # noqa: PLC0415
 
         dist.barrier()
+    if init_val is not None:
+        log(f"val mIoU moved from {init_val['miou']:.4f} (starting weights) to {best:.4f} (best), "
+            f"{best - init_val['miou']:+.4f}")
     return {
+        "init_val_miou": None if init_val is None else init_val["miou"],
         "best_val_miou": best,
         "epochs_run": len(history),
         "history": history,
