@@ -424,13 +424,10 @@ def load_hand_eye(path: str | Path) -> dict:
     Accepts ``{"matrix": 4x4}`` (what :func:`save_hand_eye` writes), a bare 4×4 list, or
     ``{"T_base_cam": 4x4}`` (a synthetic scene's truth.json).
     """
+    from .io import read_json
+
     p = Path(path)
-    if not p.is_file():
-        raise PinposeError("FILE_NOT_FOUND", f"calibration file not found: {p}")
-    try:
-        data = json.loads(p.read_text())
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise PinposeError("BAD_CALIBRATION", f"{p}: not JSON ({exc})") from None
+    data = read_json(p, "BAD_CALIBRATION", "calibration file")
     setup = euler = None
     if isinstance(data, dict):
         setup, euler = data.get("setup"), data.get("euler")

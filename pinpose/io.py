@@ -224,6 +224,19 @@ def _is_numeric_row(row: str) -> bool:
         return False
 
 
+def read_json(path: str | os.PathLike, bad_code: str, what: str = "file"):
+    """Parse a JSON file: ``FILE_NOT_FOUND`` when missing, ``bad_code`` when it is not JSON."""
+    import json
+
+    p = Path(path)
+    if not p.is_file():
+        raise PinposeError("FILE_NOT_FOUND", f"{p}: no such {what}")
+    try:
+        return json.loads(p.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise PinposeError(bad_code, f"{p}: not valid JSON ({exc})") from None
+
+
 def read_npy(path: str | os.PathLike) -> np.ndarray:
     """``numpy.load`` without pickles; an unreadable file is ``BAD_FILE``."""
     try:

@@ -57,7 +57,7 @@ from typing import Iterable, Mapping, Optional
 import numpy as np
 
 from .errors import PinposeError
-from .io import read_npy
+from .io import read_json, read_npy
 
 BACKGROUND, PLATE, PIN = 0, 1, 2
 CLASS_NAMES = {BACKGROUND: "background", PLATE: "plate", PIN: "pin"}
@@ -374,14 +374,7 @@ def make_box(spec: Mapping, i: int = 0) -> Box:
 
 def load_boxes(path: str | os.PathLike) -> list[Box]:
     """Boxes from a JSON file: ``{"boxes": [...]}``, a list of boxes, or one box object."""
-    p = Path(path)
-    if not p.is_file():
-        raise PinposeError("FILE_NOT_FOUND", f"{p}: no such box file")
-    try:
-        obj = json.loads(p.read_text())
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise PinposeError("BAD_ARGUMENT", f"{p}: not valid JSON ({exc})") from None
-    return parse_boxes(obj, str(p))
+    return parse_boxes(read_json(path, "BAD_ARGUMENT", "box file"), str(path))
 
 
 def parse_boxes(obj, source: str = "boxes") -> list[Box]:

@@ -13,3 +13,14 @@ def scene():
 def angle_deg(a, b) -> float:
     a, b = np.asarray(a, float), np.asarray(b, float)
     return float(np.degrees(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Torch on one thread for a module: two threads on this shared 2-core machine are many times slower."""
+    import torch
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)

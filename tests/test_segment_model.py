@@ -6,13 +6,7 @@ import torch
 import torch.nn.functional as F
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # two threads on this shared 2-core machine are many times slower than one
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 from pinpose.errors import PinposeError

@@ -107,11 +107,11 @@ def _pictures(points, result, render, render_slices, intrinsics) -> None:
 
 
 def _load_truth(path: Path) -> list[dict]:
-    if not path.is_file():
-        raise PinposeError("FILE_NOT_FOUND", f"{path}: no such file")
+    from ..io import read_json
+
     try:
-        return json.loads(path.read_text())["pins"]
-    except (json.JSONDecodeError, KeyError, TypeError):
+        return read_json(path, "BAD_FILE", "truth file")["pins"]
+    except (KeyError, TypeError):
         raise PinposeError("BAD_FILE", f'{path}: expected a truth JSON with "pins"') from None
 
 
@@ -133,22 +133,13 @@ def _print_table(result, truth_pins) -> None:
         if match is not None:
             table.add_column("truth (camera)")
             table.add_column("error")
-        rows = [("centre X mm", 0), ("centre Y mm", 1), ("centre Z mm", 2)]
-        for name, i in rows:
-            cells = [name, f"{pin.center_mm[i]:.3f}"]
-            if pin.base is not None:
-                cells.append(f"{pin.base.center_mm[i]:.3f}")
-            if match is not None:
-                cells += [f"{match['center_mm'][i]:.3f}", f"{pin.center_mm[i] - match['center_mm'][i]:+.3f}"]
-            table.add_row(*cells)
         true_e = euler_zyx_deg(frame_from_normal(match["normal"]).rotation) if match is not None else None
+        for name, i in (("centre X mm", 0), ("centre Y mm", 1), ("centre Z mm", 2)):
+            table.add_row(*_row(name, pin.center_mm[i], pin.base.center_mm[i] if pin.base else None,
+                                match["center_mm"][i] if match else None))
         for name, key in (("roll deg", "roll"), ("pitch deg", "pitch"), ("yaw deg", "yaw")):
-            cells = [name, f"{getattr(pin.euler_deg, key):.3f}"]
-            if pin.base is not None:
-                cells.append(f"{getattr(pin.base.euler_deg, key):.3f}")
-            if match is not None:
-                cells += [f"{true_e[key]:.3f}", f"{getattr(pin.euler_deg, key) - true_e[key]:+.3f}"]
-            table.add_row(*cells)
+            table.add_row(*_row(name, getattr(pin.euler_deg, key), getattr(pin.base.euler_deg, key) if pin.base else None,
+                                true_e[key] if true_e else None))
         if match is not None:
             ang = np.degrees(np.arccos(np.clip(np.dot(pin.normal, match["normal"]), -1, 1)))
             dist = float(np.linalg.norm(np.subtract(pin.center_mm, match["center_mm"])))
@@ -157,6 +148,16 @@ def _print_table(result, truth_pins) -> None:
         console.print(table)
         console.print(_quality_line(pin))
     console.print("timing ms: " + ", ".join(f"{k} {v:.1f}" for k, v in result.timing_ms.items()))
+
+
+def _row(name: str, value: float, base=None, truth=None) -> list[str]:
+    """A table row: camera-frame value, base-frame value (if any), truth and error (if any)."""
+    cells = [name, f"{value:.3f}"]
+    if base is not None:
+        cells.append(f"{base:.3f}")
+    if truth is not None:
+        cells += [f"{truth:.3f}", f"{value - truth:+.3f}"]
+    return cells
 
 
 def _quality_line(pin) -> str:
