@@ -124,3 +124,70 @@ def test_train_init_fine_tunes_from_weights_and_reports_the_move(ds, weights, tm
     r = runner.invoke(app, [*TRAIN, "--data", str(ds), "--out", str(tmp_path / "x.safetensors"), "--epochs", "1",
                             "--init", str(weights), "--preset", "small", "--max-steps", "1"])
     assert r.exit_code == 2 and "different model" in r.output  # a small model cannot start from tiny weights
+
+
+def test_train_on_several_datasets_with_synthetic_mix_and_a_report(ds, weights, tmp_path):
+    """--data A,B + --mix synth=F: user scans (hand labels, no poses) mixed with synthetic views."""
+    from pinpose import label as L
+    from pinpose.segment import data as D
+
+    user = tmp_path / "user"
+    for k in range(4):  # a user's labelled scans: truth.json has no poses, only label_pins
+        sc = make_fake_scene(200 + k)
+        L.add_scene(user, f"scan_{k:02d}", sc["points"], sc["labels"])
+    s0 = D.load_scene(user / "scan_00")
+    assert s0.truth["pins"] == [] and len(s0.pin_centers) >= 1  # crops centre on the labelled pins
+    z = np.load(D.build_cache(user / "scan_00", tmp_path / "c"))
+    assert int(z["n_pins"]) >= 1
+
+    out = tmp_path / "ft.safetensors"
+    r = runner.invoke(app, [*TRAIN, "--data", f"{user},{ds}", "--out", str(out), "--epochs", "1", "--seed", "3",
+                            "--init", str(weights), "--mix", "synth=0.5", "--synth-data", str(ds),
+                            "--val-fraction", "0.3", "--max-steps", "3"])
+    assert r.exit_code == 0, r.output
+    assert "mix:" in r.output and "moved from" in r.output
+    rep = json.loads(out.with_suffix(".report.json").read_text())
+    assert rep["mix"] == {"synth": 0.5} and rep["init_val"] is not None and rep["val_miou_change"] is not None
+    held, trained = set(rep["val_scenes"]), set(rep["train_scenes"])
+    assert len(held) == 3 and not held & trained and len(held | trained) == 9  # 4 + 5 scans, 30 % held out
+    assert (user / ".segcache").is_dir() and (ds / ".segcache").is_dir()  # each dataset caches in its own folder
+
+
+def test_mixed_dataset_draws_the_asked_share_each_epoch(ds):
+    from pinpose.segment import data as D
+
+    a = D.SegDataset(ds, n_points=256, augment=D.Augment(), seed=0)
+    b = D.SegDataset(ds, n_points=256, augment=D.Augment(), seed=1)
+    m = D.MixedDataset(a, b, 0.5, seed=0)
+    assert len(m) == 10 and m.n_extra == 5
+    picks = []
+    for e in range(3):
+        m.set_epoch(e)
+        picks.append(tuple(m._pick))
+        x, y = m[7]
+        assert x.shape == (256, 3) and y.shape == (256,)
+    assert len(set(picks)) > 1  # a fresh draw each epoch
+
+
+def test_train_bad_mix_and_data_lists(ds, tmp_path):
+    w = str(tmp_path / "w.safetensors")
+    for bad, word in (("synth", "NAME=FRACTION"), ("synth=1.5", "[0, 1)"), ("real=0.5", "unknown source"), ("synth=x", "not a number")):
+        r = runner.invoke(app, [*TRAIN, "--data", str(ds), "--out", w, "--mix", bad])
+        assert r.exit_code == 2 and word in r.output, (bad, r.output)
+    r = runner.invoke(app, [*TRAIN, "--data", f"{ds},{tmp_path / 'missing'}", "--out", w])
+    assert r.exit_code == 2 and "missing" in r.output
+    r = runner.invoke(app, [*TRAIN, "--data", f"{ds},", "--out", w])
+    assert r.exit_code == 2 and "empty" in r.output
+    r = runner.invoke(app, [*TRAIN, "--data", str(ds), "--out", w, "--val-fraction", "1"])
+    assert r.exit_code == 2 and "val-fraction" in r.output
+
+
+def test_mix_generates_synthetic_scenes_once(tmp_path):
+    from pinpose.segment.train import TrainConfig, synth_scenes
+
+    cfg = TrainConfig(data="unused", out=str(tmp_path / "m.safetensors"), synth_n=1, synth_seed=5)
+    first = synth_scenes(cfg, n_train=4, log=lambda *_: None)
+    assert [p.parent.name for p in first] == ["m.synth"] and (first[0] / "truth.json").exists()
+    stamp = (first[0] / "cloud.ply").stat().st_mtime_ns
+    again = synth_scenes(cfg, n_train=4, log=lambda *_: None)
+    assert again == first and (first[0] / "cloud.ply").stat().st_mtime_ns == stamp  # reused, not rewritten

@@ -32,8 +32,8 @@ def register(app: typer.Typer) -> None:
 
 @handle_errors
 def train_cmd(
-    data: Path = typer.Option(..., "--data", help="Training dataset folder (pinpose synth output)."),
-    out: Path = typer.Option(..., "--out", help="Best weights (.safetensors); .last/.ckpt.pt/.log.jsonl beside it."),
+    data: str = typer.Option(..., "--data", help="Training dataset folder(s), DIR[,DIR...] (pinpose synth or pinpose label output)."),
+    out: Path = typer.Option(..., "--out", help="Best weights (.safetensors); .last/.ckpt.pt/.log.jsonl/.report.json beside it."),
     epochs: int = typer.Option(250, "--epochs", help="Epochs (one view of every training scene each)."),
     batch: int = typer.Option(4, "--batch", help="Batch size per process."),
     lr: float = typer.Option(1e-3, "--lr", help="Initial Adam learning rate."),
@@ -42,7 +42,12 @@ def train_cmd(
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT's .ckpt.pt."),
     init: Optional[Path] = typer.Option(None, "--init", help="Fine-tune: start from these weights (fresh optimizer); reports how val mIoU moved."),
     seed: int = typer.Option(0, "--seed", help="Seeds weights, scene order, sampling and augmentation."),
-    val: Optional[Path] = typer.Option(None, "--val", help="Validation dataset (default: 10% of --data held out)."),
+    val: Optional[str] = typer.Option(None, "--val", help="Validation dataset(s), DIR[,DIR...] (default: --val-fraction of --data held out)."),
+    val_fraction: float = typer.Option(0.1, "--val-fraction", help="Share of --data held out for validation when --val is not given."),
+    mix: Optional[str] = typer.Option(None, "--mix", help="Mix in synthetic views: synth=F (F of each epoch's views, 0 <= F < 1)."),
+    synth_data: Optional[str] = typer.Option(None, "--synth-data", help="Synthetic scenes for --mix (default: generated once beside --out)."),
+    synth_seed: int = typer.Option(1000, "--synth-seed", help="Dataset seed of the generated --mix scenes."),
+    synth_n: int = typer.Option(0, "--synth-n", help="How many --mix scenes to generate (0: as many as training scans, at least 20)."),
     points: int = typer.Option(16384, "--points", help="Points per view."),
     preset: str = typer.Option("small", "--preset", help="Model size: tiny, small (shipped), base."),
     variant: Variant = typer.Option(Variant.ssg, "--variant", help="Grouping: ssg, msg or mrg."),
@@ -57,7 +62,8 @@ def train_cmd(
     from ..segment.train import TrainConfig, train  # noqa: PLC0415
 
     cfg = TrainConfig(
-        data=str(data), out=str(out), val=str(val) if val else None, epochs=epochs, batch=batch, lr=lr,
+        data=data, out=str(out), val=val or None, val_fraction=val_fraction, mix=mix or None, synth_data=synth_data,
+        synth_seed=synth_seed, synth_n=synth_n, epochs=epochs, batch=batch, lr=lr,
         lr_step=lr_step, lr_gamma=lr_gamma, seed=seed, points=points, preset=preset, variant=variant.value,
         threads=threads, resume=resume, init=str(init) if init else None, max_steps=max_steps, cache_dir=str(cache_dir) if cache_dir else None,
         progress=progress,

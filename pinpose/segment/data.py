@@ -85,8 +85,32 @@ class Scene:
 
     @property
     def pin_centers(self) -> np.ndarray:
-        pins = self.truth.get("pins", [])
-        return np.array([p["center_mm"] for p in pins], dtype=np.float64).reshape(-1, 3)
+        """Crop centres for training: the true end-face centres, else (scans labelled by hand,
+        ``truth.json`` without poses) the centroid of each pin found in the labels."""
+        pins = self.truth.get("pins") or []
+        if pins:
+            return np.array([p["center_mm"] for p in pins], dtype=np.float64).reshape(-1, 3)
+        lp = self.truth.get("label_pins") or []
+        return np.array([p["centroid_mm"] for p in lp], dtype=np.float64).reshape(-1, 3)
+
+
+def parse_data_dirs(data: str | os.PathLike | list) -> list[Path]:
+    """``DIR[,DIR...]`` (or a list) as folders, in the order given, duplicates dropped."""
+    items = data if isinstance(data, (list, tuple)) else str(data).split(",")
+    out: list[Path] = []
+    for it in items:
+        it = str(it).strip()
+        if not it:
+            raise PinposeError("BAD_ARGUMENT", f"--data {data!r}: empty folder name in the list")
+        p = Path(it)
+        if p not in out:
+            out.append(p)
+    return out
+
+
+def list_datasets(data: str | os.PathLike | list) -> list[Path]:
+    """Scene folders of one or several datasets (``DIR[,DIR...]``), each dataset in name order."""
+    return [s for d in parse_data_dirs(data) for s in list_scenes(d)]
 
 
 def list_scenes(data_dir: str | os.PathLike) -> list[Path]:
@@ -399,9 +423,10 @@ class SegDataset:
         self.views_per_scene = views_per_scene
         self.seed = seed
         self.epoch = 0
-        cdir = Path(cache_dir) if cache_dir else default_cache_dir(data_dir if data_dir is not None else self.scenes[0].parent)
         self.files = []
         for s in self.scenes:
+            # each dataset keeps its caches in its own folder unless one cache folder is given
+            cdir = Path(cache_dir) if cache_dir else default_cache_dir(s.parent)
             self.files.append(build_cache(s, cdir))  # pools sized for the inference input (N_POINTS)
             if progress is not None:
                 progress()
@@ -478,6 +503,41 @@ class SegDataset:
             v = View(normalise(pts[sel], center), sel, center, float(z["coarse_voxel"]))
         xyz = v.xyz if aug is None else augment_xyz(v.xyz, aug, rng)
         return xyz, lab[v.index].astype(np.int64)
+
+
+class MixedDataset:
+    """A dataset's views plus, each epoch, a seeded draw of views from a second one.
+
+    Used to fine-tune on a user's scans (``main``) while still seeing synthetic scenes
+    (``extra``), so the network does not forget what it knew: ``fraction`` of every epoch's
+    views come from ``extra`` (``pinpose train --mix synth=F``). Every ``main`` view is seen
+    once per epoch; ``round(F / (1 - F) * len(main))`` ``extra`` scenes are drawn anew each epoch.
+    """
+
+    def __init__(self, main: SegDataset, extra: SegDataset, fraction: float, seed: int = 0):
+        if not 0.0 <= fraction < 1.0:
+            raise PinposeError("BAD_ARGUMENT", f"mix fraction {fraction} outside [0, 1)")
+        self.main, self.extra, self.fraction, self.seed = main, extra, float(fraction), seed
+        self.n_extra = int(round(fraction / (1.0 - fraction) * len(main))) if fraction > 0 else 0
+        if fraction > 0:
+            self.n_extra = max(1, self.n_extra)
+        self.files = list(main.files) + list(extra.files)
+        self.set_epoch(0)
+
+    def __len__(self) -> int:
+        return len(self.main) + self.n_extra
+
+    def set_epoch(self, epoch: int) -> None:
+        self.main.set_epoch(epoch)
+        self.extra.set_epoch(epoch)
+        rng = np.random.default_rng([self.seed, 104729, epoch])
+        n = len(self.extra)
+        self._pick = rng.choice(n, self.n_extra, replace=self.n_extra > n) if self.n_extra else np.zeros(0, np.int64)
+
+    def __getitem__(self, i: int):
+        if i < len(self.main):
+            return self.main[i]
+        return self.extra[int(self._pick[i - len(self.main)])]
 
 
 def _dropout(n: int, aug: Augment | None, rng) -> np.ndarray:

@@ -86,6 +86,12 @@ class TrainConfig:
     #: in it looks like any other steel face (the label is not decidable from the crop).
     p_plate: float = 0.0
     p_background: float = 0.0
+    #: Mix in views from other datasets: {"synth": 0.5} = half of each epoch's views synthetic.
+    mix: dict | None = None
+    #: Synthetic scenes for ``mix["synth"]``; when not given, generated once beside ``out``.
+    synth_data: str | None = None
+    synth_seed: int = 1000
+    synth_n: int = 0  # scenes to generate when synth_data is not given (0: as many as training scans, >= 20)
     max_steps: int = 0  # stop after this many optimizer steps (0: no limit); for smoke tests
     cache_dir: str | None = None
     progress: bool = True
@@ -103,11 +109,67 @@ def _dist():
     return 0, 1
 
 
+def parse_mix(text: str | dict | None) -> dict[str, float]:
+    """``synth=0.5`` (``NAME=FRACTION[,...]``) as ``{"synth": 0.5}``; only ``synth`` is known."""
+    if not text:
+        return {}
+    if isinstance(text, dict):
+        items = list(text.items())
+    else:
+        items = []
+        for part in str(text).split(","):
+            name, sep, val = part.partition("=")
+            if not sep:
+                raise PinposeError("BAD_ARGUMENT", f"--mix {text!r}: expected NAME=FRACTION, e.g. synth=0.5")
+            items.append((name.strip(), val.strip()))
+    out = {}
+    for name, val in items:
+        if name != "synth":
+            raise PinposeError("BAD_ARGUMENT", f"--mix: unknown source {name!r} (known: synth)")
+        try:
+            f = float(val)
+        except ValueError:
+            raise PinposeError("BAD_ARGUMENT", f"--mix {name}={val}: not a number") from None
+        if not 0.0 <= f < 1.0:
+            raise PinposeError("BAD_ARGUMENT", f"--mix {name}={val}: the fraction must be in [0, 1)")
+        out[name] = f
+    return out
+
+
+def synth_scenes(cfg: TrainConfig, n_train: int, log=print) -> list[Path]:
+    """The synthetic scenes mixed into training: ``cfg.synth_data``, else generated once.
+
+    Generated scenes go to ``<out stem>.synth/`` (dataset seed ``cfg.synth_seed``, the shipped
+    model's training seed by default, every condition at random) and are reused by later runs
+    that ask for the same seed and count.
+    """
+    if cfg.synth_data:
+        return D.list_datasets(cfg.synth_data)
+    n = cfg.synth_n or max(20, n_train)
+    p = _paths(cfg.out)["best"]
+    folder = p.with_name(p.stem + ".synth")
+    man = folder / "manifest.json"
+    try:
+        ok = json.loads(man.read_text()).get("seed") == cfg.synth_seed and len(D.list_scenes(folder)) >= n
+    except (OSError, ValueError, PinposeError):
+        ok = False
+    if not ok:
+        from ..synth.dataset import write_dataset  # noqa: PLC0415
+
+        log(f"generating {n} synthetic scenes (seed {cfg.synth_seed}) into {folder} for --mix")
+        write_dataset(folder, n, seed=cfg.synth_seed, workers=1)
+    return D.list_scenes(folder)[:n]
+
+
 def _split(cfg: TrainConfig):
-    """Training and validation scene folders (a deterministic hold-out when --val is not given)."""
-    train = D.list_scenes(cfg.data)
+    """Training and validation scene folders (a deterministic hold-out when --val is not given).
+
+    ``cfg.data`` may name several datasets (``DIR[,DIR...]``); the hold-out is drawn from all
+    of them (the user's scans: validation says how the model does on *their* scenes).
+    """
+    train = D.list_datasets(cfg.data)
     if cfg.val:
-        return train, D.list_scenes(cfg.val)
+        return train, D.list_datasets(cfg.val)
     k = max(1, int(round(len(train) * cfg.val_fraction))) if len(train) > 1 else 0
     order = np.random.default_rng(cfg.seed).permutation(len(train))
     val = sorted(train[i] for i in order[:k])
@@ -175,6 +237,7 @@ def _paths(out: str) -> dict[str, Path]:
         "last": Path(f"{stem}.last.safetensors"),
         "ckpt": Path(f"{stem}.ckpt.pt"),
         "log": Path(f"{stem}.log.jsonl"),
+        "report": Path(f"{stem}.report.json"),
     }
 
 
@@ -186,12 +249,14 @@ def train(cfg: TrainConfig, console=None) -> dict:
         raise PinposeError("BAD_ARGUMENT", f"unknown preset {cfg.preset!r}: {', '.join(PRESETS)}")
     if cfg.epochs < 1 or cfg.batch < 1 or not cfg.lr > 0 or cfg.points < 64:
         raise PinposeError("BAD_ARGUMENT", "epochs and batch must be >= 1, lr > 0, points >= 64")
+    if not 0.0 < cfg.val_fraction < 1.0:
+        raise PinposeError("BAD_ARGUMENT", f"--val-fraction {cfg.val_fraction}: must be between 0 and 1")
     paths = _paths(cfg.out)
     if rank == 0:
         paths["best"].parent.mkdir(parents=True, exist_ok=True)
-    cache = Path(cfg.cache_dir) if cfg.cache_dir else D.default_cache_dir(cfg.data)
+    cache = Path(cfg.cache_dir) if cfg.cache_dir else None  # None: each dataset's own .segcache
+    mix = parse_mix(cfg.mix)
     tr_scenes, va_scenes = _split(cfg)
-    vcache = Path(cfg.cache_dir) if cfg.cache_dir else D.default_cache_dir(cfg.val or cfg.data)
 
     def log(msg):
         if rank == 0:
@@ -202,7 +267,19 @@ def train(cfg: TrainConfig, console=None) -> dict:
     aug = D.Augment()
     train_ds = D.SegDataset(scenes=tr_scenes, cache_dir=cache, n_points=cfg.points, augment=aug, p_fine=cfg.p_fine,
                           p_plate=cfg.p_plate, p_background=cfg.p_background, seed=cfg.seed)
-    val_ds = D.SegDataset(scenes=va_scenes, cache_dir=vcache, n_points=cfg.points, augment=None, views_per_scene=2, seed=cfg.seed + 1)
+    if mix.get("synth", 0.0) > 0:
+        if rank == 0:
+            syn = synth_scenes(cfg, len(tr_scenes), log)
+        if world > 1:  # rank 0 generates; the others wait for it, then read the same folder
+            import torch.distributed as dist  # noqa: PLC0415
+
+            dist.barrier()
+            syn = synth_scenes(cfg, len(tr_scenes), log)
+        syn_ds = D.SegDataset(scenes=syn, cache_dir=cache, n_points=cfg.points, augment=aug, p_fine=cfg.p_fine,
+                              p_plate=cfg.p_plate, p_background=cfg.p_background, seed=cfg.seed + 2)
+        train_ds = D.MixedDataset(train_ds, syn_ds, mix["synth"], seed=cfg.seed)
+        log(f"mix: {train_ds.n_extra} of {len(train_ds)} views per epoch from {len(syn)} synthetic scenes")
+    val_ds = D.SegDataset(scenes=va_scenes, cache_dir=cache, n_points=cfg.points, augment=None, views_per_scene=2, seed=cfg.seed + 1)
     log(f"caches ready in {time.perf_counter() - t_cache:.1f} s")
 
     torch.manual_seed(cfg.seed)
@@ -218,10 +295,15 @@ def train(cfg: TrainConfig, console=None) -> dict:
         raise PinposeError("BAD_ARGUMENT", "--init starts a new run from weights; --resume continues one: not both")
     if cfg.init:
         start, _ = load_weights(cfg.init)
-        if start.config.to_json() != model.config.to_json():
+        mine = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+        theirs = {k: tuple(v.shape) for k, v in start.state_dict().items()}
+        if mine != theirs or start.config.variant != model.config.variant:
             raise PinposeError("BAD_ARGUMENT", f"--init: {cfg.init} is a different model than --preset/--variant "
                                                f"({start.config.to_json()})")
-        model.load_state_dict(start.state_dict())
+        # same layers: keep the starting model whole, sampling settings included
+        model = start
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
         init_val = evaluate_views(model, val_ds, cfg.batch, rank, world)
         log(f"starting weights {cfg.init}: val mIoU {init_val['miou']:.4f}")
     if cfg.resume:
@@ -351,6 +433,22 @@ def train(cfg: TrainConfig, console=None) -> dict:
     if init_val is not None:
         log(f"val mIoU moved from {init_val['miou']:.4f} (starting weights) to {best:.4f} (best), "
             f"{best - init_val['miou']:+.4f}")
+    best_rec = max(history, key=lambda r: r["val"]["miou"]) if history else None
+    if rank == 0:
+        report = {
+            "init": cfg.init,
+            "init_val": init_val,
+            "best_epoch": None if best_rec is None else best_rec["epoch"],
+            "best_val": None if best_rec is None else best_rec["val"],
+            "val_miou_change": None if init_val is None or best_rec is None else best - init_val["miou"],
+            "train_scenes": [str(s) for s in tr_scenes],
+            "val_scenes": [str(s) for s in va_scenes],
+            "mix": mix,
+        }
+        from ..io import atomic_write  # noqa: PLC0415
+
+        with atomic_write(paths["report"], "w") as fh:
+            fh.write(json.dumps(report, indent=2))
     return {
         "init_val_miou": None if init_val is None else init_val["miou"],
         "best_val_miou": best,
@@ -370,9 +468,9 @@ def main(argv: list[str] | None = None) -> None:
     defaults = TrainConfig(data="", out="")
     ap.add_argument("--data", required=True)
     ap.add_argument("--out", required=True)
-    for name in ("val", "cache_dir"):
+    for name in ("val", "cache_dir", "mix", "synth_data"):
         ap.add_argument(f"--{name.replace('_', '-')}", default=None)
-    for name in ("epochs", "batch", "lr_step", "seed", "points", "threads", "max_steps"):
+    for name in ("epochs", "batch", "lr_step", "seed", "points", "threads", "max_steps", "synth_seed", "synth_n"):
         ap.add_argument(f"--{name.replace('_', '-')}", type=int, default=getattr(defaults, name))
     for name in ("lr", "lr_gamma", "weight_decay", "val_fraction", "p_fine", "p_plate", "p_background"):
         ap.add_argument(f"--{name.replace('_', '-')}", type=float, default=getattr(defaults, name))
