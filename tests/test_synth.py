@@ -66,6 +66,23 @@ def test_camera_and_presets():
         assert 350 <= v["distance_mm"] <= 800 and v["view_angle_deg"] <= 45.0
 
 
+def test_pin_families():
+    """``light``: smaller pins in thinner plates; the default family draws exactly what it always did."""
+    from pinpose.errors import PinposeError
+
+    a, b = scene(7), scene(7, family="standard")
+    assert np.array_equal(a.points, b.points) and a.truth["pin_family"] == "standard"
+    for seed in range(4):
+        s = scene(40 + seed, family="light")
+        assert s.truth["pin_family"] == "light"
+        for p in s.truth["pins"]:
+            assert 24 <= p["diameter_mm"] <= 40 and 10 <= p["plate_thickness_mm"] <= 18 and 10 <= p["protrusion_mm"] <= 30
+        assert (s.labels == 2).sum() > 30
+    with pytest.raises(PinposeError) as e:
+        scene(1, family="heavy")
+    assert e.value.code == "BAD_ARGUMENT" and "light" in e.value.message
+
+
 def test_parse_conditions():
     assert parse_conditions(None) == ("random", ())
     assert parse_conditions("clean") == ("clean", ())
@@ -225,3 +242,14 @@ def test_oracle_paper_pipeline_on_clean_scenes(clean30):
 def test_oracle_paper_centre_all_clean_scenes(clean30):
     errs = [oracle(s.points, s.labels, s.instances, s.truth)["center_err_mm"] for s in clean30]
     assert max(errs) < 0.5
+
+
+def test_synth_cli_family_and_camera_errors(tmp_path):
+    from typer.testing import CliRunner
+
+    from pinpose.cli import app
+
+    r = CliRunner().invoke(app, ["synth", "--out", str(tmp_path / "d"), "--n", "1", "--family", "heavy"])
+    assert r.exit_code == 2 and "unknown pin family" in r.output
+    r = CliRunner().invoke(app, ["synth", "--out", str(tmp_path / "d"), "--n", "1", "--camera", "nope"])
+    assert r.exit_code == 2 and "user-3mp" in r.output

@@ -26,7 +26,10 @@ def synth_cmd(
              "a,b (every scene exactly these), random:a,b (drawn from these). Tags: partial_end_face, oil_stains, "
              "hammered, grease, tilted_pin, clutter, far, dark."),
     camera: Optional[str] = typer.Option(None, "--camera", help="Camera preset (default: drawn per scene): "
-                                         "compact-1.3mp, mid-1.9mp, wide-2.3mp, long-2.0mp, test-lowres."),
+                                         "compact-1.3mp, mid-1.9mp, wide-2.3mp, long-2.0mp (drawn at random); "
+                                         "user-3mp, test-lowres (only when named)."),
+    family: Optional[str] = typer.Option(None, "--family", help="Pin family: standard (default: pins 40-90 mm, plates 20-40 mm) "
+                                         "or light (pins 24-40 mm, plates 10-18 mm)."),
     workers: int = typer.Option(1, "--workers", help="Parallel processes (results do not depend on it)."),
     fmt: str = typer.Option("ply", "--format", help="ply, pcd or ply,pcd (organized PCD with NaN)."),
     preview: Optional[Path] = typer.Option(None, "--preview", help="Draw a PNG of this scene folder instead."),
@@ -49,13 +52,16 @@ def synth_cmd(
     from ..synth.damage import parse_conditions
     from ..synth.dataset import parse_formats, write_dataset
 
+    from ..synth.scene import _family
+
+    _family(family)
     parse_conditions(conditions)  # fail on bad input before the progress bar appears
     parse_formats(fmt)
 
     with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                   console=console, transient=False) as bar:
         task = bar.add_task("synth", total=n)
-        manifest = write_dataset(out, n, seed=seed, conditions=conditions, camera=camera, workers=workers,
+        manifest = write_dataset(out, n, seed=seed, conditions=conditions, camera=camera, workers=workers, family=family,
                                  formats=fmt, progress=lambda k: bar.advance(task, k))
     counts = manifest["counts"]["by_condition"]
     console.print(f"{manifest['counts']['scenes']} scenes, {manifest['counts']['pins']} pins in {out}; "

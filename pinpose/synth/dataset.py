@@ -61,10 +61,10 @@ def _one(job: tuple) -> dict:
     """Make and write scene ``i`` (runs in a worker process)."""
     from .scene import make_scene
 
-    out, i, seed, mode, tags, camera, formats, nthreads = job
+    out, i, seed, mode, tags, camera, formats, nthreads, family = job
     name = f"scene_{i:04d}"
     s = make_scene(scene_seed(seed, i), conditions=scene_tags(seed, i, mode, tags), camera=camera,
-                   nthreads=nthreads, name=name)
+                   nthreads=nthreads, name=name, family=family)
     write_scene(s, Path(out) / name, formats)
     return {"scene": name, "seed": s.truth["seed"], "conditions": s.truth["conditions"], "points": int(len(s.points)),
             "pins": len(s.truth["pins"]), "camera": s.truth["camera"]["preset"]}
@@ -81,7 +81,8 @@ def parse_formats(text: str | Sequence[str]) -> tuple[str, ...]:
 
 def write_dataset(out: str | Path, n: int, seed: int = 0, conditions: Optional[str] = None,
                   camera: Optional[str] = None, workers: int = 1, formats: str | Sequence[str] = ("ply",),
-                  progress: Optional[Callable[[int], None]] = None, nthreads: Optional[int] = None) -> dict:
+                  progress: Optional[Callable[[int], None]] = None, nthreads: Optional[int] = None,
+                  family: Optional[str] = None) -> dict:
     """Write ``n`` scenes and ``manifest.json`` under ``out``; returns the manifest.
 
     Parameters
@@ -105,6 +106,8 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, conditions: Optional[s
         Called with 1 after each finished scene.
     nthreads : int, optional
         Open3D threads per scene (default: 1 with several workers, else 0 = all).
+    family : str, optional
+        Pin family (:data:`pinpose.synth.scene.PIN_FAMILIES`; default ``standard``).
     """
     from .sensor import PRESETS
 
@@ -114,12 +117,15 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, conditions: Optional[s
         raise PinposeError("BAD_ARGUMENT", f"--workers must be >= 1, got {workers}")
     if camera is not None and camera not in PRESETS:
         raise PinposeError("BAD_ARGUMENT", f"unknown camera preset {camera!r}; known: {', '.join(PRESETS)}")
+    from .scene import _family
+
+    _family(family)
     mode, tags = dmg.parse_conditions(conditions)
     fmts = parse_formats(formats)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     nth = nthreads if nthreads is not None else (1 if workers > 1 else 0)
-    jobs = [(str(out), i, int(seed), mode, tags, camera, fmts, nth) for i in range(n)]
+    jobs = [(str(out), i, int(seed), mode, tags, camera, fmts, nth, family) for i in range(n)]
     results: list[dict] = []
     if workers == 1:
         for j in jobs:
@@ -145,6 +151,7 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, conditions: Optional[s
     manifest = {
         "format": "pinpose-synth/1",
         "parameters": {"n": int(n), "seed": int(seed), "conditions": conditions or "random", "camera": camera,
+                       "family": family or "standard",
                        "formats": list(fmts), "scene_seed": "SeedSequence(seed, spawn_key=(i,)).generate_state(1, uint64)[0] >> 1"},
         "seed": int(seed),
         "counts": {"scenes": len(results), "pins": int(sum(r["pins"] for r in results)), "by_condition": counts},

@@ -18,12 +18,32 @@ from .sensor import PRESETS, RANDOM_PRESETS, Camera, SensorParams, make_camera, 
 
 
 # ----------------------------------------------------------------------------------- joints
-def sample_joint_geometry(rng: np.random.Generator) -> dict:
-    """Plate stack and bore dimensions of a double-shear joint (mm)."""
-    d = rng.uniform(40, 90)
+#: Pin families: ranges (mm) of the pin diameter, the plate thicknesses and the protrusion.
+#: ``standard`` is what every training and test split uses; ``light`` (smaller pins in thinner
+#: plates) is never drawn at random: it stands in for "another site's hardware" in the
+#: fine-tuning evidence (docs/fine-tuning.md).
+PIN_FAMILIES: dict[str, dict] = {
+    "standard": {"diameter_mm": (40.0, 90.0), "plate_mm": (20.0, 40.0), "protrusion_mm": (15.0, 60.0)},
+    "light": {"diameter_mm": (24.0, 40.0), "plate_mm": (10.0, 18.0), "protrusion_mm": (10.0, 30.0)},
+}
+
+
+def _family(name: Optional[str]) -> dict:
+    if name is None:
+        return PIN_FAMILIES["standard"]
+    if name not in PIN_FAMILIES:
+        from ..errors import PinposeError
+        raise PinposeError("BAD_ARGUMENT", f"unknown pin family {name!r}; known: {', '.join(PIN_FAMILIES)}")
+    return PIN_FAMILIES[name]
+
+
+def sample_joint_geometry(rng: np.random.Generator, family: Optional[str] = None) -> dict:
+    """Plate stack and bore dimensions of a double-shear joint (mm), from a :data:`PIN_FAMILIES` entry."""
+    fam = _family(family)
+    d = rng.uniform(*fam["diameter_mm"])
     clearance = rng.uniform(0.3, 1.5)
     bore = d / 2 + clearance
-    t1, t2 = rng.uniform(20, 40), rng.uniform(20, 40)
+    t1, t2 = rng.uniform(*fam["plate_mm"]), rng.uniform(*fam["plate_mm"])
     gap = rng.uniform(1, 5)
     hw = bore + rng.uniform(25, 80)
     return {"diameter": float(d), "bore_r": float(bore), "t_outer": float(t1), "t_lug": float(t2), "gap": float(gap),
@@ -33,10 +53,10 @@ def sample_joint_geometry(rng: np.random.Generator) -> dict:
             "lug_angle_deg": float(rng.uniform(130, 230))}
 
 
-def sample_pin(rng: np.random.Generator, g: dict, tags: Sequence[str]) -> dict:
+def sample_pin(rng: np.random.Generator, g: dict, tags: Sequence[str], family: Optional[str] = None) -> dict:
     """Pin, hardware and damage parameters for one joint (mm, pin local frame)."""
     r = g["diameter"] / 2
-    p = float(rng.uniform(15, 60))
+    p = float(rng.uniform(*_family(family)["protrusion_mm"]))
     c = float(rng.uniform(1, 3))
     w = {"kind": "none", "thickness": 0.0, "outer_r": 0.0}
     u = rng.uniform()
@@ -390,7 +410,7 @@ class Scene:
 
 def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Optional[str] = None,
                n_joints: Optional[int] = None, nthreads: int = 0, name: str = "scene",
-               sensor: Optional["SensorParams"] = None) -> Scene:
+               sensor: Optional["SensorParams"] = None, family: Optional[str] = None) -> Scene:
     """Draw and render one scene.
 
     Parameters
@@ -411,6 +431,8 @@ def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Op
     sensor : SensorParams, optional
         Override the drawn sensor behaviour (e.g. ``SensorParams.ideal()`` for noise-free returns
         to check geometry); the rest of the scene is unchanged.
+    family : str, optional
+        A pin family of :data:`PIN_FAMILIES` (default ``standard``).
     """
     rng = np.random.default_rng(seed)
     if conditions is None:
@@ -434,7 +456,8 @@ def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Op
     up = np.array([np.cos(a), np.sin(a), rng.uniform(-0.15, 0.15)])
     up /= np.linalg.norm(up)
 
-    g0 = sample_joint_geometry(rng)
+    _family(family)  # a bad name fails before anything is drawn
+    g0 = sample_joint_geometry(rng, family)
     ma = geo.sample_member(rng)
     stack = 2 * g0["t_outer"] + g0["t_lug"] + 2 * g0["gap"]
     ma["width"] = max(ma["width"], stack + 40)
@@ -446,7 +469,7 @@ def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Op
     for k in range(n_joints):
         g = dict(g0) if k == 0 else {**g0, "lug_angle_deg": float(rng.uniform(130, 230))}
         ptags = tags if k == 0 else [t for t in tags if rng.uniform() < 0.5]
-        pin = sample_pin(rng, g, ptags)
+        pin = sample_pin(rng, g, ptags, family)
         if k > 0:  # further joints along member A, alternating sides
             x = side * (2 * g["half_width"] + rng.uniform(150, 500)) * (1 if k == 1 else -1)
         joints.append({"pin_id": k, "geometry": g, "pin": pin, "T_world_joint": geo.rigid(t=(x, 0.0, 0.0))})
@@ -503,6 +526,7 @@ def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Op
         "seed": int(seed),
         "conditions": list(tags),
         "units": "mm",
+        "pin_family": family or "standard",
         "camera": {"preset": cam.preset, "width": cam.width, "height": cam.height, "fx": cam.fx, "fy": cam.fy,
                    "cx": cam.cx, "cy": cam.cy, "baseline_mm": cam.baseline_mm,
                    "projector_mm": [float(v) for v in cam.projector_mm], "range_mm": list(cam.range_mm),

@@ -27,6 +27,9 @@ PRESETS: dict[str, dict] = {
                    "baseline_mm": 230.0, "baseline_dir_deg": 0.0, "noise_k": 2.4e-7},
     "long-2.0mp": {"width": 1632, "height": 1248, "hfov_deg": 50.0, "range_mm": (450, 1500),
                    "baseline_mm": 250.0, "baseline_dir_deg": 90.0, "noise_k": 2.2e-7},
+    # never drawn at random: "another site's camera" for the fine-tuning evidence (45° projector)
+    "user-3mp": {"width": 2048, "height": 1536, "hfov_deg": 46.0, "range_mm": (300, 950),
+                 "baseline_mm": 120.0, "baseline_dir_deg": 45.0, "noise_k": 3.6e-7},
     # small and fast, for tests and quick looks; never drawn at random
     "test-lowres": {"width": 480, "height": 360, "hfov_deg": 56.0, "range_mm": (300, 1500),
                     "baseline_mm": 150.0, "baseline_dir_deg": 0.0, "noise_k": 2.8e-7},
