@@ -137,9 +137,9 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
     if opts.segmentation == "auto":
         with timer.stage("segment"):
             labels = segment_scene(pts, opts)
-        if (labels > 0).sum() < 3:
-            raise PinposeError("NO_SEGMENT", "the network found no pin or lug plate in the cloud")
     fn = METHODS[opts.method]
+    if labels is not None and (labels > 0).sum() < 3 and not _takes_labels(fn):
+        raise PinposeError("NO_SEGMENT", "the network found no pin or lug plate in the cloud")
     if _takes_labels(fn):  # the whole cloud and the network's labels (None without segmentation)
         found = fn(pts, opts, timer, labels=labels)
     else:  # the paper's data1: the points labelled pin or lug plate

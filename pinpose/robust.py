@@ -35,6 +35,8 @@ ROI_MARGIN_MM = 40.0
 PIN_ROI_MM = 90.0
 #: With the network: a candidate is a pin when at least this share of its points is labelled pin.
 MIN_PIN_VOTE = 0.3
+#: With the network: when its region gives no accepted pin, search the whole cloud by geometry.
+GEOMETRY_FALLBACK = True
 #: A plate that carries a pin is at least this wide (bore plus two ligaments); narrower planes
 #: (a plate's edge, a flange) are not searched for pins.
 MIN_PLATE_WIDTH_MM = 60.0
@@ -52,24 +54,30 @@ def local_plane(points: np.ndarray, around: np.ndarray, radius_mm: float, opts: 
     keep = np.einsum("ij,ij->i", d, d) < radius_mm**2
     if exclude is not None:
         keep[exclude] = False
-    near = points[keep]
-    if len(near) < max(200, opts.min_plane_inliers):
+    near_all = points[keep]
+    if len(near_all) < max(200, opts.min_plane_inliers):
         return fallback
+    near = near_all
     if len(near) > LOCAL_PLANE_POINTS:  # a seeded subset fits the plane as well, at a fraction of the cost
         near = near[np.random.default_rng(opts.seed).choice(len(near), LOCAL_PLANE_POINTS, replace=False)]
     on = np.abs(plane.signed_distance(near, fallback.normal, fallback.point)) <= opts.ransac_threshold_mm
     if on.mean() >= 0.7:
         n, c = plane.refine_plane(near[on])
         n = plane.orient_away_from_camera(n, c)
-        dist = plane.signed_distance(near, n, c)
-        inl = np.abs(dist) <= opts.ransac_threshold_mm
-        return plane.Plane(n, c, inl, float(np.sqrt(np.mean(dist[inl] ** 2))), fallback.ransac_iterations,
-                           plane.iterations_needed(inl.mean()))
-    try:
-        return plane.fit_plane(near, opts.ransac_threshold_mm, max(opts.ransac_iterations, 100), opts.seed,
-                               opts.min_plane_inliers)
-    except PinposeError:
+        iters = fallback.ransac_iterations
+    else:
+        try:
+            fit = plane.fit_plane(near, opts.ransac_threshold_mm, max(opts.ransac_iterations, 100), opts.seed,
+                                  opts.min_plane_inliers)
+        except PinposeError:
+            return fallback
+        n, c, iters = fit.normal, fit.point, fit.ransac_iterations
+    # the figures reported (inliers, RMSE, Eq. 19) are over the whole neighbourhood, not the subset
+    dist = plane.signed_distance(near_all, n, c)
+    inl = np.abs(dist) <= opts.ransac_threshold_mm
+    if not inl.any():
         return fallback
+    return plane.Plane(n, c, inl, float(np.sqrt(np.mean(dist[inl] ** 2))), iters, plane.iterations_needed(inl.mean()))
 
 
 def pin_coordinates(points: np.ndarray, origin: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -290,6 +298,30 @@ def pin_vote(labels: np.ndarray) -> float:
     return float((labels == 2).mean()) if len(labels) else 0.0
 
 
+def _score(found: list[dict], opts: LocateOptions, timer: Timer, search: str) -> list[dict]:
+    """Frame, confidence and status of each measured pin; ``search`` says where it was found."""
+    results = []
+    for m in found:
+        with timer.stage("frame"):
+            z = m["end_face_normal"] if opts.orientation == "end-face" else m["plate_normal"]
+            fr = frame.frame_from_normal(z)
+        m["quality"]["reference_axis"] = fr.reference_axis
+        m["quality"]["search"] = search
+        conf, reason = confidence.score(m["quality"])
+        results.append({"center_mm": m["center_mm"], "rotation": fr.rotation, "quality": m["quality"],
+                        "confidence": conf, "status": "ok" if reason is None else "rejected", "reason": reason})
+    return results
+
+
+def _dedupe(results: list[dict], radius_mm: float = 15.0) -> list[dict]:
+    """One result per pin: of results within ``radius_mm`` of each other keep the most confident."""
+    keep: list[dict] = []
+    for r in sorted(results, key=lambda r: (r["status"] != "ok", -(r["confidence"] or 0.0))):
+        if all(np.linalg.norm(np.subtract(r["center_mm"], k["center_mm"])) > radius_mm for k in keep):
+            keep.append(r)
+    return keep
+
+
 @register_method("robust")
 def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels: np.ndarray | None = None) -> list[dict]:
     """Every pin in the cloud: local plate plane, rim-circle centre, end-face normal, confidence.
@@ -298,23 +330,33 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
     search runs on the region around its pin and plate points, and a candidate that the network
     does not call pin (``MIN_PIN_VOTE``) is dropped: a bolt head or a member's end is not a pin.
     """
-    if labels is not None:
+    if labels is None:
+        found, errors = find_pins(points, opts, timer)
+        results = _score(found, opts, timer, "whole_cloud")
+    else:
+        found, errors = [], []
         with timer.stage("segment"):
             roi = joint_region(points, labels)
-        found, errors = find_pins(points[roi], opts, timer, votes=labels[roi])
-    else:
-        found, errors = find_pins(points, opts, timer)
-    if not found:
-        raise errors[0] if errors else PinposeError("NO_PIN", "no pin stands off the plate")
-    results = []
-    for m in found:
-        with timer.stage("frame"):
-            z = m["end_face_normal"] if opts.orientation == "end-face" else m["plate_normal"]
-            fr = frame.frame_from_normal(z)
-        m["quality"]["reference_axis"] = fr.reference_axis
-        conf, reason = confidence.score(m["quality"])
-        results.append({"center_mm": m["center_mm"], "rotation": fr.rotation, "quality": m["quality"],
-                        "confidence": conf, "status": "ok" if reason is None else "rejected", "reason": reason})
+        if roi.sum() >= max(200, opts.min_plane_inliers):
+            try:
+                found, errors = find_pins(points[roi], opts, timer, votes=labels[roi])
+            except PinposeError as exc:
+                errors = [exc]
+        results = _score(found, opts, timer, "network_roi")
+        if GEOMETRY_FALLBACK and not any(r["status"] == "ok" for r in results):
+            # the network missed the joint (or only gave doubtful pins): search the whole cloud by
+            # geometry alone; the confidence still decides what is reported as a pose
+            try:
+                more, errs = find_pins(points, opts, timer)
+            except PinposeError as exc:
+                more, errs = [], [exc]
+            results += _score(more, opts, timer, "whole_cloud")
+            errors += errs
+            results = _dedupe(results)
+    if not results:
+        if errors:
+            raise errors[0]
+        raise PinposeError("NO_PIN", "no pin stands off the plate")
     # the pin nearest the optical axis first
     results.sort(key=lambda r: np.arccos(np.clip(r["center_mm"][2] / np.linalg.norm(r["center_mm"]), -1, 1)))
     return results

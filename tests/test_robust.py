@@ -111,7 +111,24 @@ def test_network_labels_mark_the_region_and_veto_non_pins(scene):
     found = locate_robust(allp, opts, Timer(), labels=ragged)
     assert np.linalg.norm(found[0]["center_mm"] - scene["center_mm"]) < 0.3
     assert found[0]["quality"]["network_pin_vote"] > 0.5
-    no_pin = np.where(ragged == 2, 1, ragged).astype(np.uint8)  # the network sees plate but no pin
+    assert found[0]["quality"]["search"] == "network_roi"
+    no_pin = np.where(ragged == 2, 1, ragged).astype(np.uint8)[: len(pts)]  # the network sees plate but no pin
+    # the network's region gives no pin: the whole cloud is searched by geometry
+    again = locate_robust(pts, opts, Timer(), labels=no_pin)
+    assert again[0]["quality"]["search"] == "whole_cloud" and "network_pin_vote" not in again[0]["quality"]
+    assert np.linalg.norm(again[0]["center_mm"] - scene["center_mm"]) < 0.3
+    nothing = locate_robust(pts, opts, Timer(), labels=np.zeros(len(pts), np.uint8))  # the network sees nothing
+    assert nothing[0]["quality"]["search"] == "whole_cloud"
+
+
+def test_without_the_geometry_fallback_the_network_veto_stands(scene, monkeypatch):
+    from pinpose import robust
+    from pinpose.errors import PinposeError
+    from pinpose.options import make_options
+    from pinpose.pipeline import Timer
+
+    monkeypatch.setattr(robust, "GEOMETRY_FALLBACK", False)
+    no_pin = np.where(scene["labels"] == 2, 1, scene["labels"]).astype(np.uint8)
     with pytest.raises(PinposeError) as exc:
-        locate_robust(allp, opts, Timer(), labels=no_pin)
+        robust.locate_robust(scene["points"], make_options(method="robust"), Timer(), labels=no_pin)
     assert exc.value.code == "NO_PIN"
