@@ -28,6 +28,9 @@ class Plane:
         Iterations run.
     iterations_needed : float
         Eq. 19 at the measured inlier ratio (p = 0.99, s = 3).
+    sampling : int
+        1 when ``inliers`` covers every point of the cloud fitted; ``k`` when it covers every k-th
+        (the robust method's local planes), and ``inlier_count`` is then the sampled count × k.
     """
 
     normal: np.ndarray
@@ -36,6 +39,8 @@ class Plane:
     rmse_mm: float
     ransac_iterations: int
     iterations_needed: float
+    #: ``inliers`` marks every ``sampling``-th point of the cloud fitted (1: every point).
+    sampling: int = 1
 
     @property
     def offset(self) -> float:
@@ -44,7 +49,8 @@ class Plane:
 
     @property
     def inlier_count(self) -> int:
-        return int(self.inliers.sum())
+        """Inliers in the cloud (the sampled count times ``sampling`` when a sample was fitted)."""
+        return int(self.inliers.sum()) * self.sampling
 
     def quality(self) -> dict:
         """The plane's figures as ``locate`` reports them (inliers, ratio, RMSE, iterations run and needed)."""

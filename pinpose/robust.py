@@ -27,8 +27,10 @@ CHAMFER_SLOPE = 1.0
 LIP_ZONE_MM = 9.0
 #: Off-plate groups wider than this (mm) are other plates or members, searched for pins of their own.
 MAX_PIN_EXTENT_MM = 180.0
-#: A pin's local plate plane is fitted on at most this many of its neighbours (a seeded subset).
+#: A pin's local plate plane is fitted on at most this many of its neighbours (every k-th in scan order).
 LOCAL_PLANE_POINTS = 30_000
+#: The local plane looks at every k-th scan point, k chosen to leave about this many in all.
+LOCAL_SCAN_POINTS = 150_000
 #: With the network: the search region reaches this far (mm) beyond its pin and plate points.
 ROI_MARGIN_MM = 40.0
 #: With the network: the search region around its pin points (a pin's radius plus plate for its plane).
@@ -50,16 +52,23 @@ def local_plane(points: np.ndarray, around: np.ndarray, radius_mm: float, opts: 
     When most of those points already lie on ``fallback`` (one plate), the plane is only refined on
     them; otherwise (another plate, a bent plate) RANSAC is run on the neighbourhood.
     """
-    d = points - around
-    keep = np.einsum("ij,ij->i", d, d) < radius_mm**2
-    if exclude is not None:
-        keep[exclude] = False
-    near_all = points[keep]
-    if len(near_all) < max(200, opts.min_plane_inliers):
+    # Every k-th point of the scan (a view, no copy) keeps the neighbourhood near LOCAL_SCAN_POINTS:
+    # a plate plane needs thousands of points, not a million, and this stage must stay cheap.
+    k = max(1, -(-len(points) // LOCAL_SCAN_POINTS))
+    sub = points[::k]
+    cand = np.flatnonzero(np.abs(sub[:, 0] - around[0]) < radius_mm)  # a cheap slab first, then the ball
+    d = sub[cand] - around
+    idx = cand[np.einsum("ij,ij->i", d, d) < radius_mm**2]
+    if exclude is not None and len(exclude):
+        drop = np.zeros(len(points), bool)
+        drop[exclude] = True
+        idx = idx[~drop[::k][idx]]
+    near_all = sub[idx]
+    if len(near_all) * k < max(200, opts.min_plane_inliers):
         return fallback
     near = near_all
-    if len(near) > LOCAL_PLANE_POINTS:  # a seeded subset fits the plane as well, at a fraction of the cost
-        near = near[np.random.default_rng(opts.seed).choice(len(near), LOCAL_PLANE_POINTS, replace=False)]
+    if len(near) > LOCAL_PLANE_POINTS:  # an even subset (scan order) fits the plane as well
+        near = near[:: -(-len(near) // LOCAL_PLANE_POINTS)]
     on = np.abs(plane.signed_distance(near, fallback.normal, fallback.point)) <= opts.ransac_threshold_mm
     if on.mean() >= 0.7:
         n, c = plane.refine_plane(near[on])
@@ -72,12 +81,13 @@ def local_plane(points: np.ndarray, around: np.ndarray, radius_mm: float, opts: 
         except PinposeError:
             return fallback
         n, c, iters = fit.normal, fit.point, fit.ransac_iterations
-    # the figures reported (inliers, RMSE, Eq. 19) are over the whole neighbourhood, not the subset
+    # the figures reported (inliers, RMSE, Eq. 19) are over the neighbourhood; with k > 1 the
+    # inlier count is the sampled count times k (``Plane.sampling``)
     dist = plane.signed_distance(near_all, n, c)
     inl = np.abs(dist) <= opts.ransac_threshold_mm
     if not inl.any():
         return fallback
-    return plane.Plane(n, c, inl, float(np.sqrt(np.mean(dist[inl] ** 2))), iters, plane.iterations_needed(inl.mean()))
+    return plane.Plane(n, c, inl, float(np.sqrt(np.mean(dist[inl] ** 2))), iters, plane.iterations_needed(inl.mean()), k)
 
 
 def pin_coordinates(points: np.ndarray, origin: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
