@@ -844,7 +844,7 @@ def propose_labels(points: np.ndarray, weights: Optional[str] = None, seed: int 
         from .pipeline import locate
 
         try:
-            res = locate(pts[keep], method="robust", seed=seed)
+            res = locate(pts[keep], method="robust", segmentation="none", seed=seed)  # already the joint
             pins = [p.model_dump() for p in res.pins]
         except PinposeError as exc:
             warnings.append(f"robust pose on the proposal failed: [{exc.code}] {exc.message}")

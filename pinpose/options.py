@@ -20,9 +20,10 @@ class LocateOptions(BaseModel):
     method : str
         ``"robust"`` (default: rim circle, automatic pin range, several pins, confidence),
         ``"paper"`` (the paper's §2.2–2.3), or any method registered in :mod:`pinpose.pipeline`.
-    segmentation : {"none", "auto"}
-        ``"none"``: the cloud is already pin + lug plate (the paper's data1).
-        ``"auto"``: run the shipped PointNet++ network first.
+    segmentation : {"auto", "none"}
+        ``"auto"`` (default): run the PointNet++ network first (shipped weights, or ``weights``);
+        a raw scene goes in as it comes from the camera.
+        ``"none"``: the cloud is already pin + lug plate (the paper's data1), e.g. a crop; faster.
     pin_range_mm : (float, float) or None
         ``(a, b)``: keep off-plane points whose height above the plate lies in (a, b).
         ``None`` asks the method to find it (methods that cannot, refuse).
@@ -41,7 +42,7 @@ class LocateOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     method: str = "robust"
-    segmentation: Literal["none", "auto"] = "none"
+    segmentation: Literal["none", "auto"] = "auto"
     pin_range_mm: Optional[tuple[float, float]] = None
     slice_thickness_mm: float = Field(5.0)
     ransac_threshold_mm: float = Field(1.0)

@@ -45,7 +45,7 @@ def test_model_geometry():
 
 @pytest.mark.parametrize("method", ["fpfh-icp", "ppf"])
 def test_refined_baselines_succeed_on_clean_complete_pin(oblique, method):
-    r = pinpose.locate(oblique["points"], method=method, model_dims_mm=DIMS)
+    r = pinpose.locate(oblique["points"], method=method, segmentation="none", model_dims_mm=DIMS)
     p = r.pins[0]
     assert np.linalg.norm(np.subtract(p.center_mm, oblique["center_mm"])) < 1.0
     assert angle_deg(p.normal, oblique["normal"]) < 1.0
@@ -53,7 +53,7 @@ def test_refined_baselines_succeed_on_clean_complete_pin(oblique, method):
 
 
 def test_fpfh_ransac_is_coarse_but_near(oblique):
-    p = pinpose.locate(oblique["points"], method="fpfh-ransac", model_dims_mm=DIMS).pins[0]
+    p = pinpose.locate(oblique["points"], method="fpfh-ransac", segmentation="none", model_dims_mm=DIMS).pins[0]
     assert np.linalg.norm(np.subtract(p.center_mm, oblique["center_mm"])) < 10.0
     assert angle_deg(p.normal, oblique["normal"]) < 10.0
     assert p.quality["ransac_correspondences"] >= 10
@@ -61,7 +61,7 @@ def test_fpfh_ransac_is_coarse_but_near(oblique):
 
 def test_wrong_model_dims_bias_the_baseline(oblique):
     """The model is the baselines' prior: a pin 6 mm shorter than modelled moves the centre."""
-    p = pinpose.locate(oblique["points"], method="fpfh-icp", model_dims_mm=(DIMS[0], DIMS[1] + 6)).pins[0]
+    p = pinpose.locate(oblique["points"], method="fpfh-icp", segmentation="none", model_dims_mm=(DIMS[0], DIMS[1] + 6)).pins[0]
     assert np.linalg.norm(np.subtract(p.center_mm, oblique["center_mm"])) > 1.5
 
 
@@ -77,7 +77,7 @@ def test_too_few_points_is_a_clear_error():
     pts = np.random.default_rng(0).normal(size=(20, 3)) + [0, 0, 500]
     for method in ("fpfh-ransac", "ppf"):
         with pytest.raises(PinposeError) as e:
-            pinpose.locate(pts, method=method)
+            pinpose.locate(pts, method=method, segmentation="none")
         assert e.value.code in ("TOO_FEW_POINTS", "NO_MATCH")
 
 

@@ -42,7 +42,7 @@ def test_depth_png_and_npy(tmp_path):
     # pixel (u=10, v=20) lies on the plate at 500 mm
     p = a.points[np.searchsorted(a.valid_index, 20 * W + 10)]
     assert np.allclose(p, [(10 - 80) * 500 / 400, (20 - 60) * 500 / 400, 500])
-    res = pinpose.locate(a.points, pin_range_mm=(29, 41))
+    res = pinpose.locate(a.points, pin_range_mm=(29, 41), segmentation="none")
     assert np.linalg.norm(np.subtract(res.pins[0].center_mm, centre)) < 1.5
 
 
@@ -149,7 +149,7 @@ def test_rosbag_messages(kind, tmp_path, clouds):
     assert last.organized_shape == (n // 40 + 1, 40) and len(last.points) == n
     assert np.allclose(last.points, b["points"][:n], atol=1e-3)
     assert np.allclose(load_rosbag(path, "/points", 1).points, last.points)
-    res = pinpose.locate(first.points, pin_range_mm=a["pin_range_mm"])
+    res = pinpose.locate(first.points, pin_range_mm=a["pin_range_mm"], segmentation="none")
     assert np.linalg.norm(np.subtract(res.pins[0].center_mm, a["center_mm"])) < 2.0
 
 

@@ -20,7 +20,7 @@ def test_paper_method_accuracy_near_head_on(case):
         distance_mm=rng.uniform(400, 700), tilt_deg=(tilt * np.cos(az), tilt * np.sin(az), rng.uniform(0, 360)),
         offset_mm=tuple(rng.uniform(-40, 40, 2)), noise_mm=rng.uniform(0.2, 0.5), width=480, height=360,
     )
-    r = pinpose.locate(s["points"], method="paper", pin_range_mm=s["pin_range_mm"], seed=case)
+    r = pinpose.locate(s["points"], method="paper", segmentation="none", pin_range_mm=s["pin_range_mm"], seed=case)
     p = r.pins[0]
     assert np.linalg.norm(np.subtract(p.center_mm, s["center_mm"])) < 0.5
     assert angle_deg(p.normal, s["normal"]) < 0.5
@@ -30,14 +30,14 @@ def test_paper_method_accuracy_near_head_on(case):
 def test_paper_centroid_is_biased_by_side_points_at_oblique_views():
     """A measured limitation, kept visible: the slab centroid drifts toward the seen side of the pin."""
     s = analytic_scene(seed=3, tilt_deg=(30, 0, 0), width=480, height=360)
-    p = pinpose.locate(s["points"], method="paper", pin_range_mm=s["pin_range_mm"]).pins[0]
+    p = pinpose.locate(s["points"], method="paper", segmentation="none", pin_range_mm=s["pin_range_mm"]).pins[0]
     err = np.linalg.norm(np.subtract(p.center_mm, s["center_mm"]))
     assert 0.4 < err < 3.0
     assert angle_deg(p.normal, s["normal"]) < 0.2
 
 
 def test_result_json_shape(scene):
-    r = pinpose.locate(scene["points"], method="paper", pin_range_mm=scene["pin_range_mm"])
+    r = pinpose.locate(scene["points"], method="paper", segmentation="none", pin_range_mm=scene["pin_range_mm"])
     d = r.model_dump()
     assert d["status"] == "ok"
     pin = d["pins"][0]
@@ -55,7 +55,7 @@ def test_base_frame_transform(scene):
     t = np.eye(4)
     t[:3, :3] = Rotation.from_euler("xyz", [180, 0, -90], degrees=True).as_matrix()
     t[:3, 3] = [-500, -1250, 300]
-    r = pinpose.locate(scene["points"], method="paper", pin_range_mm=scene["pin_range_mm"], base_from_camera=t)
+    r = pinpose.locate(scene["points"], method="paper", segmentation="none", pin_range_mm=scene["pin_range_mm"], base_from_camera=t)
     p = r.pins[0]
     assert np.allclose(p.base.center_mm, t[:3, :3] @ np.array(p.center_mm) + t[:3, 3])
     assert np.allclose(p.base.rotation, t[:3, :3] @ np.array(p.rotation))
@@ -64,8 +64,8 @@ def test_base_frame_transform(scene):
 
 
 def test_same_seed_same_answer(scene):
-    a = pinpose.locate(scene["points"], method="paper", pin_range_mm=scene["pin_range_mm"], seed=4).pins[0]
-    b = pinpose.locate(scene["points"], method="paper", pin_range_mm=scene["pin_range_mm"], seed=4).pins[0]
+    a = pinpose.locate(scene["points"], method="paper", segmentation="none", pin_range_mm=scene["pin_range_mm"], seed=4).pins[0]
+    b = pinpose.locate(scene["points"], method="paper", segmentation="none", pin_range_mm=scene["pin_range_mm"], seed=4).pins[0]
     assert a.center_mm == b.center_mm and a.normal == b.normal
 
 
@@ -98,5 +98,5 @@ def test_bad_point_arrays():
     ]
     for pts, code in cases:
         with pytest.raises(PinposeError) as exc:
-            pinpose.locate(pts, method="paper", pin_range_mm=(20, 40))
+            pinpose.locate(pts, method="paper", segmentation="none", pin_range_mm=(20, 40))
         assert exc.value.code == code, pts.shape

@@ -14,7 +14,7 @@ from pinpose.testing import analytic_scene
 @pytest.fixture(scope="module")
 def located():
     s = analytic_scene(seed=2, width=200, height=150, tilt_deg=(12.0, -8.0, 15.0))
-    return s, pinpose.locate(s["points"], method="paper", pin_range_mm=s["pin_range_mm"], base_from_camera=np.eye(4))
+    return s, pinpose.locate(s["points"], method="paper", segmentation="none", pin_range_mm=s["pin_range_mm"], base_from_camera=np.eye(4))
 
 
 def _png(path):

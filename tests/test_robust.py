@@ -15,7 +15,7 @@ def _err(p, s):
 @pytest.mark.parametrize("tilt", [0, 15, 30, 40])
 def test_robust_is_accurate_at_oblique_views_without_a_pin_range(tilt):
     s = analytic_scene(seed=tilt, tilt_deg=(tilt, 0.3 * tilt, 10), diameter_mm=55, protrusion_mm=30, width=480, height=360)
-    r = pinpose.locate(s["points"], method="robust")
+    r = pinpose.locate(s["points"], method="robust", segmentation="none")
     p = r.pins[0]
     assert p.status == "ok" and p.confidence > 0.5
     assert _err(p, s) < 0.3
@@ -35,8 +35,8 @@ def test_robust_with_a_missing_sector_of_the_end_face():
     ang = np.arctan2(d @ v, d @ u)
     hole = on_face & (ang > 0.2) & (ang < 1.6)  # ~80° of the face returns nothing
     pts = pts[~hole]
-    paper = pinpose.locate(pts, method="paper", pin_range_mm=s["pin_range_mm"]).pins[0]
-    robust = pinpose.locate(pts, method="robust").pins[0]
+    paper = pinpose.locate(pts, method="paper", segmentation="none", pin_range_mm=s["pin_range_mm"]).pins[0]
+    robust = pinpose.locate(pts, method="robust", segmentation="none").pins[0]
     assert _err(robust, s) < 0.4
     assert _err(paper, s) > 2 * _err(robust, s)
 
@@ -46,7 +46,7 @@ def test_two_pins_sorted_by_angle_from_the_optical_axis():
     b = analytic_scene(seed=2, offset_mm=(60, 0), tilt_deg=(5, 0, 0), plate_mm=200, width=640, height=360, hfov_deg=60,
                        diameter_mm=45, protrusion_mm=25)
     pts = np.vstack([a["points"][a["points"][:, 0] < -45], b["points"][b["points"][:, 0] > -35]])
-    r = pinpose.locate(pts, method="robust")
+    r = pinpose.locate(pts, method="robust", segmentation="none")
     assert len(r.pins) == 2
     assert _err(r.pins[0], b) < 0.5 and _err(r.pins[1], a) < 0.5
     assert r.pins[0].quality["diameter_mm"] == pytest.approx(45, abs=1.0)
@@ -71,9 +71,9 @@ def test_sparse_pin_scores_lower_and_bad_figures_are_rejected(scene):
     from pinpose.confidence import score
 
     pts = scene["points"]
-    dense = pinpose.locate(pts, method="robust").pins[0]
+    dense = pinpose.locate(pts, method="robust", segmentation="none").pins[0]
     keep = (scene["labels"] == 1) | (np.random.default_rng(0).uniform(size=len(pts)) < 0.04)
-    sparse = pinpose.locate(pts[keep], method="robust").pins[0]
+    sparse = pinpose.locate(pts[keep], method="robust", segmentation="none").pins[0]
     assert sparse.confidence < dense.confidence
     conf, reason = score({**dense.quality, "rim_fraction": 0.05})
     assert conf == 0.0 and reason == "RIM_NOT_SEEN"
@@ -85,7 +85,7 @@ def test_plate_without_pin_is_refused(scene):
     from pinpose.errors import PinposeError
 
     with pytest.raises(PinposeError) as exc:
-        pinpose.locate(scene["points"][scene["labels"] == 1], method="robust")
+        pinpose.locate(scene["points"][scene["labels"] == 1], method="robust", segmentation="none")
     assert exc.value.code == "NO_PIN"
 
 

@@ -173,7 +173,7 @@ def repeatability(scenes, methods, segmentation, log) -> dict:
             tp = cap["truth_pin"]
             for m in methods:
                 try:
-                    p = locate(pts, method=m, pin_range_mm=tuple(tp["pin_range_mm"]),
+                    p = locate(pts, method=m, segmentation="none", pin_range_mm=tuple(tp["pin_range_mm"]),
                                model_dims_mm=(tp["diameter_mm"], tp["protrusion_mm"])).pins[0]
                 except PinposeError:
                     continue

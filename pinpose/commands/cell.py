@@ -69,7 +69,7 @@ def serve_cmd(
     base_from_camera: Optional[Path] = typer.Option(None, "--base-from-camera", help="Hand-eye JSON (calibrate-handeye) or {\"matrix\": 4x4} camera -> base."),
     euler: Optional[str] = typer.Option(None, "--euler", help="Euler sequence of robot poses and TCP answers (default: the calibration's, else xyz)."),
     unit: str = typer.Option("mm", "--unit", help="Unit of incoming clouds: mm or m."),
-    segmentation: str = typer.Option("none", "--segmentation", help="Default: none or auto (network loaded once at start)."),
+    segmentation: str = typer.Option("auto", "--segmentation", help="Default: auto (network loaded once at start) or none."),
     weights: Optional[str] = typer.Option(None, "--weights", help="Segmentation weights (default: shipped)."),
     method: str = typer.Option("robust", "--method", help="Default pose method."),
     pin_range: Optional[str] = typer.Option(None, "--pin-range", help="Default A:B, end-face height above the plate, mm."),

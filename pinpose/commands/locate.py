@@ -20,7 +20,7 @@ def register(app: typer.Typer) -> None:
 def locate_cmd(
     cloud: Path = typer.Argument(..., help="Point cloud (.ply .pcd .xyz .csv .txt .npy), depth image (.png/.npy with --intrinsics) or ROS bag (.bag or a ROS 2 bag folder)."),
     unit: Optional[str] = typer.Option(None, "--unit", help="Unit of the file's coordinates: mm or m (default mm; m for ROS bags)."),
-    segmentation: str = typer.Option("none", "--segmentation", help="none: the cloud is pin + plate already; auto: run the network."),
+    segmentation: str = typer.Option("auto", "--segmentation", help="auto: run the network on the raw scene; none: the cloud is pin + plate already (faster)."),
     method: str = typer.Option("robust", "--method", help="Pose method (default robust): paper (the paper's slab centroid), robust (rim circle, auto range, several pins, confidence)."),
     pin_range: Optional[str] = typer.Option(None, "--pin-range", help="A:B, height of the end face above the plate, mm."),
     slice_thickness: float = typer.Option(5.0, "--slice-thickness", help="Slab thickness, mm (paper: 4-6)."),
