@@ -191,3 +191,34 @@ def test_mix_generates_synthetic_scenes_once(tmp_path):
     stamp = (first[0] / "cloud.ply").stat().st_mtime_ns
     again = synth_scenes(cfg, n_train=4, log=lambda *_: None)
     assert again == first and (first[0] / "cloud.ply").stat().st_mtime_ns == stamp  # reused, not rewritten
+
+
+def test_locate_and_serve_use_the_given_weights(weights, tmp_path):
+    """`locate --weights W` and a service started with weights W run that network."""
+    import httpx
+
+    from pinpose.service import Engine, Server
+
+    sc = make_fake_scene(91)
+    write_ply(tmp_path / "scan.ply", sc["points"])
+    r = runner.invoke(app, ["locate", str(tmp_path / "scan.ply"), "--weights", str(weights), "--json"])
+    assert r.exit_code in (0, 3), r.output  # a tiny network on a toy scene may find no pin: never a crash
+    r = runner.invoke(app, ["locate", str(tmp_path / "scan.ply"), "--weights", str(tmp_path / "none.safetensors")])
+    assert r.exit_code == 2 and "FILE_NOT_FOUND" in r.output  # proves the flag reaches the network
+
+    import socket
+
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    engine = Engine(defaults={"weights": str(weights)})
+    srv = Server(engine, host="127.0.0.1", port=port, max_body_bytes=50_000_000, tcp_port=None)
+    srv.start()
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{srv.port}", timeout=60) as c:
+            info = c.get("/v1/info").json()
+            assert info["weights"] == str(weights) and info["defaults"]["segmentation"] == "auto"
+            resp = c.post("/v1/locate", content=(tmp_path / "scan.ply").read_bytes())
+            assert resp.status_code in (200, 422), resp.text
+    finally:
+        srv.stop()
