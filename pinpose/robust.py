@@ -234,9 +234,14 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
     groups (another joint's plate, a member) are searched again with a plane of their own.
     """
     with timer.stage("plane"):
-        pl = plane.fit_plane(points, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
-                             opts.min_plane_inliers)
-    if depth > 0 and plate_width_mm(points[pl.inliers]) < MIN_PLATE_WIDTH_MM:
+        # the dominant plane only finds the candidates (each pin gets its own local plane): every
+        # k-th scan point is plenty, and it keeps this stage's cost flat in the cloud size
+        k = max(1, -(-len(points) // LOCAL_SCAN_POINTS))
+        sub = points[::k]
+        pl = plane.fit_plane(sub, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
+                             max(3, opts.min_plane_inliers // k))
+        pl.sampling = k
+    if depth > 0 and plate_width_mm(sub[pl.inliers]) < MIN_PLATE_WIDTH_MM:
         return [], []  # a plate's edge, a flange or a strip: nothing that carries a pin
     with timer.stage("pin"):
         h = pin.height_above_plate(points, pl)
