@@ -55,6 +55,10 @@ def test_train_resume_and_seed_determinism(ds, weights, tmp_path):
     assert r.exit_code == 0, r.output
     log = [json.loads(x) for x in open(tmp_path / "r.log.jsonl")]
     assert [x["epoch"] for x in log] == [1, 2, 3]
+    # a new run (no --resume) into the same OUT starts a new log
+    r = runner.invoke(app, [*TRAIN, "--data", str(ds), "--out", str(out), "--epochs", "1", "--seed", "1", "--max-steps", "1"])
+    assert r.exit_code == 0, r.output
+    assert [json.loads(x)["epoch"] for x in open(tmp_path / "r.log.jsonl")] == [1]
     # same seed -> same weights
     a, b = tmp_path / "a.safetensors", tmp_path / "b.safetensors"
     for o in (a, b):

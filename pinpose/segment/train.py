@@ -254,6 +254,8 @@ def train(cfg: TrainConfig, console=None) -> dict:
     paths = _paths(cfg.out)
     if rank == 0:
         paths["best"].parent.mkdir(parents=True, exist_ok=True)
+        if not cfg.resume and paths["log"].exists():
+            paths["log"].unlink()  # a new run starts a new log (--resume appends to it)
     cache = Path(cfg.cache_dir) if cfg.cache_dir else None  # None: each dataset's own .segcache
     mix = parse_mix(cfg.mix)
     tr_scenes, va_scenes = _split(cfg)
