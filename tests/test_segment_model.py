@@ -114,6 +114,8 @@ def test_segment_labels_every_point_and_checks_input():
     info = {}
     lab2 = segment(sc["points"], model=m, n_points=512, seed=1, tiles=2, info=info)
     assert lab2.shape == lab.shape and len(info["joints_mm"]) <= 4 + 2
+    lab3 = segment(sc["points"], model=m, n_points=512, seed=1, tta=2, fine_tta=2)  # test-time rotations
+    assert lab3.shape == lab.shape and lab3.max() <= 2
     for bad, code in [(np.zeros((0, 3)), "EMPTY_CLOUD"), (np.full((100, 3), np.nan), "BAD_ARGUMENT"), (np.zeros((5, 3)), "TOO_FEW_POINTS")]:
         with pytest.raises(PinposeError) as e:
             segment(bad, model=m)

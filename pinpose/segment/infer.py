@@ -179,6 +179,7 @@ def segment(
     tiles: int = 0,
     recentre: int = 1,
     tta: int = 1,
+    fine_tta: int = 1,
     min_joint_fraction: float = 0.3,
     info: dict | None = None,
 ) -> np.ndarray:
@@ -197,6 +198,7 @@ def segment(
     recentre : re-centre each pin crop on the pin found by its fine pass and run it again,
         up to this many times.
     tta : coarse pass averaged over this many rotations about the view axis.
+    fine_tta : the same for each fine crop.
     min_joint_fraction : drop pin clusters smaller than this fraction of the largest.
     threads : torch intra-op threads for this call (default :func:`default_threads`).
     info : if a dict, filled with timings (ms) and the joint centres found.
@@ -238,7 +240,7 @@ def segment(
             v = D.fine_view(pts, c, n_points, rng, candidates=fine_pool)
             if v is not None:
                 views.append(v)
-        flabs = predict_views(model, views)
+        flabs = predict_views(model, views, tta=fine_tta)
         for _ in range(recentre):
             # re-centre each pin crop on the pin its fine pass found (training crops are centred
             # within a few cm of the end face), and run the fine pass again
@@ -254,7 +256,7 @@ def segment(
                             moved.append(j)
             if not moved:
                 break
-            new = predict_views(model, [views[j] for j in moved])
+            new = predict_views(model, [views[j] for j in moved], tta=fine_tta)
             for j, lab in zip(moved, new):
                 flabs[j] = lab
         t["fine"] = time.perf_counter() - t2
