@@ -27,6 +27,9 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     ("end_face_points", "<", 40, "FEW_END_FACE_POINTS"),
     ("rim_fraction", "<", 0.12, "RIM_NOT_SEEN"),
     ("end_face_height_mm", "<", 5.0, "NOT_A_PIN"),
+    # a filled disc scores about 1 (0.72 was the lowest of 129 correct poses on the calibration
+    # split); a washer or retaining ring taken for the end face scores about 0
+    ("end_face_fill", "<", 0.35, "END_FACE_IS_A_RING"),
 )
 
 

@@ -60,6 +60,7 @@ class Plane:
             "plane_rmse_mm": self.rmse_mm,
             "ransac_iterations": self.ransac_iterations,
             "ransac_iterations_needed": self.iterations_needed,
+            "plane_sampling": self.sampling,
         }
 
 

@@ -190,6 +190,9 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         coverage = max(f["coverage"] for _, f in fits)
     # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
+    # a pin's end face is a filled disc: about 36 % of its points lie within 0.6 R of the centre;
+    # a washer or a retaining ring taken for the face is a ring with (almost) none there
+    fill = float(np.mean(r_face < 0.6 * radius) / 0.36) if np.isfinite(radius) and radius > 0 else None
     rmax = np.percentile(r_face, 98) if len(r_face) else 0.0
     ring = (r_face > 0.55 * rmax) & (r_face < 0.95 * rmax)
     w_c = float(np.median(w[face][ring])) if ring.sum() >= 20 else w_face
@@ -200,6 +203,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "end_face_height_mm": float(w_c),
         "pin_range_mm": [max(0.5, face_h - 6.0), face_h + 6.0] if opts.pin_range_mm is None else list(opts.pin_range_mm),
         "end_face_points": int(face.sum()),
+        "end_face_fill": fill,
         "centre_source": source,
         "diameter_mm": float(2 * radius),
         "diameter_source": "side_wall" if "side_wall" in source else "end_face",

@@ -132,3 +132,19 @@ def test_without_the_geometry_fallback_the_network_veto_stands(scene, monkeypatc
     with pytest.raises(PinposeError) as exc:
         robust.locate_robust(scene["points"], make_options(method="robust"), Timer(), labels=no_pin)
     assert exc.value.code == "NO_PIN"
+
+
+def test_a_washer_taken_for_the_end_face_is_refused():
+    """A ring (washer / retaining ring) has no points near its centre: END_FACE_IS_A_RING."""
+    from pinpose import confidence
+
+    good = {"plane_inliers": 5000, "end_face_points": 2000, "rim_fraction": 0.9, "end_face_height_mm": 20.0,
+            "centre_source": "face_rim", "end_face_fill": 1.02, "circle_rms_mm": 0.2}
+    assert confidence.score(good) == (1.0, None)
+    assert confidence.score({**good, "end_face_fill": 0.02}) == (0.0, "END_FACE_IS_A_RING")
+    assert confidence.score({**good, "end_face_fill": None})[1] is None  # not measured: no verdict
+
+
+def test_end_face_fill_of_a_real_face(scene):
+    p = pinpose.locate(scene["points"], method="robust", segmentation="none").pins[0]
+    assert 0.7 < p.quality["end_face_fill"] < 1.4 and p.quality["plane_sampling"] >= 1
