@@ -22,6 +22,10 @@ MAX_AXIS_TILT_DEG = 3.0
 RADIUS_RANGE_MM = (12.0, 60.0)
 #: Radial run per unit of depth of a pin's end chamfer (45°: 1).
 CHAMFER_SLOPE = 1.0
+#: A side-wall circle belongs to the pin when its radius minus the face rim's lies in this range:
+#: the face is smaller by the chamfer (up to +4.5) or larger by a mushroomed lip (hammering flares
+#: the rim by 1-4 mm, plus its irregular edge).
+SIDE_MINUS_FACE_MM = (-3.5, 4.5)
 #: A hammered (mushroomed) end deforms the side wall this far below the face; the side-wall
 #: circle uses the wall below it when enough wall is seen.
 LIP_ZONE_MM = 9.0
@@ -111,7 +115,7 @@ def _side_wall_plausible(side: dict, face: dict | None) -> bool:
         return False  # a few dozen wall points are mostly flying pixels at the silhouette
     if face is None:
         return side["coverage"] >= 0.3 and side["inliers"].sum() >= 200
-    return -3.5 <= side["radius"] - face["radius"] <= 4.5
+    return SIDE_MINUS_FACE_MM[0] <= side["radius"] - face["radius"] <= SIDE_MINUS_FACE_MM[1]
 
 
 def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int) -> dict:
