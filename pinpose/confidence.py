@@ -25,7 +25,9 @@ THRESHOLD = 0.5
 HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     ("plane_inliers", "<", 200, "FEW_PLATE_POINTS"),
     ("end_face_points", "<", 40, "FEW_END_FACE_POINTS"),
-    ("rim_fraction", "<", 0.12, "RIM_NOT_SEEN"),
+    # every correct pose of the calibration split saw >= 50 % of its rim; round background parts
+    # (bolt heads, tube ends) found by the whole-cloud search showed 39 % (tuning split)
+    ("rim_fraction", "<", 0.42, "RIM_NOT_SEEN"),
     ("end_face_height_mm", "<", 5.0, "NOT_A_PIN"),
     # a filled disc scores about 1 (0.72 was the lowest of 129 correct poses on the calibration
     # split); a washer or retaining ring taken for the end face scores about 0
