@@ -12,6 +12,21 @@ from pinpose.bench.report import tables
 from pinpose.bench.runner import read_predictions
 
 
+def accepted_lines(records: dict) -> str:
+    """How many accepted poses were wrong (outside 1.5 mm / 1.5°), per method; robust's search source."""
+    out = []
+    for m, recs in records.items():
+        acc = [r for r in recs if r.get("status") == "ok" and r.get("errors")]
+        wrong = [r for r in acc if not all(abs(r["errors"][k]) <= 1.5 for k in ("X", "Y", "Z", "Rx", "Ry", "Rz"))]
+        line = f"- `{m}`: {len(acc)} poses accepted, {len(wrong)} of them wrong (outside 1.5 mm / 1.5°)"
+        src = [r.get("quality", {}).get("search") for r in acc]
+        if any(src):
+            line += (f"; found in the network's region {src.count('network_roi')}, by the whole-cloud "
+                     f"geometric search {src.count('whole_cloud')}")
+        out.append(line + ".")
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--bench", required=True)
@@ -22,14 +37,17 @@ def main() -> None:
     a = ap.parse_args()
     auto_md = ""
     if a.auto:
-        arun, _ = read_predictions(a.auto)
+        arun, arecs = read_predictions(a.auto)
         asum = json.loads((Path(a.auto) / "summary.json").read_text())
         at = tables(asum, arun["methods"])
         auto_md = f"""## With the shipped network (`--segmentation auto`)
 The same test set, raw scenes in: the network (docs/model-card.md) labels every point; `paper` gets
 the points it calls pin or plate (data1), `robust` gets the whole cloud with the labels (the network
-marks the joint region and vetoes non-pins, the geometry does the rest). Wall time
+marks the joint region and vetoes non-pins, the geometry does the rest; when that region yields no
+accepted pin, the whole cloud is searched by geometry). Wall time
 {arun['wall_s']:.0f} s, {arun['config']['workers']} worker(s).
+
+{accepted_lines(arecs)}
 
 {at['overall']}
 
