@@ -226,3 +226,25 @@ def test_locate_and_serve_use_the_given_weights(weights, tmp_path):
             assert resp.status_code in (200, 422), resp.text
     finally:
         srv.stop()
+
+
+def test_normals_as_input_features(ds, tmp_path):
+    """--normals: a model with per-point normals (in_channels 3) trains, saves and segments."""
+    from pinpose.segment import data as D
+    from pinpose.segment.infer import segment
+    from pinpose.segment.model import load_weights
+
+    rng = np.random.default_rng(0)
+    plane = np.column_stack([rng.uniform(-1, 1, 500), rng.uniform(-1, 1, 500), np.zeros(500)]).astype(np.float32)
+    n = D.estimate_normals(plane, viewpoint=np.array([0.0, 0.0, -5.0]))
+    assert np.allclose(np.abs(n[:, 2]), 1.0, atol=1e-3) and (n[:, 2] < 0).all()  # turned toward the camera
+    out = tmp_path / "n.safetensors"
+    r = runner.invoke(app, [*TRAIN, "--data", str(ds), "--out", str(out), "--epochs", "1", "--normals", "--max-steps", "2"])
+    assert r.exit_code == 0, r.output
+    model, _ = load_weights(out)
+    assert model.config.in_channels == 3
+    x, y = D.SegDataset(ds, n_points=256, augment=D.Augment(), normals=True)[0]
+    assert x.shape == (256, 6) and np.allclose(np.linalg.norm(x[:, 3:], axis=1), 1.0, atol=1e-4)
+    sc = make_fake_scene(5)
+    lab = segment(sc["points"], model=model, n_points=512, tta=2)
+    assert lab.shape == (len(sc["points"]),) and lab.max() <= 2

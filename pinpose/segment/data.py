@@ -309,16 +309,39 @@ def random_rotation(rng: np.random.Generator, tilt_deg: float) -> np.ndarray:
     return rz @ rx @ ry
 
 
-def augment_xyz(xyz: np.ndarray, aug: Augment, rng: np.random.Generator) -> np.ndarray:
-    """Rotation about the view axis (+ small tilt), scale, jitter, in the normalised frame."""
+def augment_xyz(xyz: np.ndarray, aug: Augment, rng: np.random.Generator, normals: np.ndarray | None = None):
+    """Rotation about the view axis (+ small tilt), scale, jitter, in the normalised frame.
+
+    With ``normals`` returns ``(xyz, normals)``, the normals turned by the same rotation.
+    """
     out = xyz.astype(np.float64)
-    if aug.rotate:
-        out = out @ random_rotation(rng, aug.tilt_deg).T
+    rot = random_rotation(rng, aug.tilt_deg) if aug.rotate else np.eye(3)
+    out = out @ rot.T
     out *= rng.uniform(*aug.scale)
     if aug.jitter_mm > 0:
         j = np.clip(rng.normal(0, aug.jitter_mm, out.shape), -3 * aug.jitter_mm, 3 * aug.jitter_mm)
         out += j / SCALE_MM
-    return out.astype(np.float32)
+    if normals is None:
+        return out.astype(np.float32)
+    return out.astype(np.float32), (normals.astype(np.float64) @ rot.T).astype(np.float32)
+
+
+def estimate_normals(xyz: np.ndarray, viewpoint: np.ndarray, k: int = 16) -> np.ndarray:
+    """Unit normals of a view's points (PCA of the ``k`` nearest neighbours, Open3D), each turned
+    toward ``viewpoint`` (the camera, in the same frame): the optional input features."""
+    import open3d as o3d  # noqa: PLC0415
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(xyz, dtype=np.float64)))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(k))
+    pc.orient_normals_towards_camera_location(np.asarray(viewpoint, dtype=np.float64).reshape(3, 1))
+    return np.asarray(pc.normals, dtype=np.float32)
+
+
+def view_input(v: View, normals: bool) -> np.ndarray:
+    """The network input of a view: ``(n, 3)`` xyz, or ``(n, 6)`` xyz + normals."""
+    if not normals:
+        return v.xyz
+    return np.concatenate([v.xyz, estimate_normals(v.xyz, -v.center_mm / SCALE_MM)], axis=1)
 
 
 # --------------------------------------------------------------------------- cache
@@ -394,7 +417,8 @@ class SegDataset:
     Each item is one view: with probability ``p_fine`` a fine crop (around a pin; among fine
     views with probability ``p_plate`` around a plate point away from the pin and with
     ``p_background`` around background), else the coarse view.
-    Returns ``(xyz (n, 3) float32, labels (n,) int64)``. ``augment=None`` gives the
+    Returns ``(xyz (n, 3) float32, labels (n,) int64)``; with ``normals`` the input is ``(n, 6)``,
+    xyz then each point's normal (:func:`estimate_normals`, turned toward the camera). ``augment=None`` gives the
     deterministic validation views (item ``i`` always the same).
     """
 
@@ -411,6 +435,7 @@ class SegDataset:
         cache_dir=None,
         progress=None,
         scenes=None,
+        normals: bool = False,
     ):
         if scenes is None and data_dir is None:
             raise ValueError("give data_dir or scenes")
@@ -421,6 +446,7 @@ class SegDataset:
         self.p_background = p_background
         self.p_plate = p_plate
         self.views_per_scene = views_per_scene
+        self.normals = normals
         self.seed = seed
         self.epoch = 0
         self.files = []
@@ -501,8 +527,13 @@ class SegDataset:
             sel = keep[sample_fixed(len(keep), self.n_points, rng)]
             center = pts[keep].mean(0)
             v = View(normalise(pts[sel], center), sel, center, float(z["coarse_voxel"]))
+        y = lab[v.index].astype(np.int64)
+        if self.normals:
+            nrm = estimate_normals(v.xyz, -v.center_mm / SCALE_MM)
+            xyz, nrm = (v.xyz, nrm) if aug is None else augment_xyz(v.xyz, aug, rng, normals=nrm)
+            return np.concatenate([xyz, nrm], axis=1), y
         xyz = v.xyz if aug is None else augment_xyz(v.xyz, aug, rng)
-        return xyz, lab[v.index].astype(np.int64)
+        return xyz, y
 
 
 class MixedDataset:

@@ -99,12 +99,14 @@ def predict_views(model: PointNet2Seg, views: list[D.View], tta: int = 1) -> lis
     """
     if not views:
         return []
-    x = torch.from_numpy(np.stack([v.xyz for v in views])).float()
+    normals = model.config.in_channels == 3
+    x = torch.from_numpy(np.stack([D.view_input(v, normals) for v in views])).float()
     with torch.inference_mode():
         prob = None
         for k in range(max(1, tta)):
             a = 2 * np.pi * k / max(1, tta)
             r = torch.tensor([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]], dtype=torch.float32)
+            r = torch.block_diag(r, r) if normals else r  # normals turn with the points
             p = torch.softmax(model(x @ r.T if k else x), 1)
             prob = p if prob is None else prob + p
     return [lab for lab in prob.argmax(1).to(torch.uint8).numpy()]

@@ -21,8 +21,9 @@ Grouping, as in §2.1 of the paper and the PointNet++ paper:
 Input: coordinates only, ``(B, N, 3)`` float32 in the *normalised* frame documented in
 :mod:`pinpose.segment.data` (radii below are in those units: 0.25 = 25 mm). The coordinates
 are also each point's level-0 feature (``xyz_features``), so the last FP level can place a
-label boundary between SA centres. Optional extra per-point features (e.g. normals) go in
-``features`` ``(B, C, N)`` with ``in_channels = C``.
+label boundary between SA centres. Optional extra per-point features (normals:
+``pinpose train --normals``) go in ``features`` ``(B, C, N)`` with ``in_channels = C``, or ride
+along as ``(B, N, 3 + C)`` input.
 """
 
 from __future__ import annotations
@@ -209,6 +210,8 @@ class PointNet2Seg(nn.Module):
         )
 
     def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:
+        if features is None and xyz.shape[-1] > 3:  # (B, N, 3 + C): xyz then per-point features
+            xyz, features = xyz[..., :3], xyz[..., 3:].transpose(1, 2).contiguous()
         xyz = xyz.contiguous()
         if self.config.xyz_features:
             t = xyz.transpose(1, 2)

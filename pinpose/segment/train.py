@@ -86,6 +86,8 @@ class TrainConfig:
     #: in it looks like any other steel face (the label is not decidable from the crop).
     p_plate: float = 0.0
     p_background: float = 0.0
+    #: Per-point normals as input features (in_channels 3); with --init, taken from the weights.
+    normals: bool = False
     #: Mix in views from other datasets: {"synth": 0.5} = half of each epoch's views synthetic.
     mix: dict | None = None
     #: Synthetic scenes for ``mix["synth"]``; when not given, generated once beside ``out``.
@@ -265,10 +267,14 @@ def train(cfg: TrainConfig, console=None) -> dict:
             (console.print if console is not None else print)(msg, **({} if console is not None else {"file": sys.stderr}))
 
     log(f"train: {len(tr_scenes)} scenes, val: {len(va_scenes)} scenes, {world} process(es), {cfg.threads} thread(s)")
+    start = None
+    if cfg.init:
+        start, _ = load_weights(cfg.init)
+    normals = cfg.normals or (start is not None and start.config.in_channels == 3)
     t_cache = time.perf_counter()
     aug = D.Augment()
     train_ds = D.SegDataset(scenes=tr_scenes, cache_dir=cache, n_points=cfg.points, augment=aug, p_fine=cfg.p_fine,
-                          p_plate=cfg.p_plate, p_background=cfg.p_background, seed=cfg.seed)
+                          p_plate=cfg.p_plate, p_background=cfg.p_background, seed=cfg.seed, normals=normals)
     if mix.get("synth", 0.0) > 0:
         if rank == 0:
             syn = synth_scenes(cfg, len(tr_scenes), log)
@@ -278,15 +284,16 @@ def train(cfg: TrainConfig, console=None) -> dict:
             dist.barrier()
             syn = synth_scenes(cfg, len(tr_scenes), log)
         syn_ds = D.SegDataset(scenes=syn, cache_dir=cache, n_points=cfg.points, augment=aug, p_fine=cfg.p_fine,
-                              p_plate=cfg.p_plate, p_background=cfg.p_background, seed=cfg.seed + 2)
+                              p_plate=cfg.p_plate, p_background=cfg.p_background, seed=cfg.seed + 2, normals=normals)
         train_ds = D.MixedDataset(train_ds, syn_ds, mix["synth"], seed=cfg.seed)
         log(f"mix: {train_ds.n_extra} of {len(train_ds)} views per epoch from {len(syn)} synthetic scenes")
-    val_ds = D.SegDataset(scenes=va_scenes, cache_dir=cache, n_points=cfg.points, augment=None, views_per_scene=2, seed=cfg.seed + 1)
+    val_ds = D.SegDataset(scenes=va_scenes, cache_dir=cache, n_points=cfg.points, augment=None, views_per_scene=2,
+                          seed=cfg.seed + 1, normals=normals)
     log(f"caches ready in {time.perf_counter() - t_cache:.1f} s")
 
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
-    mcfg = ModelConfig(variant=cfg.variant, **PRESETS[cfg.preset])
+    mcfg = ModelConfig(variant=cfg.variant, in_channels=3 if normals else 0, **PRESETS[cfg.preset])
     model = build_model(mcfg)
     weights = class_weights(train_ds)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -296,7 +303,6 @@ def train(cfg: TrainConfig, console=None) -> dict:
     if cfg.init and cfg.resume:
         raise PinposeError("BAD_ARGUMENT", "--init starts a new run from weights; --resume continues one: not both")
     if cfg.init:
-        start, _ = load_weights(cfg.init)
         mine = {k: tuple(v.shape) for k, v in model.state_dict().items()}
         theirs = {k: tuple(v.shape) for k, v in start.state_dict().items()}
         if mine != theirs or start.config.variant != model.config.variant:
@@ -479,6 +485,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--preset", default=defaults.preset, choices=sorted(PRESETS))
     ap.add_argument("--variant", default=defaults.variant, choices=["ssg", "msg", "mrg"])
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--normals", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     cfg = TrainConfig(**{k: v for k, v in vars(a).items() if k != "no_progress"}, progress=not a.no_progress)
