@@ -12,6 +12,32 @@ from pinpose.bench.report import tables
 from pinpose.bench.runner import read_predictions
 
 
+def stages_md(path) -> str:
+    """The per-stage timing of paper and robust in one process at a quiet moment (locate_stages.py)."""
+    if not path:
+        return ""
+    st = json.loads(Path(path).read_text())
+    res = st["methods"]
+    keys = list(dict.fromkeys(k for r in res.values() for k in r["stages"]))
+    rows = ["| method | " + " | ".join(keys) + " | CPU time |", "|---|" + "---|" * (len(keys) + 1)]
+    for m, r in res.items():
+        rows.append(f"| `{m}` | " + " | ".join(f"{r['stages'][k]['median']:.1f}" if k in r["stages"] else "–" for k in keys)
+                    + f" | {r['cpu_median_ms']:.1f} |")
+    diff = ""
+    if "paper" in res and "robust" in res:
+        dw = res["robust"]["stages"]["total"]["median"] - res["paper"]["stages"]["total"]["median"]
+        dc = res["robust"]["cpu_median_ms"] - res["paper"]["cpu_median_ms"]
+        diff = f"\n\n`robust` adds **{dw:+.1f} ms** (median wall) and {dc:+.1f} ms CPU to the paper's pipeline on this cloud."
+    return f"""## Time per stage at a quiet moment
+`bench/locate_stages.py`: the same {st['n_points']}-point pin + plate cloud (analytic, 480 mm away),
+both methods in one process, {st['repeats']} runs each, segmentation `{st['segmentation']}`, load average
+{st['load_average']:.2f}; medians in ms (PLY load {st['load_ms']:.1f} ms, not included). The
+benchmark tables' times above ran beside other jobs and are not comparable across runs.
+
+{chr(10).join(rows)}{diff}
+"""
+
+
 def accepted_lines(records: dict) -> str:
     """How many accepted poses were wrong (outside 1.5 mm / 1.5°), per method; robust's search source."""
     out = []
@@ -34,6 +60,7 @@ def main() -> None:
     ap.add_argument("--ablations", required=True)
     ap.add_argument("--commands", required=True, help="a text file with the exact commands that were run")
     ap.add_argument("--auto", default=None, help="a bench run folder with --segmentation auto (the shipped network)")
+    ap.add_argument("--stages", default=None, help="bench/locate_stages.py --json-out of a quiet moment")
     a = ap.parse_args()
     auto_md = ""
     if a.auto:
@@ -152,6 +179,7 @@ Angle between the camera's optical axis and the plate normal (truth.json `view`,
 {t['timing']}
 
 {auto_md}
+{stages_md(a.stages)}
 ## Tuning of the baselines (seed-7000 split, oracle segmentation)
 FPFH + RANSAC / FPFH + ICP: only the voxel size was tuned (normal radius 2v, FPFH radius 5v with 100
 neighbours, RANSAC 1.5v with the 0.9 edge-length and 1.5v distance checkers, 100000 iterations at
