@@ -39,6 +39,8 @@ LOCAL_SCAN_POINTS = 150_000
 ROI_MARGIN_MM = 40.0
 #: With the network: the search region around its pin points (a pin's radius plus plate for its plane).
 PIN_ROI_MM = 90.0
+#: The search region's voxel grid holds at most about this many cells.
+ROI_GRID_CELLS = 400_000
 #: With the network: a candidate is a pin when at least this share of its points is labelled pin.
 MIN_PIN_VOTE = 0.3
 #: With the network: when its region gives no accepted pin, search the whole cloud by geometry.
@@ -297,22 +299,31 @@ def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_
 
     The network is asked only where the joints are; the geometry inside that region decides which
     points are plate and pin, so coarse or ragged network boundaries do not move the pose.
+
+    The distance is measured on a voxel grid (cells of about ``margin / 9``: a Euclidean distance
+    transform from the cells that hold labelled points), so the region's edge is exact to within
+    a cell's diagonal (≈ 17 mm at the 90 mm margin) and its cost is a few passes over the points
+    rather than a nearest-neighbour query per point.
     """
-    from scipy.spatial import cKDTree
+    from scipy import ndimage
 
     fg = points[labels == 2]
     if len(fg) >= 50:
         margin_mm = max(margin_mm, PIN_ROI_MM)  # around the pins: enough plate for their local planes
     else:
         fg = points[labels > 0]
-    if len(fg) == 0:
-        return np.zeros(len(points), bool)
-    seeds = fg[:: max(1, len(fg) // 4000)]
-    lo, hi = seeds.min(axis=0) - margin_mm, seeds.max(axis=0) + margin_mm
-    box = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))  # cheap pre-cut, then exact
-    dist, _ = cKDTree(seeds).query(points[box], k=1, distance_upper_bound=margin_mm)
     mask = np.zeros(len(points), bool)
-    mask[box[np.isfinite(dist)]] = True
+    if len(fg) == 0:
+        return mask
+    lo, hi = fg.min(axis=0) - margin_mm, fg.max(axis=0) + margin_mm
+    cell = max(margin_mm / 9.0, float(np.prod(hi - lo) / ROI_GRID_CELLS) ** (1.0 / 3.0))
+    shape = np.maximum(1, np.ceil((hi - lo) / cell).astype(int))
+    occupied = np.zeros(shape, bool)
+    occupied[tuple(np.minimum(((fg - lo) / cell).astype(int), shape - 1).T)] = True
+    near = ndimage.distance_transform_edt(~occupied) * cell <= margin_mm
+    box = np.flatnonzero(np.all((points >= lo) & (points < hi), axis=1))
+    ijk = np.minimum(((points[box] - lo) / cell).astype(int), shape - 1)
+    mask[box[near[tuple(ijk.T)]]] = True
     return mask
 
 
