@@ -91,6 +91,15 @@ def locate_paper(points: np.ndarray, opts: LocateOptions, timer: Timer) -> list[
     return [{"center_mm": c, "rotation": fr.rotation, "quality": quality}]
 
 
+def load_segmenter(opts: LocateOptions) -> None:
+    """Load (once per process) the network ``segment_scene`` will use."""
+    try:
+        from .segment.infer import get_model
+    except ImportError as exc:  # pragma: no cover - only without the segmentation package
+        raise PinposeError("NOT_AVAILABLE", f"segmentation is not available in this install ({exc})") from None
+    get_model(opts.weights)
+
+
 def segment_scene(points: np.ndarray, opts: LocateOptions) -> np.ndarray:
     """Labels (0 background, 1 plate, 2 pin) of every point, by the shipped network or ``opts.weights``."""
     try:
@@ -135,6 +144,8 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
     n_in = len(pts)
     labels = None
     if opts.segmentation == "auto":
+        with timer.stage("model"):  # loading and the first pass: once per process and weights file
+            load_segmenter(opts)
         with timer.stage("segment"):
             labels = segment_scene(pts, opts)
     fn = METHODS[opts.method]

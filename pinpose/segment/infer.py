@@ -57,12 +57,22 @@ def resolve_weights(weights: str | os.PathLike | None) -> Path:
 
 
 def get_model(weights: str | os.PathLike | None = None) -> tuple[PointNet2Seg, dict]:
-    """The model for ``weights`` (default: shipped), loaded once per process and cached."""
+    """The model for ``weights`` (default: shipped), loaded once per process and cached.
+
+    A first, throw-away forward pass at the inference size is run on loading: the first pass of a
+    process costs about ten times a later one (kernel set-up), and it belongs to loading, not to
+    the first scene.
+    """
     p = resolve_weights(weights).resolve()
     key = f"{p}:{p.stat().st_mtime_ns}"
     with _LOCK:
         if key not in _CACHE:
-            _CACHE[key] = load_weights(p)
+            model, meta = load_weights(p)
+            model.eval()
+            c = 3 + model.config.in_channels
+            with torch_threads(default_threads()), torch.inference_mode():
+                model(torch.zeros(1, D.N_POINTS, c).uniform_(-1.0, 1.0, generator=torch.Generator().manual_seed(0)))
+            _CACHE[key] = (model, meta)
         return _CACHE[key]
 
 
