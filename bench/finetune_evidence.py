@@ -97,6 +97,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--lr", type=float, default=5e-4)
     ap.add_argument("--mix", default="synth=0.5")
+    ap.add_argument("--p-background", type=float, default=0.0, help="pinpose train --p-background")
     ap.add_argument("--synth-test", type=Path, default=Path("/work/data/seg_test"))
     ap.add_argument("--synthetic-check", type=int, default=20, help="synthetic test scenes re-scored before/after")
     a = ap.parse_args()
@@ -123,7 +124,7 @@ def main() -> None:
     w = out / "finetuned.safetensors"
     run(pinpose("train", "--init", a.init, "--data", str(ft), "--out", str(w), "--epochs", str(a.epochs), "--lr", str(a.lr),
                 "--lr-step", str(max(1, a.epochs // 3)), "--lr-gamma", "0.5", "--mix", a.mix, "--val-fraction", "0.2",
-                "--seed", "0", "--no-progress"), log)
+                "--seed", "0", "--p-background", str(a.p_background), "--no-progress"), log)
     report = json.loads(w.with_suffix(".report.json").read_text())
     after = evaluate("after", str(w), out, ho, synth_test, a.synthetic_check, log)
     ev = {"scans": len(scenes), "fine_tune": half, "held_out": len(scenes) - half, "camera": a.camera, "family": a.family,

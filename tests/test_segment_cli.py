@@ -184,6 +184,8 @@ def test_train_bad_mix_and_data_lists(ds, tmp_path):
     assert r.exit_code == 2 and "empty" in r.output
     r = runner.invoke(app, [*TRAIN, "--data", str(ds), "--out", w, "--val-fraction", "1"])
     assert r.exit_code == 2 and "val-fraction" in r.output
+    r = runner.invoke(app, [*TRAIN, "--data", str(ds), "--out", w, "--p-background", "1.5"])
+    assert r.exit_code == 2 and "p-background" in r.output
 
 
 def test_mix_generates_synthetic_scenes_once(tmp_path):

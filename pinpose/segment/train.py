@@ -251,6 +251,8 @@ def train(cfg: TrainConfig, console=None) -> dict:
         raise PinposeError("BAD_ARGUMENT", f"unknown preset {cfg.preset!r}: {', '.join(PRESETS)}")
     if cfg.epochs < 1 or cfg.batch < 1 or not cfg.lr > 0 or cfg.points < 64:
         raise PinposeError("BAD_ARGUMENT", "epochs and batch must be >= 1, lr > 0, points >= 64")
+    if not (0.0 <= cfg.p_background <= 1.0 and 0.0 <= cfg.p_plate <= 1.0 and 0.0 <= cfg.p_fine <= 1.0):
+        raise PinposeError("BAD_ARGUMENT", "--p-background, --p-plate and --p-fine must lie in [0, 1]")
     if not 0.0 < cfg.val_fraction < 1.0:
         raise PinposeError("BAD_ARGUMENT", f"--val-fraction {cfg.val_fraction}: must be between 0 and 1")
     paths = _paths(cfg.out)
