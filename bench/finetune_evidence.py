@@ -12,7 +12,7 @@ pins of 24–40 mm in 10–18 mm plates). Every step goes through the commands a
 3. before: ``pinpose evaluate-seg`` and ``pinpose bench --segmentation auto`` on ``user_ho``
    (and ``evaluate-seg`` on the first ``--synthetic-check`` scenes of the synthetic test split,
    to see whether fine-tuning made the model forget) with the starting weights;
-4. ``pinpose train --init START --data user_ft --mix synth=0.5 --val-fraction 0.2`` (the
+4. ``pinpose train --init START --data user_ft --mix synth=0.5 --val-fraction 0.2 --p-background 0.25`` (the
    validation part comes out of ``user_ft``; ``user_ho`` is never seen);
 5. after: the same evaluations with the fine-tuned weights.
 
@@ -97,7 +97,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--lr", type=float, default=5e-4)
     ap.add_argument("--mix", default="synth=0.5")
-    ap.add_argument("--p-background", type=float, default=0.0, help="pinpose train --p-background")
+    ap.add_argument("--p-background", type=float, default=0.25, help="pinpose train --p-background (docs/fine-tuning.md)")
     ap.add_argument("--synth-test", type=Path, default=Path("/work/data/seg_test"))
     ap.add_argument("--synthetic-check", type=int, default=20, help="synthetic test scenes re-scored before/after")
     a = ap.parse_args()
@@ -128,7 +128,7 @@ def main() -> None:
     report = json.loads(w.with_suffix(".report.json").read_text())
     after = evaluate("after", str(w), out, ho, synth_test, a.synthetic_check, log)
     ev = {"scans": len(scenes), "fine_tune": half, "held_out": len(scenes) - half, "camera": a.camera, "family": a.family,
-          "seed": a.seed, "epochs": a.epochs, "mix": a.mix, "init": a.init,
+          "seed": a.seed, "epochs": a.epochs, "lr": a.lr, "mix": a.mix, "p_background": a.p_background, "init": a.init,
           "train_report": {k: report[k] for k in ("init_val", "best_val", "best_epoch", "val_miou_change")},
           "validation_scans": [Path(s).name for s in report["val_scenes"]], "before": before, "after": after}
     (out / "evidence.json").write_text(json.dumps(ev, indent=2))
