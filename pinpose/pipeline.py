@@ -149,9 +149,10 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
         with timer.stage("segment"):
             labels = segment_scene(pts, opts)
     fn = METHODS[opts.method]
-    if labels is not None and (labels > 0).sum() < 3 and not _takes_labels(fn):
+    takes_labels = _takes_labels(fn)
+    if labels is not None and (labels > 0).sum() < 3 and not takes_labels:
         raise PinposeError("NO_SEGMENT", "the network found no pin or lug plate in the cloud")
-    if _takes_labels(fn):  # the whole cloud and the network's labels (None without segmentation)
+    if takes_labels:  # the whole cloud and the network's labels (None without segmentation)
         found = fn(pts, opts, timer, labels=labels)
     else:  # the paper's data1: the points labelled pin or lug plate
         found = fn(pts if labels is None else pts[labels > 0], opts, timer)

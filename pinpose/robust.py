@@ -50,6 +50,13 @@ GEOMETRY_FALLBACK = True
 MIN_PLATE_WIDTH_MM = 60.0
 
 
+def scan_subset(points: np.ndarray) -> tuple[int, np.ndarray]:
+    """``(k, points[::k])``: every k-th scan point (a view, no copy), k chosen to leave about
+    ``LOCAL_SCAN_POINTS``; a plate plane needs thousands of points, not a million."""
+    k = max(1, -(-len(points) // LOCAL_SCAN_POINTS))
+    return k, points[::k]
+
+
 def local_plane(points: np.ndarray, around: np.ndarray, radius_mm: float, opts: LocateOptions,
                 fallback: plane.Plane, exclude: np.ndarray | None = None) -> plane.Plane:
     """The plate plane fitted on the points within ``radius_mm`` (in 3-D) of ``around`` (less the
@@ -58,10 +65,7 @@ def local_plane(points: np.ndarray, around: np.ndarray, radius_mm: float, opts: 
     When most of those points already lie on ``fallback`` (one plate), the plane is only refined on
     them; otherwise (another plate, a bent plate) RANSAC is run on the neighbourhood.
     """
-    # Every k-th point of the scan (a view, no copy) keeps the neighbourhood near LOCAL_SCAN_POINTS:
-    # a plate plane needs thousands of points, not a million, and this stage must stay cheap.
-    k = max(1, -(-len(points) // LOCAL_SCAN_POINTS))
-    sub = points[::k]
+    k, sub = scan_subset(points)  # this stage must stay cheap
     cand = np.flatnonzero(np.abs(sub[:, 0] - around[0]) < radius_mm)  # a cheap slab first, then the ball
     d = sub[cand] - around
     idx = cand[np.einsum("ij,ij->i", d, d) < radius_mm**2]
@@ -154,8 +158,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     bins = int(np.clip(len(face_uv) / 25, 24, 180))  # ~25 face points a sector, so its outer end is the rim
     # the chamfer's upper part lies in the face layer, but only on the side the camera sees: pull
     # each point in by its depth below the face (a 45° chamfer), so every side shows the same edge
-    w_face0 = float(np.median(w[face]))
-    rim_uv = centre.pull_in(face_uv, rough, CHAMFER_SLOPE * np.clip(w_face0 - w[face], 0.0, None))
+    w_face = float(np.median(w[face]))
+    rim_uv = centre.pull_in(face_uv, rough, CHAMFER_SLOPE * np.clip(w_face - w[face], 0.0, None))
     r_rough = np.hypot(*(rim_uv - rough).T)
     outer = rim_uv[r_rough >= 0.5 * np.percentile(r_rough, 99)]  # the rim is among the outer points
     rim = centre.rim_samples(outer, rough, bins=bins)
@@ -163,7 +167,6 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     if c_face is not None:
         fits.append(("face_rim", c_face))
     # 2. the side wall between the washer zone and the lip (its projection is the pin's circle)
-    w_face = float(np.median(w[face]))
     top = w_face - LIP_ZONE_MM if w_face - LIP_ZONE_MM - max(0.35 * w_face, 9.0) >= 5.0 else w_face - 3.0
     side = (w > max(0.35 * w_face, 9.0)) & (w < top)
     c_side = None
@@ -244,10 +247,9 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
     groups (another joint's plate, a member) are searched again with a plane of their own.
     """
     with timer.stage("plane"):
-        # the dominant plane only finds the candidates (each pin gets its own local plane): every
-        # k-th scan point is plenty, and it keeps this stage's cost flat in the cloud size
-        k = max(1, -(-len(points) // LOCAL_SCAN_POINTS))
-        sub = points[::k]
+        # the dominant plane only finds the candidates (each pin gets its own local plane): a scan
+        # subset is plenty, and it keeps this stage's cost flat in the cloud size
+        k, sub = scan_subset(points)
         pl = plane.fit_plane(sub, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
                              max(3, opts.min_plane_inliers // k))
         pl.sampling = k
@@ -273,7 +275,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
                 except PinposeError as exc:
                     errors.append(exc)
             continue
-        if float(np.median(pin.height_above_plate(pts, pl))) <= 0:
+        if float(np.median(h[idx])) <= 0:
             continue  # behind the plate: not a pin standing toward the camera
         vote = None if votes is None else pin_vote(votes[idx])
         if vote is not None and vote < MIN_PIN_VOTE:

@@ -152,19 +152,16 @@ class Engine:
         return make_options(**{**self.defaults, **{k: v for k, v in overrides.items() if v is not None}})
 
     def preload(self) -> None:
-        """Load the segmentation network once at start (when the defaults use it) and run it once.
+        """Load the segmentation network once at start (when the defaults use it).
 
-        The first forward pass of a process costs about ten times a later one (kernel set-up);
-        a throw-away pass here keeps that off the first request. Views always hold the same
-        number of points, so any small cloud warms the shapes real scenes use.
+        Loading includes a throw-away forward pass (:func:`pinpose.segment.infer.get_model`): the
+        first pass of a process costs about ten times a later one, and stays off the first request.
         """
         if self.default_options.segmentation != "auto":
             return
-        from .segment.infer import get_model, segment  # cached per weights file for the process
+        from .segment.infer import get_model  # cached per weights file for the process
 
         get_model(self.default_options.weights)
-        warm = np.random.default_rng(0).uniform((-150.0, -150.0, 550.0), (150.0, 150.0, 650.0), (4000, 3))
-        segment(warm, weights=self.default_options.weights)
 
     def base_from_camera(self, robot_pose) -> Optional[np.ndarray]:
         from .calib import resolve_base_from_camera
