@@ -337,11 +337,14 @@ def estimate_normals(xyz: np.ndarray, viewpoint: np.ndarray, k: int = 16) -> np.
     return np.asarray(pc.normals, dtype=np.float32)
 
 
+def view_normals(v: View) -> np.ndarray:
+    """The normals of a view's points, turned toward the camera (the origin of the camera frame)."""
+    return estimate_normals(v.xyz, -v.center_mm / SCALE_MM)
+
+
 def view_input(v: View, normals: bool) -> np.ndarray:
     """The network input of a view: ``(n, 3)`` xyz, or ``(n, 6)`` xyz + normals."""
-    if not normals:
-        return v.xyz
-    return np.concatenate([v.xyz, estimate_normals(v.xyz, -v.center_mm / SCALE_MM)], axis=1)
+    return np.concatenate([v.xyz, view_normals(v)], axis=1) if normals else v.xyz
 
 
 # --------------------------------------------------------------------------- cache
@@ -368,10 +371,12 @@ def build_cache(scene_dir: Path, cache_dir: Path, n_points: int = N_POINTS, n_pl
     fp, fl = pts[fine_keep], lab[fine_keep]
     centers = sc.pin_centers
     rad = CROP_RADIUS_MM + CACHE_MARGIN_MM
-    crops = []
-    for c in centers:
+
+    def crop_at(c):
         m = ((fp - c) ** 2).sum(1) < rad * rad
-        crops.append((c, fp[m], fl[m]))
+        return c, fp[m], fl[m]
+
+    crops = [crop_at(c) for c in centers]
     rng = np.random.default_rng(int(hashlib.sha1(scene_dir.name.encode()).hexdigest()[:8], 16))
     # Plate crops: centred on plate points away from the pins (the fine pass can tile a joint).
     plate = np.flatnonzero(fl == 1)
@@ -379,9 +384,7 @@ def build_cache(scene_dir: Path, cache_dir: Path, n_points: int = N_POINTS, n_pl
         dmin = np.min([np.linalg.norm(fp[plate] - c, axis=1) for c in centers], axis=0)
         plate = plate[dmin > 0.6 * CROP_RADIUS_MM]
     for _ in range(n_plate if len(plate) else 0):
-        c = fp[rng.choice(plate)]
-        m = ((fp - c) ** 2).sum(1) < rad * rad
-        crops.append((c, fp[m], fl[m]))
+        crops.append(crop_at(fp[rng.choice(plate)]))
     n_plate_crops = len(crops) - len(centers)
     # Background crops: centred on a point far from every pin (so the network learns "no joint").
     far = np.ones(len(fp), bool)
@@ -389,9 +392,7 @@ def build_cache(scene_dir: Path, cache_dir: Path, n_points: int = N_POINTS, n_pl
         far &= ((fp - c) ** 2).sum(1) > (CROP_RADIUS_MM * 1.5) ** 2
     cand = np.flatnonzero(far & (fl == 0))
     for _ in range(n_background if len(cand) else 0):
-        c = fp[rng.choice(cand)]
-        m = ((fp - c) ** 2).sum(1) < rad * rad
-        crops.append((c, fp[m], fl[m]))
+        crops.append(crop_at(fp[rng.choice(cand)]))
     arrays["n_plate_crops"] = np.int64(n_plate_crops)
     arrays["n_crops"] = np.int64(len(crops))
     arrays["n_pins"] = np.int64(len(centers))
@@ -449,6 +450,7 @@ class SegDataset:
         self.normals = normals
         self.seed = seed
         self.epoch = 0
+        self._mem: dict = {}  # scene index -> its cached arrays, read once
         self.files = []
         for s in self.scenes:
             # each dataset keeps its caches in its own folder unless one cache folder is given
@@ -470,8 +472,6 @@ class SegDataset:
 
     def _load(self, k: int) -> dict:
         """The cached arrays of scene ``k`` (kept in memory after the first read)."""
-        if not hasattr(self, "_mem"):
-            self._mem = {}
         if k not in self._mem:
             with np.load(self.files[k], allow_pickle=False) as z:
                 self._mem[k] = {name: z[name] for name in z.files}
@@ -497,7 +497,7 @@ class SegDataset:
         else:
             kind = "fine" if rng.random() < self.p_fine else "coarse"
         if kind == "fine" and n_crops:
-            j = self._pick_crop(rng, n_pins, int(z["n_plate_crops"]) if "n_plate_crops" in z else 0, n_crops)
+            j = self._pick_crop(rng, n_pins, int(z["n_plate_crops"]), n_crops)
             pts = z[f"crop{j}_xyz"].astype(np.float64)
             lab = z[f"crop{j}_lab"]
             center = z[f"crop{j}_center"].copy()
@@ -529,7 +529,7 @@ class SegDataset:
             v = View(normalise(pts[sel], center), sel, center, float(z["coarse_voxel"]))
         y = lab[v.index].astype(np.int64)
         if self.normals:
-            nrm = estimate_normals(v.xyz, -v.center_mm / SCALE_MM)
+            nrm = view_normals(v)
             xyz, nrm = (v.xyz, nrm) if aug is None else augment_xyz(v.xyz, aug, rng, normals=nrm)
             return np.concatenate([xyz, nrm], axis=1), y
         xyz = v.xyz if aug is None else augment_xyz(v.xyz, aug, rng)
@@ -549,9 +549,7 @@ class MixedDataset:
         if not 0.0 <= fraction < 1.0:
             raise PinposeError("BAD_ARGUMENT", f"mix fraction {fraction} outside [0, 1)")
         self.main, self.extra, self.fraction, self.seed = main, extra, float(fraction), seed
-        self.n_extra = int(round(fraction / (1.0 - fraction) * len(main))) if fraction > 0 else 0
-        if fraction > 0:
-            self.n_extra = max(1, self.n_extra)
+        self.n_extra = max(1, int(round(fraction / (1.0 - fraction) * len(main)))) if fraction > 0 else 0
         self.files = list(main.files) + list(extra.files)
         self.set_epoch(0)
 

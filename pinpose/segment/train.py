@@ -255,6 +255,8 @@ def train(cfg: TrainConfig, console=None) -> dict:
         raise PinposeError("BAD_ARGUMENT", "--p-background, --p-plate and --p-fine must lie in [0, 1]")
     if not 0.0 < cfg.val_fraction < 1.0:
         raise PinposeError("BAD_ARGUMENT", f"--val-fraction {cfg.val_fraction}: must be between 0 and 1")
+    if cfg.init and cfg.resume:
+        raise PinposeError("BAD_ARGUMENT", "--init starts a new run from weights; --resume continues one: not both")
     paths = _paths(cfg.out)
     if rank == 0:
         paths["best"].parent.mkdir(parents=True, exist_ok=True)
@@ -278,13 +280,12 @@ def train(cfg: TrainConfig, console=None) -> dict:
     train_ds = D.SegDataset(scenes=tr_scenes, cache_dir=cache, n_points=cfg.points, augment=aug, p_fine=cfg.p_fine,
                           p_plate=cfg.p_plate, p_background=cfg.p_background, seed=cfg.seed, normals=normals)
     if mix.get("synth", 0.0) > 0:
-        if rank == 0:
-            syn = synth_scenes(cfg, len(tr_scenes), log)
+        syn = synth_scenes(cfg, len(tr_scenes), log) if rank == 0 else None
         if world > 1:  # rank 0 generates; the others wait for it, then read the same folder
             import torch.distributed as dist  # noqa: PLC0415
 
             dist.barrier()
-            syn = synth_scenes(cfg, len(tr_scenes), log)
+            syn = syn or synth_scenes(cfg, len(tr_scenes), log)
         syn_ds = D.SegDataset(scenes=syn, cache_dir=cache, n_points=cfg.points, augment=aug, p_fine=cfg.p_fine,
                               p_plate=cfg.p_plate, p_background=cfg.p_background, seed=cfg.seed + 2, normals=normals)
         train_ds = D.MixedDataset(train_ds, syn_ds, mix["synth"], seed=cfg.seed)
@@ -298,12 +299,8 @@ def train(cfg: TrainConfig, console=None) -> dict:
     mcfg = ModelConfig(variant=cfg.variant, in_channels=3 if normals else 0, **PRESETS[cfg.preset])
     model = build_model(mcfg)
     weights = class_weights(train_ds)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
     start_epoch, best, step = 0, -1.0, 0
     init_val = None
-    if cfg.init and cfg.resume:
-        raise PinposeError("BAD_ARGUMENT", "--init starts a new run from weights; --resume continues one: not both")
     if cfg.init:
         mine = {k: tuple(v.shape) for k, v in model.state_dict().items()}
         theirs = {k: tuple(v.shape) for k, v in start.state_dict().items()}
@@ -312,10 +309,10 @@ def train(cfg: TrainConfig, console=None) -> dict:
                                                f"({start.config.to_json()})")
         # same layers: keep the starting model whole, sampling settings included
         model = start
-        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
         init_val = evaluate_views(model, val_ds, cfg.batch, rank, world)
         log(f"starting weights {cfg.init}: val mIoU {init_val['miou']:.4f}")
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
     if cfg.resume:
         if not paths["ckpt"].exists():
             raise PinposeError("FILE_NOT_FOUND", f"--resume: no checkpoint at {paths['ckpt']}")
