@@ -458,15 +458,11 @@ def _outline_circle(uv: np.ndarray, sectors: int = 36) -> tuple[np.ndarray, floa
     10° sector about the centroid, least-squares (Kasa) fit. Returns ``(centre, radius, cv, sectors
     seen)`` with ``cv`` the spread of the outline radii over the radius (a square face's corners
     give a large one); None when too few points."""
+    from .centre import rim_samples
+
     if len(uv) < 20:
         return None
-    c0 = uv.mean(0)
-    rel = uv - c0
-    rad = np.hypot(rel[:, 0], rel[:, 1])
-    sec = ((np.arctan2(rel[:, 1], rel[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors
-    order = np.lexsort((rad, sec))
-    last = np.r_[sec[order][1:] != sec[order][:-1], True]
-    rim = uv[order[last]]
+    rim = rim_samples(uv, uv.mean(0), bins=sectors, quantile=1.0)
     if len(rim) < 6:
         return None
     A = np.column_stack([2 * rim, np.ones(len(rim))])

@@ -89,17 +89,15 @@ def recapture(scene, rng_seed: int, T_world_cam: Optional[np.ndarray] = None) ->
             "truth_pin": tp}
 
 
-def oracle_cloud(points, labels, instances, pin_id: int = 0) -> np.ndarray:
-    return points[(labels > 0) & (instances == pin_id)]
-
-
 def _capture_of(scene) -> dict:
     return {"points": scene.points, "labels": scene.labels, "instances": scene.instances,
             "truth_pin": scene.truth["pins"][0]}
 
 
 def _cloud(cap: dict, segmentation: str) -> np.ndarray:
-    return oracle_cloud(cap["points"], cap["labels"], cap["instances"]) if segmentation == "none" else cap["points"]
+    from ..synth.oracle import pin_cloud
+
+    return pin_cloud(cap["points"], cap["labels"], cap["instances"]) if segmentation == "none" else cap["points"]
 
 
 def _angle(a, b) -> float:

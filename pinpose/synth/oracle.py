@@ -11,13 +11,12 @@ def pin_cloud(points: np.ndarray, labels: np.ndarray, instances: np.ndarray, pin
 
 
 def pose_errors(center_mm, normal, truth_pin: dict) -> tuple[float, float]:
-    """Centre error (mm, Euclidean) and normal error (deg) against a truth.json pin entry."""
-    c = np.asarray(center_mm, dtype=np.float64)
-    n = np.asarray(normal, dtype=np.float64)
-    n = n / np.linalg.norm(n)
-    e_c = float(np.linalg.norm(c - np.asarray(truth_pin["center_mm"])))
-    e_n = float(np.degrees(np.arccos(np.clip(n @ np.asarray(truth_pin["normal"]), -1, 1))))
-    return e_c, e_n
+    """Centre error (mm, Euclidean) and normal error (deg) against a truth.json pin entry
+    (the benchmark's :func:`pinpose.bench.metrics.pose_errors`)."""
+    from ..bench.metrics import pose_errors as errors
+
+    e = errors(center_mm, normal, truth_pin)
+    return e["centre"], e["normal"]
 
 
 def oracle(points: np.ndarray, labels: np.ndarray, instances: np.ndarray, truth: dict, pin_id: int = 0,
