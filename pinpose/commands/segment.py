@@ -92,6 +92,7 @@ def evaluate_cmd(
 
     from ..segment import data as D  # noqa: PLC0415
     from ..segment.infer import get_model, segment  # noqa: PLC0415
+    from ..io import atomic_write  # noqa: PLC0415
     from ..segment.metrics import SegMeter, format_table  # noqa: PLC0415
 
     scenes = D.list_scenes(data)
@@ -100,6 +101,8 @@ def evaluate_cmd(
     model, meta = get_model(weights)
     meter = SegMeter()
     times = []
+    if save_labels:
+        Path(save_labels).mkdir(parents=True, exist_ok=True)
     with Progress(console=err_console, transient=True) as prog:
         task = prog.add_task("evaluating", total=len(scenes))
         for s in scenes:
@@ -108,8 +111,8 @@ def evaluate_cmd(
             pred = segment(sc.points, model=model, seed=seed, fine=fine, info=info)
             meter.add(sc.labels, pred, sc.conditions)
             if save_labels:
-                Path(save_labels).mkdir(parents=True, exist_ok=True)
-                np.save(Path(save_labels) / f"{sc.name}.npy", pred)
+                with atomic_write(Path(save_labels) / f"{sc.name}.npy") as fh:
+                    np.save(fh, pred, allow_pickle=False)
             times.append(info["timing_ms"]["total"])
             prog.advance(task)
     summary = meter.summary()

@@ -52,9 +52,9 @@ def synth_cmd(
     from ..synth.damage import parse_conditions
     from ..synth.dataset import parse_formats, write_dataset
 
-    from ..synth.scene import _family
+    from ..synth.scene import pin_family
 
-    _family(family)
+    pin_family(family)
     parse_conditions(conditions)  # fail on bad input before the progress bar appears
     parse_formats(fmt)
 

@@ -117,9 +117,9 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, conditions: Optional[s
         raise PinposeError("BAD_ARGUMENT", f"--workers must be >= 1, got {workers}")
     if camera is not None and camera not in PRESETS:
         raise PinposeError("BAD_ARGUMENT", f"unknown camera preset {camera!r}; known: {', '.join(PRESETS)}")
-    from .scene import _family
+    from .scene import pin_family
 
-    _family(family)
+    pin_family(family)
     mode, tags = dmg.parse_conditions(conditions)
     fmts = parse_formats(formats)
     out = Path(out)

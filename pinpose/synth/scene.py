@@ -28,7 +28,8 @@ PIN_FAMILIES: dict[str, dict] = {
 }
 
 
-def _family(name: Optional[str]) -> dict:
+def pin_family(name: Optional[str]) -> dict:
+    """The ranges of a :data:`PIN_FAMILIES` entry (``None``: standard); ``BAD_ARGUMENT`` for an unknown name."""
     if name is None:
         return PIN_FAMILIES["standard"]
     if name not in PIN_FAMILIES:
@@ -39,7 +40,7 @@ def _family(name: Optional[str]) -> dict:
 
 def sample_joint_geometry(rng: np.random.Generator, family: Optional[str] = None) -> dict:
     """Plate stack and bore dimensions of a double-shear joint (mm), from a :data:`PIN_FAMILIES` entry."""
-    fam = _family(family)
+    fam = pin_family(family)
     d = rng.uniform(*fam["diameter_mm"])
     clearance = rng.uniform(0.3, 1.5)
     bore = d / 2 + clearance
@@ -56,7 +57,7 @@ def sample_joint_geometry(rng: np.random.Generator, family: Optional[str] = None
 def sample_pin(rng: np.random.Generator, g: dict, tags: Sequence[str], family: Optional[str] = None) -> dict:
     """Pin, hardware and damage parameters for one joint (mm, pin local frame)."""
     r = g["diameter"] / 2
-    p = float(rng.uniform(*_family(family)["protrusion_mm"]))
+    p = float(rng.uniform(*pin_family(family)["protrusion_mm"]))
     c = float(rng.uniform(1, 3))
     w = {"kind": "none", "thickness": 0.0, "outer_r": 0.0}
     u = rng.uniform()
@@ -456,7 +457,7 @@ def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Op
     up = np.array([np.cos(a), np.sin(a), rng.uniform(-0.15, 0.15)])
     up /= np.linalg.norm(up)
 
-    _family(family)  # a bad name fails before anything is drawn
+    pin_family(family)  # a bad name fails before anything is drawn
     g0 = sample_joint_geometry(rng, family)
     ma = geo.sample_member(rng)
     stack = 2 * g0["t_outer"] + g0["t_lug"] + 2 * g0["gap"]
