@@ -8,6 +8,7 @@ import argparse
 import json
 from pathlib import Path
 
+from pinpose.bench.metrics import is_success
 from pinpose.bench.report import tables
 from pinpose.bench.runner import read_predictions
 
@@ -43,7 +44,7 @@ def accepted_lines(records: dict) -> str:
     out = []
     for m, recs in records.items():
         acc = [r for r in recs if r.get("status") == "ok" and r.get("errors")]
-        wrong = [r for r in acc if not all(abs(r["errors"][k]) <= 1.5 for k in ("X", "Y", "Z", "Rx", "Ry", "Rz"))]
+        wrong = [r for r in acc if not is_success(r, 1.5, 1.5)]
         line = f"- `{m}`: {len(acc)} poses accepted, {len(wrong)} of them wrong (outside 1.5 mm / 1.5°)"
         src = [r.get("quality", {}).get("search") for r in acc]
         if any(src):
