@@ -84,7 +84,12 @@ def circle_geometric(xy: np.ndarray, centre: np.ndarray, radius: float) -> tuple
     def resid(p):
         return np.hypot(xy[:, 0] - p[0], xy[:, 1] - p[1]) - p[2]
 
-    sol = least_squares(resid, np.array([centre[0], centre[1], radius]), method="lm")
+    def jac(p):  # analytic: d(|q - c| - r)/d(cx, cy, r) = (-(q - c)/|q - c|, -1)
+        dx, dy = xy[:, 0] - p[0], xy[:, 1] - p[1]
+        d = np.maximum(np.hypot(dx, dy), 1e-12)
+        return np.column_stack([-dx / d, -dy / d, -np.ones_like(d)])
+
+    sol = least_squares(resid, np.array([centre[0], centre[1], radius]), jac=jac, method="lm")
     r = resid(sol.x)
     rms = float(np.sqrt(np.mean(r**2)))
     jtj = sol.jac.T @ sol.jac

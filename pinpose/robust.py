@@ -295,6 +295,22 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
     return found, errors
 
 
+def in_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Indices of the points with ``lo <= p < hi`` on every axis.
+
+    Column by column (x and y over the cloud, z over what is left): about five times faster than
+    ``np.all((points >= lo) & (points < hi), axis=1)`` on a million points, which builds two
+    (N, 3) arrays and reduces them along the short axis.
+    """
+    x, y = points[:, 0], points[:, 1]
+    m = (x >= lo[0]) & (x < hi[0])
+    m &= y >= lo[1]
+    m &= y < hi[1]
+    idx = np.flatnonzero(m)
+    z = points[idx, 2]
+    return idx[(z >= lo[2]) & (z < hi[2])]
+
+
 def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_MARGIN_MM) -> np.ndarray:
     """Mask of the points within ``PIN_ROI_MM`` of what the network calls pin (or within
     ``margin_mm`` of its plate points when it sees no pin).
@@ -323,9 +339,14 @@ def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_
     occupied = np.zeros(shape, bool)
     occupied[tuple(np.minimum(((fg - lo) / cell).astype(int), shape - 1).T)] = True
     near = ndimage.distance_transform_edt(~occupied) * cell <= margin_mm
-    box = np.flatnonzero(np.all((points >= lo) & (points < hi), axis=1))
-    ijk = np.minimum(((points[box] - lo) / cell).astype(int), shape - 1)
-    mask[box[near[tuple(ijk.T)]]] = True
+    box = in_box(points, lo, hi)
+    q = points[box]  # a copy: scaled in place into cell indices
+    q -= lo
+    q *= 1.0 / cell
+    ijk = q.astype(np.intp)
+    np.minimum(ijk, shape - 1, out=ijk)
+    flat = (ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]
+    mask[box[near.ravel()[flat]]] = True
     return mask
 
 

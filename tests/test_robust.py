@@ -148,3 +148,14 @@ def test_a_washer_taken_for_the_end_face_is_refused():
 def test_end_face_fill_of_a_real_face(scene):
     p = pinpose.locate(scene["points"], method="robust", segmentation="none").pins[0]
     assert 0.7 < p.quality["end_face_fill"] < 1.4 and p.quality["plane_sampling"] >= 1
+
+
+def test_in_box_matches_the_reference_test():
+    from pinpose.robust import in_box
+
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-100, 100, (20000, 3))
+    pts[:50] = np.round(pts[:50] / 10) * 10  # points on the box faces
+    lo, hi = np.array([-30.0, -10.0, 0.0]), np.array([40.0, 20.0, 50.0])
+    ref = np.flatnonzero(np.all((pts >= lo) & (pts < hi), axis=1))
+    assert np.array_equal(in_box(pts, lo, hi), ref) and len(ref) > 100

@@ -162,3 +162,19 @@ def test_shipped_weights_load_and_segment_points():
     sc = make_fake_scene(8)
     lab = segment_points(sc["points"][::4])
     assert lab.dtype == np.uint8 and len(lab) == len(sc["points"][::4])
+
+
+def test_coarse_views_are_shifted_only_when_augmented(fake_dir):
+    """--coarse-shift-mm: training coarse views have their origin off the scene's mean (so the
+    network cannot learn "the pin is at the centre"); validation views never do."""
+    rng = np.random.default_rng(0)
+    offs = np.array([D.coarse_shift(D.Augment(coarse_shift_mm=300.0), rng) for _ in range(400)])
+    r = np.hypot(offs[:, 0], offs[:, 1])
+    assert r.max() <= 300.0 and r.max() > 250.0 and np.abs(offs[:, 2]).max() <= 100.0
+    assert np.allclose(D.coarse_shift(D.Augment(), rng), 0) and np.allclose(D.coarse_shift(None, rng), 0)
+    shifted = D.SegDataset(fake_dir, n_points=512, augment=D.Augment(coarse_shift_mm=300.0, rotate=False, scale=(1, 1)),
+                           p_fine=0.0, seed=1)
+    plain = D.SegDataset(fake_dir, n_points=512, augment=D.Augment(rotate=False, scale=(1, 1)), p_fine=0.0, seed=1)
+    mean_shift = [np.linalg.norm(shifted[i][0].mean(0)) for i in range(len(shifted))]
+    mean_plain = [np.linalg.norm(plain[i][0].mean(0)) for i in range(len(plain))]
+    assert max(mean_plain) < 0.3 and max(mean_shift) > 0.5  # normalised units (SCALE_MM = 100 mm)

@@ -297,6 +297,21 @@ class Augment:
     dropout: float = 0.15  # up to this fraction of points dropped before sampling
     crop_prob: float = 0.2  # coarse views only
     fine_offset_mm: float = 35.0
+    #: Coarse views only: the view's origin moved off the scene's mean by up to this much in the
+    #: image plane (uniform in a disc) and a third of it in depth. The camera of a synthetic scene
+    #: always aims at joint 0, so without it the network learns "pins sit at the view's centre" and
+    #: labels further joints (and any pin off-centre, as on a real cell) background.
+    coarse_shift_mm: float = 0.0
+
+
+def coarse_shift(aug: Augment | None, rng: np.random.Generator) -> np.ndarray:
+    """A random offset (mm, camera frame) for a coarse view's origin; zeros without augmentation."""
+    if aug is None or aug.coarse_shift_mm <= 0:
+        return np.zeros(3)
+    r = aug.coarse_shift_mm * np.sqrt(rng.random())
+    a = rng.uniform(0, 2 * np.pi)
+    dz = rng.uniform(-1, 1) * aug.coarse_shift_mm / 3
+    return np.array([r * np.cos(a), r * np.sin(a), dz])
 
 
 def random_rotation(rng: np.random.Generator, tilt_deg: float) -> np.ndarray:
@@ -525,7 +540,7 @@ class SegDataset:
                     c = pts[keep[rng.integers(len(keep))]]
                 keep = nearest(pts, keep, c, self.n_points)
             sel = keep[sample_fixed(len(keep), self.n_points, rng)]
-            center = pts[keep].mean(0)
+            center = pts[keep].mean(0) + coarse_shift(aug, rng)
             v = View(normalise(pts[sel], center), sel, center, float(z["coarse_voxel"]))
         y = lab[v.index].astype(np.int64)
         if self.normals:

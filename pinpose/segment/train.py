@@ -86,6 +86,8 @@ class TrainConfig:
     #: in it looks like any other steel face (the label is not decidable from the crop).
     p_plate: float = 0.0
     p_background: float = 0.0
+    #: Coarse views' origin moved at random by up to this much (mm): see ``Augment.coarse_shift_mm``.
+    coarse_shift_mm: float = 400.0
     #: Per-point normals as input features (in_channels 3); with --init, taken from the weights.
     normals: bool = False
     #: Mix in views from other datasets: {"synth": 0.5} = half of each epoch's views synthetic.
@@ -253,6 +255,8 @@ def train(cfg: TrainConfig, console=None) -> dict:
         raise PinposeError("BAD_ARGUMENT", "epochs and batch must be >= 1, lr > 0, points >= 64")
     if not (0.0 <= cfg.p_background <= 1.0 and 0.0 <= cfg.p_plate <= 1.0 and 0.0 <= cfg.p_fine <= 1.0):
         raise PinposeError("BAD_ARGUMENT", "--p-background, --p-plate and --p-fine must lie in [0, 1]")
+    if not (0.0 <= cfg.coarse_shift_mm <= 5000.0):
+        raise PinposeError("BAD_ARGUMENT", f"--coarse-shift-mm {cfg.coarse_shift_mm} outside [0, 5000]")
     if not 0.0 < cfg.val_fraction < 1.0:
         raise PinposeError("BAD_ARGUMENT", f"--val-fraction {cfg.val_fraction}: must be between 0 and 1")
     if cfg.init and cfg.resume:
@@ -276,7 +280,7 @@ def train(cfg: TrainConfig, console=None) -> dict:
         start, _ = load_weights(cfg.init)
     normals = cfg.normals or (start is not None and start.config.in_channels == 3)
     t_cache = time.perf_counter()
-    aug = D.Augment()
+    aug = D.Augment(coarse_shift_mm=cfg.coarse_shift_mm)
     train_ds = D.SegDataset(scenes=tr_scenes, cache_dir=cache, n_points=cfg.points, augment=aug, p_fine=cfg.p_fine,
                           p_plate=cfg.p_plate, p_background=cfg.p_background, seed=cfg.seed, normals=normals)
     if mix.get("synth", 0.0) > 0:
@@ -479,7 +483,7 @@ def main(argv: list[str] | None = None) -> None:
         ap.add_argument(f"--{name.replace('_', '-')}", default=None)
     for name in ("epochs", "batch", "lr_step", "seed", "points", "threads", "max_steps", "synth_seed", "synth_n"):
         ap.add_argument(f"--{name.replace('_', '-')}", type=int, default=getattr(defaults, name))
-    for name in ("lr", "lr_gamma", "weight_decay", "val_fraction", "p_fine", "p_plate", "p_background"):
+    for name in ("lr", "lr_gamma", "weight_decay", "val_fraction", "p_fine", "p_plate", "p_background", "coarse_shift_mm"):
         ap.add_argument(f"--{name.replace('_', '-')}", type=float, default=getattr(defaults, name))
     ap.add_argument("--preset", default=defaults.preset, choices=sorted(PRESETS))
     ap.add_argument("--variant", default=defaults.variant, choices=["ssg", "msg", "mrg"])
