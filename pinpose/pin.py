@@ -115,9 +115,18 @@ def instances_2d(uv: np.ndarray, cell_mm: float = 3.0, min_points: int = 50, min
     grid[ij[:, 0], ij[:, 1]] = True
     lab, n = ndimage.label(grid, structure=np.ones((3, 3)))
     point_lab = lab[ij[:, 0], ij[:, 1]]
-    groups = []
-    for k in range(1, n + 1):
-        idx = np.flatnonzero(point_lab == k)
-        if len(idx) >= min_points and np.ptp(uv[idx], axis=0).max() >= min_extent_mm:
-            groups.append(idx)
+    # the points of every group big enough, in one stable sort (not a pass over all points per
+    # group: a cluttered whole scene has hundreds of groups and a million points)
+    counts = np.bincount(point_lab, minlength=n + 1)
+    counts[0] = 0
+    big = counts >= min_points
+    sel = np.flatnonzero(big[point_lab])
+    sel = sel[np.argsort(point_lab[sel], kind="stable")]
+    ks = np.flatnonzero(big)
+    if not len(ks):
+        return []
+    bounds = np.concatenate([[0], np.cumsum(counts[ks])])
+    sorted_uv = uv[sel]  # every group's extent in two passes
+    ext = (np.maximum.reduceat(sorted_uv, bounds[:-1], axis=0) - np.minimum.reduceat(sorted_uv, bounds[:-1], axis=0)).max(axis=1)
+    groups = [sel[a:b] for a, b, e in zip(bounds[:-1], bounds[1:], ext) if e >= min_extent_mm]
     return sorted(groups, key=len, reverse=True)

@@ -259,13 +259,15 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         h = pin.height_above_plate(points, pl)
         cand = np.flatnonzero(np.abs(h) > 2.5 * opts.ransac_threshold_mm)
         g = frame.frame_from_normal(pl.normal).rotation
-        groups = pin.instances_2d((points[cand] - pl.point) @ g[:, :2])
+        uv = (points[cand] - pl.point) @ g[:, :2]
+        groups = pin.instances_2d(uv)
     found, errors = [], []
     for k, grp in enumerate(groups[:12]):
         idx = cand[grp]
-        pts = points[idx]
-        ext = float(np.ptp((pts - pl.point) @ g[:, :2], axis=0).max())
+        guv = uv[grp]
+        ext = float((guv.max(axis=0) - guv.min(axis=0)).max())
         if ext > MAX_PIN_EXTENT_MM:
+            pts = points[idx]
             if depth < 2 and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
                 try:
                     more, errs = find_pins(pts, opts, timer, depth + 1,
@@ -280,6 +282,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         vote = None if votes is None else pin_vote(votes[idx])
         if vote is not None and vote < MIN_PIN_VOTE:
             continue  # the network does not call it a pin
+        pts = points[idx]
         with timer.stage("plane"):
             lp = local_plane(points, np.median(pts, axis=0), ext + 60.0, opts, pl, exclude=idx)
         try:
