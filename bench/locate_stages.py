@@ -1,7 +1,11 @@
 """Time each stage of ``pinpose.locate`` on a ~500k-point pin + plate cloud (a benchmark, not a test).
 
 Run: ``.venv/bin/python bench/locate_stages.py [--repeats 10] [--methods paper,robust]
-[--segmentation none|auto] [--json-out FILE]``
+[--segmentation none|auto] [--data DIR [--scenes a,b,c]] [--json-out FILE]``
+
+With ``--data`` (a ``pinpose synth`` dataset) the raw scenes themselves are timed (the whole
+cloud in, as a camera delivers it; ``paper`` gets each scene's nominal pin range from its
+truth): with ``--segmentation auto`` that is the end-to-end time of each method with the network.
 
 Both methods run on the same cloud in the same process, so their difference (what ``robust``
 adds to the paper's pipeline) is measured under the same conditions. Wall-clock medians per
@@ -13,8 +17,10 @@ network's time is smaller than on a raw scene; see ``bench/segment_speed.py``).
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -28,19 +34,51 @@ from pinpose.io import write_ply
 from pinpose.testing import analytic_scene
 
 
-def time_method(pts: np.ndarray, method: str, pin_range, segmentation: str, repeats: int) -> dict:
-    """Per-stage wall medians / p90 (ms) and the median CPU time (ms) of ``repeats`` calls."""
-    kw = dict(method=method, segmentation=segmentation, pin_range_mm=pin_range if method == "paper" else None)
-    pinpose.locate(pts, **kw)  # warm-up
-    runs, cpu = [], []
+def time_methods(pts: np.ndarray, methods: list[str], pin_range, segmentation: str, repeats: int) -> dict:
+    """Per method: per-stage wall medians / p90 (ms) and the median CPU time (ms) of ``repeats``
+    calls. The methods take turns (call i of every method, then call i + 1), so a slow spell of
+    the machine falls on all of them alike."""
+    kws = {m: dict(method=m, segmentation=segmentation, pin_range_mm=pin_range if m == "paper" else None) for m in methods}
+    for kw in kws.values():
+        pinpose.locate(pts, **kw)  # warm-up
+    runs = {m: [] for m in methods}
+    cpu = {m: [] for m in methods}
     for i in range(repeats):
-        c0 = time.process_time()
-        runs.append(pinpose.locate(pts, seed=i, **kw).timing_ms)
-        cpu.append((time.process_time() - c0) * 1e3)
-    keys = list(dict.fromkeys(k for r in runs for k in r))
-    stages = {k: {"median": float(np.median([r.get(k, 0.0) for r in runs])),
-                  "p90": float(np.percentile([r.get(k, 0.0) for r in runs], 90))} for k in keys}
-    return {"stages": stages, "cpu_median_ms": float(np.median(cpu))}
+        for m, kw in kws.items():
+            c0 = time.process_time()
+            runs[m].append(pinpose.locate(pts, seed=i, **kw).timing_ms)
+            cpu[m].append((time.process_time() - c0) * 1e3)
+    out = {}
+    for m in methods:
+        keys = list(dict.fromkeys(k for r in runs[m] for k in r))
+        stages = {k: {"median": float(np.median([r.get(k, 0.0) for r in runs[m]])),
+                      "p90": float(np.percentile([r.get(k, 0.0) for r in runs[m]], 90))} for k in keys}
+        out[m] = {"stages": stages, "cpu_median_ms": float(np.median(cpu[m]))}
+    return out
+
+
+def analytic_cloud() -> tuple:
+    """The analytic pin + plate cloud (about 500k points), written once to a PLY for the load time."""
+    s = analytic_scene(seed=1, tilt_deg=(8, -5, 20), width=1024, height=800, hfov_deg=36, distance_mm=480)
+    d = tempfile.mkdtemp()
+    atexit.register(shutil.rmtree, d, True)
+    path = Path(d) / "scene.ply"
+    write_ply(path, s["points"])
+    return "analytic", s["points"], s["pin_range_mm"], path
+
+
+def load_clouds(data: str, scenes: str | None) -> list[tuple]:
+    """``(name, points, pin range of pin 0, cloud path)`` of the chosen scenes of a synth dataset."""
+    from pinpose.bench.runner import load_scene
+
+    root = Path(data)
+    names = scenes.split(",") if scenes else sorted(p.name for p in root.iterdir() if (p / "truth.json").exists())[:3]
+    out = []
+    for name in names:
+        sc = load_scene(root / name)
+        path = next((root / name / f for f in ("cloud.ply", "cloud.pcd", "cloud.npy") if (root / name / f).exists()), None)
+        out.append((name, sc["points"], tuple(sc["truth"]["pins"][0]["pin_range_mm"]), path))
+    return out
 
 
 def main() -> None:
@@ -49,39 +87,47 @@ def main() -> None:
     ap.add_argument("--methods", default="paper,robust")
     ap.add_argument("--method", default=None, help="one method only (same as --methods M)")
     ap.add_argument("--segmentation", default="none", choices=["none", "auto"])
+    ap.add_argument("--data", default=None, help="a pinpose synth dataset: time its raw scenes")
+    ap.add_argument("--scenes", default=None, help="scene names in --data, a,b,c (default: its first three)")
     ap.add_argument("--json-out", default=None)
     args = ap.parse_args()
     methods = [args.method] if args.method else [m for m in args.methods.split(",") if m]
-    s = analytic_scene(seed=1, tilt_deg=(8, -5, 20), width=1024, height=800, hfov_deg=36, distance_mm=480)
-    pts = s["points"]
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "scene.ply"
-        write_ply(path, pts)
+    clouds = load_clouds(args.data, args.scenes) if args.data else [analytic_cloud()]
+    con = Console()
+    out_scenes = {}
+    for name, pts, pin_range, path in clouds:
         t0 = time.perf_counter()
         for _ in range(args.repeats):
             pinpose.load_cloud(path)
         load_ms = (time.perf_counter() - t0) * 1e3 / args.repeats
-    res = {m: time_method(pts, m, s["pin_range_mm"], args.segmentation, args.repeats) for m in methods}
-    con = Console()
-    for m, r in res.items():
-        table = Table(title=f"pinpose.locate, {len(pts)} points, method {m}, segmentation {args.segmentation}, "
-                            f"{args.repeats} runs")
-        table.add_column("stage")
-        table.add_column("median ms", justify="right")
-        table.add_column("p90 ms", justify="right")
-        table.add_row("load (PLY)", f"{load_ms:.1f}", "")
-        for key, v in r["stages"].items():
-            table.add_row(key, f"{v['median']:.1f}", f"{v['p90']:.1f}")
-        table.add_row("CPU time of the call", f"{r['cpu_median_ms']:.1f}", "")
-        con.print(table)
-    if "paper" in res and "robust" in res:
-        dw = res["robust"]["stages"]["total"]["median"] - res["paper"]["stages"]["total"]["median"]
-        dc = res["robust"]["cpu_median_ms"] - res["paper"]["cpu_median_ms"]
-        con.print(f"robust adds {dw:+.1f} ms wall (median total) and {dc:+.1f} ms CPU to paper's pipeline "
-                  f"(load average {os.getloadavg()[0]:.2f})")
+        res = time_methods(pts, methods, pin_range, args.segmentation, args.repeats)
+        for m, r in res.items():
+            table = Table(title=f"{name}: pinpose.locate, {len(pts)} points, method {m}, segmentation "
+                                f"{args.segmentation}, {args.repeats} runs")
+            table.add_column("stage")
+            table.add_column("median ms", justify="right")
+            table.add_column("p90 ms", justify="right")
+            table.add_row("load", f"{load_ms:.1f}", "")
+            for key, v in r["stages"].items():
+                table.add_row(key, f"{v['median']:.1f}", f"{v['p90']:.1f}")
+            table.add_row("CPU time of the call", f"{r['cpu_median_ms']:.1f}", "")
+            con.print(table)
+        if "paper" in res and "robust" in res:
+            dw = res["robust"]["stages"]["total"]["median"] - res["paper"]["stages"]["total"]["median"]
+            dc = res["robust"]["cpu_median_ms"] - res["paper"]["cpu_median_ms"]
+            con.print(f"{name}: robust adds {dw:+.1f} ms wall (median total) and {dc:+.1f} ms CPU to paper's "
+                      f"pipeline (load average {os.getloadavg()[0]:.2f})")
+        out_scenes[name] = {"n_points": int(len(pts)), "load_ms": load_ms, "methods": res}
+    if args.data is None:  # the analytic cloud: the file keeps its earlier layout
+        only = next(iter(out_scenes.values()))
+        n_points, load_ms, res = only["n_points"], only["load_ms"], only["methods"]
     if args.json_out:
-        out = {"n_points": int(len(pts)), "load_ms": load_ms, "segmentation": args.segmentation,
-               "repeats": args.repeats, "load_average": os.getloadavg()[0], "methods": res}
+        if args.data is None:
+            out = {"n_points": n_points, "load_ms": load_ms, "segmentation": args.segmentation,
+                   "repeats": args.repeats, "load_average": os.getloadavg()[0], "methods": res}
+        else:
+            out = {"data": str(args.data), "segmentation": args.segmentation, "repeats": args.repeats,
+                   "load_average": os.getloadavg()[0], "scenes": out_scenes}
         Path(args.json_out).write_text(json.dumps(out, indent=1) + "\n")
 
 
