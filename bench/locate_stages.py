@@ -43,17 +43,22 @@ def time_methods(pts: np.ndarray, methods: list[str], pin_range, segmentation: s
         pinpose.locate(pts, **kw)  # warm-up
     runs = {m: [] for m in methods}
     cpu = {m: [] for m in methods}
+    last = {}
     for i in range(repeats):
         for m, kw in kws.items():
             c0 = time.process_time()
-            runs[m].append(pinpose.locate(pts, seed=i, **kw).timing_ms)
+            result = pinpose.locate(pts, seed=i, **kw)
             cpu[m].append((time.process_time() - c0) * 1e3)
+            runs[m].append(result.timing_ms)
+            last[m] = result
     out = {}
     for m in methods:
         keys = list(dict.fromkeys(k for r in runs[m] for k in r))
         stages = {k: {"median": float(np.median([r.get(k, 0.0) for r in runs[m]])),
                       "p90": float(np.percentile([r.get(k, 0.0) for r in runs[m]], 90))} for k in keys}
-        out[m] = {"stages": stages, "cpu_median_ms": float(np.median(cpu[m]))}
+        out[m] = {"stages": stages, "cpu_median_ms": float(np.median(cpu[m])),
+                  # where each returned pin was found (robust: the network's region or the whole cloud)
+                  "search": sorted({str((p.quality or {}).get("search", "-")) for p in last[m].pins})}
     return out
 
 

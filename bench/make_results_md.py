@@ -39,6 +39,36 @@ benchmark tables' times above ran beside other jobs and are not comparable acros
 """
 
 
+def e2e_md(path) -> str:
+    """End-to-end time with the network on raw scenes (``locate_stages.py --data ... --segmentation auto``)."""
+    if not path:
+        return ""
+    st = json.loads(Path(path).read_text())
+    rows = ["| scene | points | network (`segment`) | `paper` total | `robust` total | difference | after the network: `paper` | `robust` | difference | CPU difference | `robust` search |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def after(m):  # the median of the stages after the network pass
+        return sum(v["median"] for k, v in m["stages"].items() if k not in ("total", "model", "segment"))
+
+    for name, sc in st["scenes"].items():
+        p, r = sc["methods"]["paper"], sc["methods"]["robust"]
+        dw = r["stages"]["total"]["median"] - p["stages"]["total"]["median"]
+        dc = r["cpu_median_ms"] - p["cpu_median_ms"]
+        rows.append(f"| {name} | {sc['n_points']} | {p['stages'].get('segment', {}).get('median', float('nan')):.0f} | "
+                    f"{p['stages']['total']['median']:.0f} | {r['stages']['total']['median']:.0f} | {dw:+.0f} | "
+                    f"{after(p):.1f} | {after(r):.1f} | {after(r) - after(p):+.1f} | {dc:+.0f} | {', '.join(r.get('search', [])) or '–'} |")
+    return f"""## End-to-end time with the network
+`bench/locate_stages.py --data {st['data']} --segmentation auto`: raw scenes in (the whole cloud, as the
+camera gives it), the shipped network, then each method; the two methods take turns call by call,
+{st['repeats']} calls each, medians in ms, load average {st['load_average']:.2f}. Both run the same
+network pass (same seed, same labels), whose time varies by tens of ms from call to call: "after the
+network" (the sum of the later stages' medians; `robust`'s `region` is its search region) is what
+`robust` costs over `paper` without that noise. `paper`'s cut of the labelled points is in its `total` only.
+
+{chr(10).join(rows)}
+"""
+
+
 def accepted_lines(records: dict) -> str:
     """How many accepted poses were wrong (outside 1.5 mm / 1.5°), per method; robust's search source."""
     out = []
@@ -62,6 +92,7 @@ def main() -> None:
     ap.add_argument("--commands", required=True, help="a text file with the exact commands that were run")
     ap.add_argument("--auto", default=None, help="a bench run folder with --segmentation auto (the shipped network)")
     ap.add_argument("--stages", default=None, help="bench/locate_stages.py --json-out of a quiet moment")
+    ap.add_argument("--e2e", default=None, help="bench/locate_stages.py --data DIR --segmentation auto --json-out")
     a = ap.parse_args()
     auto_md = ""
     if a.auto:
@@ -181,6 +212,7 @@ Angle between the camera's optical axis and the plate normal (truth.json `view`,
 
 {auto_md}
 {stages_md(a.stages)}
+{e2e_md(a.e2e)}
 ## Tuning of the baselines (seed-7000 split, oracle segmentation)
 FPFH + RANSAC / FPFH + ICP: only the voxel size was tuned (normal radius 2v, FPFH radius 5v with 100
 neighbours, RANSAC 1.5v with the 0.9 edge-length and 1.5v distance checkers, 100000 iterations at

@@ -155,7 +155,10 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
     if takes_labels:  # the whole cloud and the network's labels (None without segmentation)
         found = fn(pts, opts, timer, labels=labels)
     else:  # the paper's data1: the points labelled pin or lug plate
-        found = fn(pts if labels is None else pts[labels > 0], opts, timer)
+        if labels is not None:
+            with timer.stage("region"):
+                pts = pts[labels > 0]
+        found = fn(pts, opts, timer)
     with timer.stage("pose"):
         pins = [make_pin_pose(f["center_mm"], f["rotation"], f["quality"], i, t_base) for i, f in enumerate(found)]
         for p, f in zip(pins, found):

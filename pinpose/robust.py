@@ -395,7 +395,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
         results = _score(found, opts, timer, "whole_cloud")
     else:
         found, errors = [], []
-        with timer.stage("segment"):
+        with timer.stage("region"):  # the network's search region (its own stage: not the network)
             roi = joint_region(points, labels)
         if roi.sum() >= max(200, opts.min_plane_inliers):
             try:
