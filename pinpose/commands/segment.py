@@ -53,7 +53,7 @@ def train_cmd(
     variant: Variant = typer.Option(Variant.ssg, "--variant", help="Grouping: ssg, msg or mrg."),
     normals: bool = typer.Option(False, "--normals", help="Per-point normals as extra input features (estimated per view)."),
     p_background: float = typer.Option(0.0, "--p-background", help="Share of fine views centred on background far from any pin."),
-    coarse_shift_mm: float = typer.Option(400.0, "--coarse-shift-mm", help="Move coarse views' origin at random by up to this (mm), so pins off the view's centre are learnt too (0: off)."),
+    coarse_shift_mm: float = typer.Option(0.0, "--coarse-shift-mm", help="Move coarse views' origin at random by up to this (mm), so pins off the view's centre are learnt too (0: off; see docs/model-card.md)."),
     threads: int = typer.Option(1, "--threads", help="Torch threads per process."),
     max_steps: int = typer.Option(0, "--max-steps", help="Stop after this many optimizer steps (0: no limit)."),
     cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="Where the per-scene caches go (default DATA/.segcache)."),

@@ -87,7 +87,9 @@ class TrainConfig:
     p_plate: float = 0.0
     p_background: float = 0.0
     #: Coarse views' origin moved at random by up to this much (mm): see ``Augment.coarse_shift_mm``.
-    coarse_shift_mm: float = 400.0
+    #: Off by default: 400 mm, continued from the shipped weights, cost the coarse pass 17 points of
+    #: whole-scene mIoU after 23 epochs (docs/model-card.md).
+    coarse_shift_mm: float = 0.0
     #: Per-point normals as input features (in_channels 3); with --init, taken from the weights.
     normals: bool = False
     #: Mix in views from other datasets: {"synth": 0.5} = half of each epoch's views synthetic.
