@@ -37,6 +37,11 @@ class LocateOptions(BaseModel):
         Fewer plane inliers than this is reported as ``NO_PLANE``.
     min_slab_points : int
         A best slab with fewer points than this is reported as ``NO_PIN``.
+    segment_origins : int
+        With ``segmentation="auto"``: this many more coarse passes of the network with the view's
+        origin moved over the scene, to find joints far from the image centre (the network learnt
+        its scenes with the target joint at the centre). 0 (default): off. 4 found 3 more of the
+        calibration split's 132 pins (0 wrong) for 0.2–0.6 s more per scene (docs/model-card.md).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -53,6 +58,7 @@ class LocateOptions(BaseModel):
     weights: Optional[str] = None
     model_dims_mm: Optional[tuple[float, float]] = None
     orientation: Literal["plate", "end-face"] = "plate"
+    segment_origins: int = Field(0, ge=0, le=16)
 
     @field_validator("slice_thickness_mm", "ransac_threshold_mm")
     @classmethod

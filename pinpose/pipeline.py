@@ -106,7 +106,7 @@ def segment_scene(points: np.ndarray, opts: LocateOptions) -> np.ndarray:
         from .segment import segment_points
     except ImportError as exc:  # pragma: no cover - only without the segmentation package
         raise PinposeError("NOT_AVAILABLE", f"segmentation is not available in this install ({exc})") from None
-    return segment_points(points, weights=opts.weights, seed=opts.seed)
+    return segment_points(points, weights=opts.weights, seed=opts.seed, origins=opts.segment_origins)
 
 
 def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None, **options) -> LocateResult:

@@ -78,6 +78,8 @@ def test_same_seed_same_answer(scene):
         ({"pin_range_mm": (20, 40), "slice_thickness_mm": -2}, "BAD_ARGUMENT"),
         ({"pin_range_mm": (20, 40), "ransac_threshold_mm": 0}, "BAD_ARGUMENT"),
         ({"pin_range_mm": (20, 40), "method": "nope"}, "BAD_ARGUMENT"),
+        ({"pin_range_mm": (20, 40), "segment_origins": -1}, "BAD_ARGUMENT"),
+        ({"pin_range_mm": (20, 40), "segment_origins": 99}, "BAD_ARGUMENT"),
         ({}, "BAD_ARGUMENT"),  # the paper method needs its pin range
         ({"pin_range_mm": (200, 300)}, "NO_PIN"),
     ],

@@ -178,3 +178,39 @@ def test_coarse_views_are_shifted_only_when_augmented(fake_dir):
     mean_shift = [np.linalg.norm(shifted[i][0].mean(0)) for i in range(len(shifted))]
     mean_plain = [np.linalg.norm(plain[i][0].mean(0)) for i in range(len(plain))]
     assert max(mean_plain) < 0.3 and max(mean_shift) > 0.5  # normalised units (SCALE_MM = 100 mm)
+
+
+class _CentreModel(torch.nn.Module):
+    """A stand-in network with the bias the real one learnt: it calls pin whatever lies within
+    100 mm of the view's origin, background elsewhere."""
+
+    def __init__(self):
+        super().__init__()
+        self.config = ModelConfig(**{k: v for k, v in TINY.items() if k in ModelConfig.__dataclass_fields__})
+
+    def forward(self, x):
+        near = (x[..., :3].norm(dim=-1) < 1.0).float()  # (B, N), normalised units of 100 mm
+        return torch.stack([1 - near, torch.zeros_like(near), 2 * near], dim=1)
+
+
+def test_off_centre_origins_add_joints_far_from_the_first():
+    """segment(origins=K): K more coarse passes with the origin moved over the scene; each adds the
+    pin clusters it sees far (> half a crop) from the joints found already."""
+    from pinpose.segment.infer import off_centre_joints
+
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-600, 600, (30000, 2)), np.full(30000, 800.0)])
+    m = _CentreModel()
+    cview = D.coarse_view(pts, 4096, np.random.default_rng(0))
+    cidx = np.unique(cview.index)
+    first = [cview.center_mm.copy()]
+    new = off_centre_joints(m, pts, cview, cidx, first, 3, 0.5, max(2.5 * cview.voxel_mm, 12.0))
+    assert 1 <= len(new) <= 3
+    for c in new:
+        assert np.linalg.norm(c - first[0]) > 0.5 * D.CROP_RADIUS_MM
+    info = {}
+    lab = segment(pts, model=m, n_points=4096, origins=3, info=info)
+    assert lab.shape == (len(pts),) and len(info["joints_mm"]) == 1 + len(new)
+    assert np.array_equal(lab, segment(pts, model=m, n_points=4096, origins=3))  # deterministic
+    segment(pts, model=m, n_points=4096, info=(plain := {}))
+    assert len(plain["joints_mm"]) == 1

@@ -16,16 +16,18 @@ import numpy as np
 BACKGROUND, PLATE, PIN = 0, 1, 2
 
 
-def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int = 0) -> np.ndarray:
+def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int = 0, origins: int = 0) -> np.ndarray:
     """Labels (uint8, 0 background, 1 plate, 2 pin) for every point of an (N, 3) mm cloud.
 
     ``weights``: a ``.safetensors`` (or training ``.pt``) file; default the shipped weights.
+    ``origins``: more coarse passes with the view's origin moved over the scene (joints far from
+    the image centre; see :func:`pinpose.segment.infer.segment`).
     The model is loaded once per weights file and cached. Raises
     :class:`pinpose.errors.PinposeError` for bad input or missing weights.
     """
     from .infer import segment  # noqa: PLC0415  (torch is heavy: import on first use)
 
-    return segment(points_mm, weights=weights, seed=seed)
+    return segment(points_mm, weights=weights, seed=seed, origins=origins)
 
 
 __all__ = ["BACKGROUND", "PIN", "PLATE", "segment_points"]

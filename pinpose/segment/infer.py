@@ -161,6 +161,25 @@ def find_joints(
     return []
 
 
+def off_centre_joints(model, pts, cview, cidx, centres, origins, shift, link_mm, tta=1) -> list[np.ndarray]:
+    """Joint centres seen by coarse passes whose origin is moved over the scene (see ``segment``'s
+    ``origins``), farther than half a crop from ``centres``."""
+    spread = cover_joint(pts[cidx], [cview.center_mm], origins, 0.0)
+    views = []
+    for o in spread:
+        c = cview.center_mm + shift * (o - cview.center_mm)
+        views.append(D.View(D.normalise(pts[cview.index], c), cview.index, c, cview.voxel_mm))
+    new: list[np.ndarray] = []
+    for lab in predict_views(model, views, tta=tta):
+        idx, lab = _unique_labels(cview.index, lab)
+        if (lab == 2).sum() < 6:
+            continue
+        for c in find_joints(pts[idx], np.where(lab == 2, 2, 0).astype(np.uint8), link_mm=link_mm, min_fraction=0.3):
+            if all(np.linalg.norm(c - k) > 0.5 * D.CROP_RADIUS_MM for k in list(centres) + new):
+                new.append(c)
+    return new
+
+
 def cover_joint(points: np.ndarray, centres: list, k: int, spacing_mm: float) -> list[np.ndarray]:
     """Up to ``k`` more crop centres among ``points``, farthest-first from ``centres``, while the
     farthest point is more than ``spacing_mm`` from every centre."""
@@ -193,6 +212,8 @@ def segment(
     tta: int = 1,
     fine_tta: int = 1,
     min_joint_fraction: float = 0.3,
+    origins: int = 0,
+    origin_shift: float = 0.5,
     info: dict | None = None,
 ) -> np.ndarray:
     """One label per input point (uint8: 0 background, 1 plate, 2 pin), in input order.
@@ -212,6 +233,11 @@ def segment(
     tta : coarse pass averaged over this many rotations about the view axis.
     fine_tta : the same for each fine crop.
     min_joint_fraction : drop pin clusters smaller than this fraction of the largest.
+    origins : this many more coarse passes over the same points with the view's origin moved
+        ``origin_shift`` of the way from the scene's mean toward points spread over the scene
+        (farthest-first): the network learnt its scenes with joint 0 at the view's centre and can
+        miss joints far from it. Those passes only add joint centres (pin clusters farther than
+        half a crop from those found already); their fine crops decide the labels.
     threads : torch intra-op threads for this call (default :func:`default_threads`).
     info : if a dict, filled with timings (ms) and the joint centres found.
     """
@@ -241,8 +267,12 @@ def segment(
         (clab,) = predict_views(model, [cview], tta=tta)
         t["coarse"] = time.perf_counter() - t1
         cidx, clab = _unique_labels(cview.index, clab)
-        centres = find_joints(pts[cidx], clab, link_mm=max(2.5 * cvox, 12.0), min_fraction=min_joint_fraction) if fine else []
+        link = max(2.5 * cvox, 12.0)
+        centres = find_joints(pts[cidx], clab, link_mm=link, min_fraction=min_joint_fraction) if fine else []
         centres = centres[:max_joints]
+        if fine and origins > 0:
+            centres += off_centre_joints(model, pts, cview, cidx, centres, origins, origin_shift, link, tta)
+            centres = centres[:max_joints]
         n_pin_crops = len(centres)
         if tiles > 0 and centres:
             centres = centres + cover_joint(pts[cidx][clab > 0], centres, tiles, 0.8 * use_radius_mm)
