@@ -315,7 +315,7 @@ def in_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_MARGIN_MM) -> np.ndarray:
-    """Mask of the points within ``PIN_ROI_MM`` of what the network calls pin (or within
+    """Indices (ascending) of the points within ``PIN_ROI_MM`` of what the network calls pin (or within
     ``margin_mm`` of its plate points when it sees no pin).
 
     The network is asked only where the joints are; the geometry inside that region decides which
@@ -333,9 +333,8 @@ def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_
         margin_mm = max(margin_mm, PIN_ROI_MM)  # around the pins: enough plate for their local planes
     else:
         fg = points[labels > 0]
-    mask = np.zeros(len(points), bool)
     if len(fg) == 0:
-        return mask
+        return np.zeros(0, np.intp)
     lo, hi = fg.min(axis=0) - margin_mm, fg.max(axis=0) + margin_mm
     cell = max(margin_mm / 9.0, float(np.prod(hi - lo) / ROI_GRID_CELLS) ** (1.0 / 3.0))
     shape = np.maximum(1, np.ceil((hi - lo) / cell).astype(int))
@@ -349,8 +348,7 @@ def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_
     ijk = q.astype(np.intp)
     np.minimum(ijk, shape - 1, out=ijk)
     flat = (ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]
-    mask[box[near.ravel()[flat]]] = True
-    return mask
+    return box[near.ravel()[flat]]
 
 
 def pin_vote(labels: np.ndarray) -> float:
@@ -397,7 +395,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
         found, errors = [], []
         with timer.stage("region"):  # the network's search region (its own stage: not the network)
             roi = joint_region(points, labels)
-        if roi.sum() >= max(200, opts.min_plane_inliers):
+        if len(roi) >= max(200, opts.min_plane_inliers):
             try:
                 found, errors = find_pins(points[roi], opts, timer, votes=labels[roi])
             except PinposeError as exc:
