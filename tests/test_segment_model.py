@@ -214,3 +214,14 @@ def test_off_centre_origins_add_joints_far_from_the_first():
     assert np.array_equal(lab, segment(pts, model=m, n_points=4096, origins=3))  # deterministic
     segment(pts, model=m, n_points=4096, info=(plain := {}))
     assert len(plain["joints_mm"]) == 1
+
+
+def test_voxel_downsample_keeps_the_first_point_of_each_voxel():
+    rng = np.random.default_rng(4)
+    pts = np.round(rng.uniform(0, 40, (5000, 3)), 1)
+    first, inv = D.voxel_downsample(pts, 4.0, return_inverse=True)
+    k = np.floor((pts - pts.min(0)) / 4.0).astype(int)
+    keys = [tuple(r) for r in k]
+    expect = sorted({kk: i for i, kk in reversed(list(enumerate(keys)))}.values())  # first index per voxel
+    assert first.tolist() == expect and np.array_equal(D.voxel_downsample(pts, 4.0), first)
+    assert all(keys[first[inv[i]]] == keys[i] for i in range(0, 5000, 7))  # every point maps to its voxel

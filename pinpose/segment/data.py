@@ -159,19 +159,33 @@ def voxel_downsample(points: np.ndarray, voxel: float, origin: np.ndarray | None
     if len(points) == 0:
         e = np.zeros(0, dtype=np.int64)
         return (e, e) if return_inverse else e
-    o = points.min(0) if origin is None else origin
-    k = np.floor((points - o) / voxel).astype(np.int64)
-    k -= k.min(0)
-    dims = k.max(0) + 1
-    key = (k[:, 0] * dims[1] + k[:, 1]) * dims[2] + k[:, 2]
+    # column by column: reductions along the long axis of an (N, 3) array are several times slower
+    cols = []
+    for c in range(3):
+        x = points[:, c]
+        o = x.min() if origin is None else origin[c]
+        kc = np.floor((x - o) / voxel).astype(np.int64)
+        kc -= kc.min()
+        cols.append(kc)
+    dims = [int(kc.max()) + 1 for kc in cols]
+    key = (cols[0] * dims[1] + cols[1]) * dims[2] + cols[2]
+    # group equal keys with an unstable (faster) sort; each voxel's first point is the smallest
+    # index in its group, whatever order the sort left the group in
+    order = np.argsort(key)
+    ks = key[order]
+    new = np.empty(len(ks), bool)
+    new[0] = True
+    np.not_equal(ks[1:], ks[:-1], out=new[1:])
+    starts = np.flatnonzero(new)
+    first = np.minimum.reduceat(order, starts)  # voxels in key order
     if not return_inverse:
-        _, first = np.unique(key, return_index=True)
         return np.sort(first)
-    _, first, inv = np.unique(key, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")  # voxels in order of their first point
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    return first[order], rank[inv.reshape(-1)]
+    inv = np.empty(len(key), np.int64)
+    inv[order] = np.cumsum(new) - 1  # each point's voxel, in key order
+    by_first = np.argsort(first)  # voxels in order of their first point
+    rank = np.empty_like(by_first)
+    rank[by_first] = np.arange(len(by_first))
+    return first[by_first], rank[inv]
 
 
 def coarse_voxel_size(points: np.ndarray, n_points: int = N_POINTS, min_voxel: float = FINE_VOXEL_MM) -> float:
