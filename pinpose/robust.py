@@ -41,6 +41,8 @@ ROI_MARGIN_MM = 40.0
 PIN_ROI_MM = 90.0
 #: The search region's voxel grid holds at most about this many cells.
 ROI_GRID_CELLS = 400_000
+#: With the network: the first plane is fitted on its plate points when it labels at least this many.
+MIN_PLATE_VOTES = 500
 #: With the network: a candidate is a pin when at least this share of its points is labelled pin.
 MIN_PIN_VOTE = 0.3
 #: With the network: when its region gives no accepted pin, search the whole cloud by geometry.
@@ -241,7 +243,9 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
               votes: np.ndarray | None = None) -> tuple[list[dict], list[PinposeError]]:
     """Pins standing off the dominant plate of ``points``, and those of other plates (recursively).
 
-    ``votes`` (the network's labels of ``points``, optional) drop candidates it does not call pin.
+    ``votes`` (the network's labels of ``points``, optional) drop candidates it does not call pin;
+    where it calls enough points plate (``MIN_PLATE_VOTES``), the first plane is fitted on those
+    (in a region with more of other steel than of plate, the dominant plane is not the plate).
 
     Off-plate groups no wider than a pin are measured against their own local plate plane; wider
     groups (another joint's plate, a member) are searched again with a plane of their own.
@@ -250,7 +254,11 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         # the dominant plane only finds the candidates (each pin gets its own local plane): a scan
         # subset is plenty, and it keeps this stage's cost flat in the cloud size
         k, sub = scan_subset(points)
-        pl = plane.fit_plane(sub, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
+        on = sub
+        if depth == 0 and votes is not None and np.count_nonzero(votes == 1) >= MIN_PLATE_VOTES:
+            on = points[votes == 1]
+            k, on = scan_subset(on)
+        pl = plane.fit_plane(on, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
                              max(3, opts.min_plane_inliers // k))
         pl.sampling = k
     if depth > 0 and plate_width_mm(sub[pl.inliers]) < MIN_PLATE_WIDTH_MM:

@@ -159,3 +159,26 @@ def test_in_box_matches_the_reference_test():
     lo, hi = np.array([-30.0, -10.0, 0.0]), np.array([40.0, 20.0, 50.0])
     ref = np.flatnonzero(np.all((pts >= lo) & (pts < hi), axis=1))
     assert np.array_equal(in_box(pts, lo, hi), ref) and len(ref) > 100
+
+
+def test_a_region_dominated_by_another_face_still_gives_the_pin(scene):
+    """A joint region with more of another steel face than of plate: the dominant plane of the
+    region is that face, not the plate; the network's plate points give the right one."""
+    from pinpose.options import make_options
+    from pinpose.pipeline import Timer
+    from pinpose.robust import locate_robust
+
+    rng = np.random.default_rng(1)
+    pts, lab = scene["points"], scene["labels"]
+    c = scene["center_mm"]
+    n_plate = int((lab == 1).sum())
+    # a dense wall through the joint, tilted 50 degrees to the plate, three times the plate's points
+    uv = rng.uniform(-120, 120, (3 * n_plate, 2))
+    t = np.radians(50)
+    wall = c + np.column_stack([uv[:, 0], uv[:, 1] * np.cos(t), 40 + uv[:, 1] * np.sin(t)])
+    wall += rng.normal(0, 0.2, wall.shape)
+    allp = np.vstack([pts, wall])
+    labels = np.r_[lab, np.zeros(len(wall), np.uint8)]
+    found = locate_robust(allp, make_options(method="robust"), Timer(), labels=labels)
+    ok = [f for f in found if f["status"] == "ok"]
+    assert ok and np.linalg.norm(ok[0]["center_mm"] - c) < 0.3
