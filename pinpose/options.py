@@ -37,11 +37,13 @@ class LocateOptions(BaseModel):
         Fewer plane inliers than this is reported as ``NO_PLANE``.
     min_slab_points : int
         A best slab with fewer points than this is reported as ``NO_PIN``.
-    segment_origins : int
+    segment_origins : int or None
         With ``segmentation="auto"``: this many more coarse passes of the network with the view's
         origin moved over the scene, to find joints far from the image centre (the network learnt
-        its scenes with the target joint at the centre). 0 (default): off. 4 found 3 more of the
-        calibration split's 132 pins (0 wrong) for 0.2–0.6 s more per scene (docs/model-card.md).
+        its scenes with the target joint at the centre). None (default): the method's choice,
+        4 for ``robust`` (it checks every candidate by geometry), 0 for the others; 0: off.
+        On the calibration split 4 found 123 of 132 pins instead of 118 (0 wrong) for about
+        0.26 s more per scene (median; docs/results.md).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -58,7 +60,7 @@ class LocateOptions(BaseModel):
     weights: Optional[str] = None
     model_dims_mm: Optional[tuple[float, float]] = None
     orientation: Literal["plate", "end-face"] = "plate"
-    segment_origins: int = Field(0, ge=0, le=16)
+    segment_origins: Optional[int] = Field(None, ge=0, le=16)
 
     @field_validator("slice_thickness_mm", "ransac_threshold_mm")
     @classmethod

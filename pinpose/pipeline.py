@@ -26,11 +26,21 @@ MethodFn = Callable[[np.ndarray, LocateOptions, "Timer"], list[dict]]
 METHODS: dict[str, MethodFn] = {}
 
 
-def register_method(name: str) -> Callable[[MethodFn], MethodFn]:
-    """Decorator: make ``fn`` available as ``locate(..., method=name)``."""
+#: Per method, the network's ``origins`` when ``LocateOptions.segment_origins`` is None (default 0).
+SEGMENT_ORIGINS: dict[str, int] = {}
+
+
+def register_method(name: str, segment_origins: int = 0) -> Callable[[MethodFn], MethodFn]:
+    """Decorator: make ``fn`` available as ``locate(..., method=name)``.
+
+    ``segment_origins``: the network passes with a moved origin this method asks for by default
+    (see :func:`pinpose.segment.infer.segment`); a method that checks every candidate by geometry
+    gains from the extra joints, one that takes the labels as they come does not.
+    """
 
     def deco(fn: MethodFn) -> MethodFn:
         METHODS[name] = fn
+        SEGMENT_ORIGINS[name] = int(segment_origins)
         return fn
 
     return deco
@@ -106,7 +116,8 @@ def segment_scene(points: np.ndarray, opts: LocateOptions) -> np.ndarray:
         from .segment import segment_points
     except ImportError as exc:  # pragma: no cover - only without the segmentation package
         raise PinposeError("NOT_AVAILABLE", f"segmentation is not available in this install ({exc})") from None
-    return segment_points(points, weights=opts.weights, seed=opts.seed, origins=opts.segment_origins)
+    origins = opts.segment_origins if opts.segment_origins is not None else SEGMENT_ORIGINS.get(opts.method, 0)
+    return segment_points(points, weights=opts.weights, seed=opts.seed, origins=origins)
 
 
 def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None, **options) -> LocateResult:

@@ -388,7 +388,11 @@ def _dedupe(results: list[dict], radius_mm: float = 15.0) -> list[dict]:
     return keep
 
 
-@register_method("robust")
+#: The network's extra passes with a moved origin that ``robust`` asks for (``segment_origins``).
+SEGMENT_ORIGINS = 4
+
+
+@register_method("robust", segment_origins=SEGMENT_ORIGINS)
 def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels: np.ndarray | None = None) -> list[dict]:
     """Every pin in the cloud: local plate plane, rim-circle centre, end-face normal, confidence.
 

@@ -102,3 +102,20 @@ def test_bad_point_arrays():
         with pytest.raises(PinposeError) as exc:
             pinpose.locate(pts, method="paper", segmentation="none", pin_range_mm=(20, 40))
         assert exc.value.code == code, pts.shape
+
+
+def test_each_method_asks_the_network_for_its_origins(monkeypatch):
+    """segment_origins=None: the method's choice (robust 4, paper 0); a number overrides it."""
+    import pinpose.segment
+    from pinpose import pipeline
+    from pinpose.options import make_options
+
+    seen = []
+    monkeypatch.setattr(pinpose.segment, "segment_points", lambda pts, weights=None, seed=0, origins=0: seen.append(origins) or np.zeros(len(pts), np.uint8))
+    pts = np.zeros((10, 3))
+    import pinpose.robust  # noqa: F401  (registers robust)
+
+    for kw, want in [({"method": "robust"}, 4), ({"method": "paper"}, 0), ({"method": "robust", "segment_origins": 0}, 0),
+                     ({"method": "paper", "segment_origins": 2}, 2)]:
+        pipeline.segment_scene(pts, make_options(**kw))
+        assert seen[-1] == want
