@@ -103,7 +103,9 @@ def main() -> None:
 The same test set, raw scenes in: the network (docs/model-card.md) labels every point; `paper` gets
 the points it calls pin or plate (data1), `robust` gets the whole cloud with the labels (the network
 marks the joint region and vetoes non-pins, the geometry does the rest; when that region yields no
-accepted pin, the whole cloud is searched by geometry). Wall time
+accepted pin, the whole cloud is searched by geometry). Each method's default `segment_origins`:
+`robust` asks the network for 4 more coarse passes with a moved origin (joints far from the image
+centre), `paper` for none, so `robust`'s `segment` stage below holds them. Wall time
 {arun['wall_s']:.0f} s, {arun['config']['workers']} worker(s).
 
 {accepted_lines(arecs)}
