@@ -39,12 +39,18 @@ benchmark tables' times above ran beside other jobs and are not comparable acros
 """
 
 
-def e2e_md(path) -> str:
-    """End-to-end time with the network on raw scenes (``locate_stages.py --data ... --segmentation auto``)."""
-    if not path:
-        return ""
+def e2e_md(paths) -> str:
+    """End-to-end time with the network on raw scenes (``locate_stages.py --data ... --segmentation auto``),
+    one table per file (e.g. each method's default ``segment_origins``, then ``--segment-origins 0``)."""
+    return "".join(_e2e_one(p) for p in (paths or []))
+
+
+def _e2e_one(path) -> str:
     st = json.loads(Path(path).read_text())
-    rows = ["| scene | points | network (`segment`) | `paper` total | `robust` total | difference | after the network: `paper` | `robust` | difference | CPU difference | `robust` search |",
+    so = st.get("segment_origins")
+    origins = ("each method's default `segment_origins` (`robust` 4, `paper` 0)" if so is None
+               else f"`--segment-origins {so}` for both methods")
+    rows = ["| scene | points | network (`segment`): `paper` / `robust` | `paper` total | `robust` total | difference | after the network: `paper` | `robust` | difference | CPU difference | `robust` search |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def after(m):  # the median of the stages after the network pass
@@ -54,16 +60,20 @@ def e2e_md(path) -> str:
         p, r = sc["methods"]["paper"], sc["methods"]["robust"]
         dw = r["stages"]["total"]["median"] - p["stages"]["total"]["median"]
         dc = r["cpu_median_ms"] - p["cpu_median_ms"]
-        rows.append(f"| {name} | {sc['n_points']} | {p['stages'].get('segment', {}).get('median', float('nan')):.0f} | "
+        seg = [m["stages"].get("segment", {}).get("median", float("nan")) for m in (p, r)]
+        rows.append(f"| {name} | {sc['n_points']} | {seg[0]:.0f} / {seg[1]:.0f} | "
                     f"{p['stages']['total']['median']:.0f} | {r['stages']['total']['median']:.0f} | {dw:+.0f} | "
                     f"{after(p):.1f} | {after(r):.1f} | {after(r) - after(p):+.1f} | {dc:+.0f} | {', '.join(r.get('search', [])) or '–'} |")
-    return f"""## End-to-end time with the network
-`bench/locate_stages.py --data {st['data']} --segmentation auto`: raw scenes in (the whole cloud, as the
+    flag = "" if so is None else f" --segment-origins {so}"
+    same = ("Both run the same network pass (same seed, same labels)." if so is not None else
+            "`robust`'s network stage also holds its 4 passes with a moved origin and the fine crops they open.")
+    return f"""## End-to-end time with the network, {origins}
+`bench/locate_stages.py --data {st['data']} --segmentation auto{flag}`: raw scenes in (the whole cloud, as the
 camera gives it), the shipped network, then each method; the two methods take turns call by call,
-{st['repeats']} calls each, medians in ms, load average {st['load_average']:.2f}. Both run the same
-network pass (same seed, same labels), whose time varies by tens of ms from call to call: "after the
-network" (the sum of the later stages' medians; `robust`'s `region` is its search region) is what
-`robust` costs over `paper` without that noise. `paper`'s cut of the labelled points is in its `total` only.
+{st['repeats']} calls each, medians in ms, load average {st['load_average']:.2f}. {same}
+"After the network" (the sum of the later stages' medians; `region` is `robust`'s search region and
+`paper`'s cut of the labelled points) is what the geometry costs, without the network's call-to-call
+variation of tens of ms.
 
 {chr(10).join(rows)}
 """
@@ -92,7 +102,7 @@ def main() -> None:
     ap.add_argument("--commands", required=True, help="a text file with the exact commands that were run")
     ap.add_argument("--auto", default=None, help="a bench run folder with --segmentation auto (the shipped network)")
     ap.add_argument("--stages", default=None, help="bench/locate_stages.py --json-out of a quiet moment")
-    ap.add_argument("--e2e", default=None, help="bench/locate_stages.py --data DIR --segmentation auto --json-out")
+    ap.add_argument("--e2e", nargs="*", default=None, help="bench/locate_stages.py --data DIR --segmentation auto --json-out (one or more)")
     a = ap.parse_args()
     auto_md = ""
     if a.auto:

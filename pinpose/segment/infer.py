@@ -271,8 +271,10 @@ def segment(
         centres = find_joints(pts[cidx], clab, link_mm=link, min_fraction=min_joint_fraction) if fine else []
         centres = centres[:max_joints]
         if fine and origins > 0:
+            t_o = time.perf_counter()
             centres += off_centre_joints(model, pts, cview, cidx, centres, origins, origin_shift, link, tta)
             centres = centres[:max_joints]
+            t["origins"] = time.perf_counter() - t_o
         n_pin_crops = len(centres)
         if tiles > 0 and centres:
             centres = centres + cover_joint(pts[cidx][clab > 0], centres, tiles, 0.8 * use_radius_mm)
