@@ -42,8 +42,8 @@ class LocateOptions(BaseModel):
         origin moved over the scene, to find joints far from the image centre (the network learnt
         its scenes with the target joint at the centre). None (default): the method's choice,
         4 for ``robust`` (it checks every candidate by geometry), 0 for the others; 0: off.
-        On the calibration split 4 found 123 of 132 pins instead of 118 (0 wrong) for about
-        0.26 s more per scene (median; docs/results.md).
+        On the calibration split 4 found 125 of 132 pins instead of 118 (0 wrong) for about
+        0.16 s more per scene (median; docs/results.md).
     """
 
     model_config = ConfigDict(extra="forbid")

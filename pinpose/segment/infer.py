@@ -161,17 +161,20 @@ def find_joints(
     return []
 
 
-def off_centre_joints(model, pts, cview, cidx, centres, origins, shift, link_mm, tta=1) -> list[np.ndarray]:
+def off_centre_joints(model, pts, cview, cidx, centres, origins, shift, link_mm, tta=1,
+                      stride: int = 1) -> list[np.ndarray]:
     """Joint centres seen by coarse passes whose origin is moved over the scene (see ``segment``'s
-    ``origins``), farther than half a crop from ``centres``."""
+    ``origins``), farther than half a crop from ``centres``. ``stride``: these passes see every
+    stride-th point of the coarse view (they only propose joints; the fine crops label them)."""
     spread = cover_joint(pts[cidx], [cview.center_mm], origins, 0.0)
+    index = cview.index[:: max(1, stride)]
     views = []
     for o in spread:
         c = cview.center_mm + shift * (o - cview.center_mm)
-        views.append(D.View(D.normalise(pts[cview.index], c), cview.index, c, cview.voxel_mm))
+        views.append(D.View(D.normalise(pts[index], c), index, c, cview.voxel_mm))
     new: list[np.ndarray] = []
     for lab in predict_views(model, views, tta=tta):
-        idx, lab = _unique_labels(cview.index, lab)
+        idx, lab = _unique_labels(index, lab)
         if (lab == 2).sum() < 6:
             continue
         for c in find_joints(pts[idx], np.where(lab == 2, 2, 0).astype(np.uint8), link_mm=link_mm, min_fraction=0.3):
@@ -214,6 +217,7 @@ def segment(
     min_joint_fraction: float = 0.3,
     origins: int = 0,
     origin_shift: float = 0.5,
+    origin_stride: int = 2,
     info: dict | None = None,
 ) -> np.ndarray:
     """One label per input point (uint8: 0 background, 1 plate, 2 pin), in input order.
@@ -237,7 +241,9 @@ def segment(
         ``origin_shift`` of the way from the scene's mean toward points spread over the scene
         (farthest-first): the network learnt its scenes with joint 0 at the view's centre and can
         miss joints far from it. Those passes only add joint centres (pin clusters farther than
-        half a crop from those found already); their fine crops decide the labels.
+        half a crop from those found already); their fine crops decide the labels. They see
+        every ``origin_stride``-th point of the coarse view (2: half the cost, as many joints
+        found on the calibration split).
     threads : torch intra-op threads for this call (default :func:`default_threads`).
     info : if a dict, filled with timings (ms) and the joint centres found.
     """
@@ -272,7 +278,8 @@ def segment(
         centres = centres[:max_joints]
         if fine and origins > 0:
             t_o = time.perf_counter()
-            centres += off_centre_joints(model, pts, cview, cidx, centres, origins, origin_shift, link, tta)
+            centres += off_centre_joints(model, pts, cview, cidx, centres, origins, origin_shift, link, tta,
+                                         stride=origin_stride)
             centres = centres[:max_joints]
             t["origins"] = time.perf_counter() - t_o
         n_pin_crops = len(centres)
