@@ -30,6 +30,7 @@ from rich.console import Console
 from rich.table import Table
 
 import pinpose
+from pinpose.errors import PinposeError
 from pinpose.io import write_ply
 from pinpose.testing import analytic_scene
 
@@ -42,14 +43,24 @@ def time_methods(pts: np.ndarray, methods: list[str], pin_range, segmentation: s
     kws = {m: dict(method=m, segmentation=segmentation, pin_range_mm=pin_range if m == "paper" else None,
                    segment_origins=segment_origins) for m in methods}
     for kw in kws.values():
-        pinpose.locate(pts, **kw)  # warm-up
+        try:
+            pinpose.locate(pts, **kw)  # warm-up
+        except PinposeError:
+            pass
     runs = {m: [] for m in methods}
     cpu = {m: [] for m in methods}
     last = {}
+    failed = {m: [] for m in methods}
     for i in range(repeats):
         for m, kw in kws.items():
-            c0 = time.process_time()
-            result = pinpose.locate(pts, seed=i, **kw)
+            c0, w0 = time.process_time(), time.perf_counter()
+            try:
+                result = pinpose.locate(pts, seed=i, **kw)
+            except PinposeError as exc:  # a refusal takes time too: its total is kept
+                cpu[m].append((time.process_time() - c0) * 1e3)
+                runs[m].append({"total": (time.perf_counter() - w0) * 1e3})
+                failed[m].append(exc.code)
+                continue
             cpu[m].append((time.process_time() - c0) * 1e3)
             runs[m].append(result.timing_ms)
             last[m] = result
@@ -60,7 +71,8 @@ def time_methods(pts: np.ndarray, methods: list[str], pin_range, segmentation: s
                       "p90": float(np.percentile([r.get(k, 0.0) for r in runs[m]], 90))} for k in keys}
         out[m] = {"stages": stages, "cpu_median_ms": float(np.median(cpu[m])),
                   # where each returned pin was found (robust: the network's region or the whole cloud)
-                  "search": sorted({str((p.quality or {}).get("search", "-")) for p in last[m].pins})}
+                  "search": sorted({str((p.quality or {}).get("search", "-")) for p in last[m].pins}) if m in last else [],
+                  "failed": sorted(set(failed[m]))}
     return out
 
 

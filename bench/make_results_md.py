@@ -50,7 +50,7 @@ def _e2e_one(path) -> str:
     so = st.get("segment_origins")
     origins = ("each method's default `segment_origins` (`robust` 4, `paper` 0)" if so is None
                else f"`--segment-origins {so}` for both methods")
-    rows = ["| scene | points | network (`segment`): `paper` / `robust` | `paper` total | `robust` total | difference | after the network: `paper` | `robust` | difference | CPU difference | `robust` search |",
+    rows = ["| scene | points | network (`segment`): `paper` / `robust` | `paper` total | `robust` total | difference | after the network: `paper` | `robust` | difference | CPU difference | `robust` search (refusals) |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def after(m):  # the median of the stages after the network pass
@@ -61,9 +61,11 @@ def _e2e_one(path) -> str:
         dw = r["stages"]["total"]["median"] - p["stages"]["total"]["median"]
         dc = r["cpu_median_ms"] - p["cpu_median_ms"]
         seg = [m["stages"].get("segment", {}).get("median", float("nan")) for m in (p, r)]
+        cell = ", ".join(r.get("search", [])) or "–"
+        cell += "".join(f"; `{m}` refused: {', '.join(x['failed'])}" for m, x in (("paper", p), ("robust", r)) if x.get("failed"))
         rows.append(f"| {name} | {sc['n_points']} | {seg[0]:.0f} / {seg[1]:.0f} | "
                     f"{p['stages']['total']['median']:.0f} | {r['stages']['total']['median']:.0f} | {dw:+.0f} | "
-                    f"{after(p):.1f} | {after(r):.1f} | {after(r) - after(p):+.1f} | {dc:+.0f} | {', '.join(r.get('search', [])) or '–'} |")
+                    f"{after(p):.1f} | {after(r):.1f} | {after(r) - after(p):+.1f} | {dc:+.0f} | {cell} |")
     flag = "" if so is None else f" --segment-origins {so}"
     same = ("Both run the same network pass (same seed, same labels)." if so is not None else
             "`robust`'s network stage also holds its 4 passes with a moved origin and the fine crops they open.")
@@ -76,6 +78,7 @@ camera gives it), the shipped network, then each method; the two methods take tu
 variation of tens of ms.
 
 {chr(10).join(rows)}
+
 """
 
 
