@@ -25,8 +25,10 @@ THRESHOLD = 0.5
 HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     ("plane_inliers", "<", 200, "FEW_PLATE_POINTS"),
     ("end_face_points", "<", 40, "FEW_END_FACE_POINTS"),
-    # every correct pose of the calibration split saw >= 50 % of its rim; round background parts
-    # (bolt heads, tube ends) found by the whole-cloud search showed 39 % (tuning split)
+    # round background parts (bolt heads, tube ends) found by the whole-cloud search showed 39 % of a
+    # rim (tuning split); correct poses below the limit exist: on the calibration split, with the
+    # network of the third session, one correct pose at 39 % is refused here (another also fails
+    # END_FACE_IS_A_RING). Not moved after any test run.
     ("rim_fraction", "<", 0.42, "RIM_NOT_SEEN"),
     ("end_face_height_mm", "<", 5.0, "NOT_A_PIN"),
     # a filled disc scores about 1 (0.72 was the lowest of 129 correct poses on the calibration
