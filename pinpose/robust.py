@@ -253,12 +253,10 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
     with timer.stage("plane"):
         # the dominant plane only finds the candidates (each pin gets its own local plane): a scan
         # subset is plenty, and it keeps this stage's cost flat in the cloud size
-        k, sub = scan_subset(points)
-        on = sub
-        if depth == 0 and votes is not None and np.count_nonzero(votes == 1) >= MIN_PLATE_VOTES:
-            on = points[votes == 1]
-            k, on = scan_subset(on)
-        pl = plane.fit_plane(on, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
+        plate_votes = votes == 1 if depth == 0 and votes is not None else None
+        on = points[plate_votes] if plate_votes is not None and np.count_nonzero(plate_votes) >= MIN_PLATE_VOTES else points
+        k, sub = scan_subset(on)
+        pl = plane.fit_plane(sub, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
                              max(3, opts.min_plane_inliers // k))
         pl.sampling = k
     if depth > 0 and plate_width_mm(sub[pl.inliers]) < MIN_PLATE_WIDTH_MM:
@@ -346,17 +344,19 @@ def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_
     lo, hi = fg.min(axis=0) - margin_mm, fg.max(axis=0) + margin_mm
     cell = max(margin_mm / 9.0, float(np.prod(hi - lo) / ROI_GRID_CELLS) ** (1.0 / 3.0))
     shape = np.maximum(1, np.ceil((hi - lo) / cell).astype(int))
-    occupied = np.zeros(shape, bool)
-    occupied[tuple(np.minimum(((fg - lo) / cell).astype(int), shape - 1).T)] = True
-    near = ndimage.distance_transform_edt(~occupied) * cell <= margin_mm
+
+    def cells(p: np.ndarray) -> np.ndarray:  # the flat grid cell of each point (a copy, scaled in place)
+        q = p - lo
+        q /= cell
+        ijk = q.astype(np.intp)
+        np.minimum(ijk, shape - 1, out=ijk)
+        return (ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]
+
+    occupied = np.zeros(int(np.prod(shape)), bool)
+    occupied[cells(fg)] = True
+    near = (ndimage.distance_transform_edt(~occupied.reshape(shape)) * cell <= margin_mm).ravel()
     box = in_box(points, lo, hi)
-    q = points[box]  # a copy: scaled in place into cell indices
-    q -= lo
-    q *= 1.0 / cell
-    ijk = q.astype(np.intp)
-    np.minimum(ijk, shape - 1, out=ijk)
-    flat = (ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]
-    return box[near.ravel()[flat]]
+    return box[near[cells(points[box])]]
 
 
 def pin_vote(labels: np.ndarray) -> float:
