@@ -175,8 +175,7 @@ def off_centre_joints(model, pts, cview, cidx, centres, origins, shift, link_mm,
     new: list[np.ndarray] = []
     for lab in predict_views(model, views, tta=tta):
         idx, lab = _unique_labels(index, lab)
-        if (lab == 2).sum() < 6:
-            continue
+        # pin clusters only (find_joints would fall back to plate clusters)
         for c in find_joints(pts[idx], np.where(lab == 2, 2, 0).astype(np.uint8), link_mm=link_mm, min_fraction=0.3):
             if all(np.linalg.norm(c - k) > 0.5 * D.CROP_RADIUS_MM for k in list(centres) + new):
                 new.append(c)
