@@ -253,3 +253,23 @@ def test_synth_cli_family_and_camera_errors(tmp_path):
     assert r.exit_code == 2 and "unknown pin family" in r.output
     r = CliRunner().invoke(app, ["synth", "--out", str(tmp_path / "d"), "--n", "1", "--camera", "nope"])
     assert r.exit_code == 2 and "user-3mp" in r.output
+
+
+def test_aim_spread_moves_the_joint_off_centre_and_nothing_else():
+    """A wider aim spread draws the same scene (pins, sensor) with the joint further from the optical axis."""
+    from pinpose.errors import PinposeError
+
+    def off_axis_deg(s):
+        c = np.array(s.truth["pins"][0]["center_mm"])
+        return angle_deg(c, [0, 0, 1])
+
+    narrow = [make_scene(40 + k, camera=CAM, nthreads=1) for k in range(6)]
+    wide = [make_scene(40 + k, camera=CAM, nthreads=1, aim_spread=0.9) for k in range(6)]
+    for a, b in zip(narrow, wide):
+        pa, pb = a.truth["pins"][0], b.truth["pins"][0]
+        assert pa["diameter_mm"] == pb["diameter_mm"] and pa["protrusion_mm"] == pb["protrusion_mm"]
+        assert a.truth["conditions"] == b.truth["conditions"]
+    ratio = [off_axis_deg(b) / max(off_axis_deg(a), 1e-6) for a, b in zip(narrow, wide)]
+    assert np.median(ratio) > 2.0  # the same draw, scaled by 0.9 / 0.3 (visibility resampling aside)
+    with pytest.raises(PinposeError, match="aim spread"):
+        make_scene(1, camera=CAM, nthreads=1, aim_spread=1.5)

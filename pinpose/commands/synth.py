@@ -30,6 +30,9 @@ def synth_cmd(
                                          "user-3mp, test-lowres (only when named)."),
     family: Optional[str] = typer.Option(None, "--family", help="Pin family: standard (default: pins 40-90 mm, plates 20-40 mm) "
                                          "or light (pins 24-40 mm, plates 10-18 mm)."),
+    aim_spread: float = typer.Option(0.3, "--aim-spread", help="How far off the image centre the camera may aim at the "
+                                     "first joint, as a fraction of the half field of view (0-0.95; 0.3 default). "
+                                     "The same seed gives the same scenes, aimed differently."),
     workers: int = typer.Option(1, "--workers", help="Parallel processes (results do not depend on it)."),
     fmt: str = typer.Option("ply", "--format", help="ply, pcd or ply,pcd (organized PCD with NaN)."),
     preview: Optional[Path] = typer.Option(None, "--preview", help="Draw a PNG of this scene folder instead."),
@@ -62,7 +65,7 @@ def synth_cmd(
                   console=console, transient=False) as bar:
         task = bar.add_task("synth", total=n)
         manifest = write_dataset(out, n, seed=seed, conditions=conditions, camera=camera, workers=workers, family=family,
-                                 formats=fmt, progress=lambda k: bar.advance(task, k))
+                                 aim_spread=aim_spread, formats=fmt, progress=lambda k: bar.advance(task, k))
     counts = manifest["counts"]["by_condition"]
     console.print(f"{manifest['counts']['scenes']} scenes, {manifest['counts']['pins']} pins in {out}; "
                   + ", ".join(f"{k} {v}" for k, v in counts.items() if v))

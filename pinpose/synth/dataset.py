@@ -61,10 +61,10 @@ def _one(job: tuple) -> dict:
     """Make and write scene ``i`` (runs in a worker process)."""
     from .scene import make_scene
 
-    out, i, seed, mode, tags, camera, formats, nthreads, family = job
+    out, i, seed, mode, tags, camera, formats, nthreads, family, aim_spread = job
     name = f"scene_{i:04d}"
     s = make_scene(scene_seed(seed, i), conditions=scene_tags(seed, i, mode, tags), camera=camera,
-                   nthreads=nthreads, name=name, family=family)
+                   nthreads=nthreads, name=name, family=family, aim_spread=aim_spread)
     write_scene(s, Path(out) / name, formats)
     return {"scene": name, "seed": s.truth["seed"], "conditions": s.truth["conditions"], "points": int(len(s.points)),
             "pins": len(s.truth["pins"]), "camera": s.truth["camera"]["preset"]}
@@ -82,7 +82,7 @@ def parse_formats(text: str | Sequence[str]) -> tuple[str, ...]:
 def write_dataset(out: str | Path, n: int, seed: int = 0, conditions: Optional[str] = None,
                   camera: Optional[str] = None, workers: int = 1, formats: str | Sequence[str] = ("ply",),
                   progress: Optional[Callable[[int], None]] = None, nthreads: Optional[int] = None,
-                  family: Optional[str] = None) -> dict:
+                  family: Optional[str] = None, aim_spread: Optional[float] = None) -> dict:
     """Write ``n`` scenes and ``manifest.json`` under ``out``; returns the manifest.
 
     Parameters
@@ -108,7 +108,12 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, conditions: Optional[s
         Open3D threads per scene (default: 1 with several workers, else 0 = all).
     family : str, optional
         Pin family (:data:`pinpose.synth.scene.PIN_FAMILIES`; default ``standard``).
+    aim_spread : float, optional
+        How far off the image centre the camera may aim at the first joint, as a fraction of the half
+        field of view (default :data:`pinpose.synth.scene.AIM_SPREAD`, 0.3). The scenes of a seed are
+        the same scenes at any spread, only aimed differently.
     """
+    from .scene import AIM_SPREAD
     from .sensor import PRESETS
 
     if n < 1:
@@ -120,12 +125,15 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, conditions: Optional[s
     from .scene import pin_family
 
     pin_family(family)
+    spread = AIM_SPREAD if aim_spread is None else float(aim_spread)
+    if not 0.0 <= spread <= 0.95:
+        raise PinposeError("BAD_ARGUMENT", f"--aim-spread must be in [0, 0.95], got {aim_spread}")
     mode, tags = dmg.parse_conditions(conditions)
     fmts = parse_formats(formats)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     nth = nthreads if nthreads is not None else (1 if workers > 1 else 0)
-    jobs = [(str(out), i, int(seed), mode, tags, camera, fmts, nth, family) for i in range(n)]
+    jobs = [(str(out), i, int(seed), mode, tags, camera, fmts, nth, family, spread) for i in range(n)]
     results: list[dict] = []
     if workers == 1:
         for j in jobs:
@@ -151,7 +159,7 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, conditions: Optional[s
     manifest = {
         "format": "pinpose-synth/1",
         "parameters": {"n": int(n), "seed": int(seed), "conditions": conditions or "random", "camera": camera,
-                       "family": family or "standard",
+                       "family": family or "standard", "aim_spread": spread,
                        "formats": list(fmts), "scene_seed": "SeedSequence(seed, spawn_key=(i,)).generate_state(1, uint64)[0] >> 1"},
         "seed": int(seed),
         "counts": {"scenes": len(results), "pins": int(sum(r["pins"] for r in results)), "by_condition": counts},

@@ -250,12 +250,19 @@ def look_rotation(z_axis: np.ndarray, roll: float) -> np.ndarray:
     return np.column_stack([x, np.cross(z_axis / np.linalg.norm(z_axis), x), R[:, 2]])
 
 
+AIM_SPREAD = 0.3
+"""Default :func:`sample_camera_pose` aim spread: the target within 0.3 of the half field of view."""
+
+
 def sample_camera_pose(rng: np.random.Generator, cam: Camera, target: np.ndarray, normal: np.ndarray,
-                       far: bool) -> tuple[np.ndarray, dict]:
+                       far: bool, aim_spread: float = AIM_SPREAD) -> tuple[np.ndarray, dict]:
     """Camera pose (camera → world) looking at ``target`` on a plate with ``normal`` (toward camera).
 
     Distance 350–800 mm (``far``: 800–1200 mm) within the preset's working range; optical axis
-    0–45° off the plate normal; any roll; the target anywhere in the middle of the image.
+    0–45° off the plate normal; any roll; the target up to ``aim_spread`` of the vertical half field
+    of view off the optical axis (0.3: the middle of the image; 0.9: anywhere but the very edge).
+    The random draws do not depend on ``aim_spread``: the same seed gives the same scene, aimed
+    differently.
     """
     lo, hi = (800.0, 1200.0) if far else (350.0, 800.0)
     lo = max(lo, cam.range_mm[0] + 40)
@@ -269,7 +276,7 @@ def sample_camera_pose(rng: np.random.Generator, cam: Camera, target: np.ndarray
         R0 = geo.frame_z(normal)
         v = R0 @ np.array([np.sin(alpha) * np.cos(az), np.sin(alpha) * np.sin(az), np.cos(alpha)])
         C = target + dist * v
-        half = np.radians(0.3 * np.degrees(np.arctan(cam.height / 2 / cam.fy)))
+        half = np.radians(aim_spread * np.degrees(np.arctan(cam.height / 2 / cam.fy)))
         jit = geo.rot_axis(geo.frame_z(v)[:, 0] * np.cos(rng.uniform(0, 2 * np.pi))
                            + geo.frame_z(v)[:, 1] * np.sin(rng.uniform(0, 2 * np.pi)) + 1e-9, rng.uniform(0, half))
         zc = jit @ (-v)
@@ -411,7 +418,8 @@ class Scene:
 
 def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Optional[str] = None,
                n_joints: Optional[int] = None, nthreads: int = 0, name: str = "scene",
-               sensor: Optional["SensorParams"] = None, family: Optional[str] = None) -> Scene:
+               sensor: Optional["SensorParams"] = None, family: Optional[str] = None,
+               aim_spread: float = AIM_SPREAD) -> Scene:
     """Draw and render one scene.
 
     Parameters
@@ -434,7 +442,14 @@ def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Op
         to check geometry); the rest of the scene is unchanged.
     family : str, optional
         A pin family of :data:`PIN_FAMILIES` (default ``standard``).
+    aim_spread : float
+        How far off the optical axis the camera's aim point (pin 0's end face) may lie, as a fraction
+        of the vertical half field of view (default 0.3; see :func:`sample_camera_pose`). Training
+        data for a network should not always have its joint at the image centre.
     """
+    if not 0.0 <= aim_spread <= 0.95:
+        from ..errors import PinposeError
+        raise PinposeError("BAD_ARGUMENT", f"aim spread must be in [0, 0.95], got {aim_spread}")
     rng = np.random.default_rng(seed)
     if conditions is None:
         tags = dmg.draw_conditions(rng)
@@ -494,7 +509,7 @@ def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Op
     face_pts = end_face_samples(joints[0]["pin"], T_wp0)
     best = (-1.0, None, None)
     for _attempt in range(60):
-        T_world_cam, view = sample_camera_pose(rng, cam, target, np.array([0, 0, 1.0]), "far" in tags)
+        T_world_cam, view = sample_camera_pose(rng, cam, target, np.array([0, 0, 1.0]), "far" in tags, aim_spread)
         frac, _ = visible_fraction(parts[:joint_parts], T_world_cam, face_pts, joints[0]["pin_part"])
         # the projector must light the face too (a structured-light shadow on it is not "clean")
         T_proj = T_world_cam @ geo.rigid(t=cam.projector_mm)
