@@ -47,9 +47,17 @@ def circle_ransac(
         return np.zeros(n, bool)
     centres, radii = centres[ok], radii[ok]
     sub = xy if n <= max_eval else xy[rng.choice(n, max_eval, replace=False)]
-    resid = np.abs(np.linalg.norm(sub[None, :, :] - centres[:, None, :], axis=2) - radii[:, None])
-    best = int(np.argmax((resid < threshold_mm).sum(axis=1)))
-    return np.abs(np.linalg.norm(xy - centres[best], axis=1) - radii[best]) < threshold_mm
+    # | |q - c| - r | < t  ⇔  (r - t)² < |q - c|² < (r + t)² (r > t: the radius range starts above
+    # any threshold used), with |q - c|² = |q|² - 2 q·c + |c|² as one matrix product: no
+    # (circles × points × 2) difference array and no square roots
+    mean = sub.mean(axis=0)
+    q, c = sub - mean, centres - mean
+    d2 = (q * q).sum(axis=1)[None, :] - 2.0 * (c @ q.T)
+    d2 += (c * c).sum(axis=1)[:, None]
+    lo, hi = np.maximum(radii - threshold_mm, 0.0) ** 2, (radii + threshold_mm) ** 2
+    best = int(np.argmax(((d2 > lo[:, None]) & (d2 < hi[:, None])).sum(axis=1)))
+    d = xy - centres[best]
+    return np.abs(np.hypot(d[:, 0], d[:, 1]) - radii[best]) < threshold_mm
 
 
 def circle_hyper(xy: np.ndarray) -> tuple[np.ndarray, float]:
@@ -122,7 +130,7 @@ def fit_circle(xy: np.ndarray, threshold_mm: float = 0.8, radius_range_mm: tuple
     c, r = circle_hyper(xy[inl])
     for _ in range(2):
         c, r, _rms, _cov = circle_geometric(xy[inl], c, r)
-        new = np.abs(np.linalg.norm(xy - c, axis=1) - r) < threshold_mm
+        new = np.abs(np.hypot(xy[:, 0] - c[0], xy[:, 1] - c[1]) - r) < threshold_mm
         if new.sum() < 8:
             break
         inl = new
