@@ -334,29 +334,40 @@ def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_
     """
     from scipy import ndimage
 
-    fg = points[labels == 2]
+    fg = np.flatnonzero(labels == 2)
     if len(fg) >= 50:
         margin_mm = max(margin_mm, PIN_ROI_MM)  # around the pins: enough plate for their local planes
     else:
-        fg = points[labels > 0]
+        fg = np.flatnonzero(labels > 0)
     if len(fg) == 0:
         return np.zeros(0, np.intp)
-    lo, hi = fg.min(axis=0) - margin_mm, fg.max(axis=0) + margin_mm
+    cols = [points[fg, a] for a in range(3)]
+    lo = np.array([c.min() for c in cols]) - margin_mm
+    hi = np.array([c.max() for c in cols]) + margin_mm
     cell = max(margin_mm / 9.0, float(np.prod(hi - lo) / ROI_GRID_CELLS) ** (1.0 / 3.0))
     shape = np.maximum(1, np.ceil((hi - lo) / cell).astype(int))
 
-    def cells(p: np.ndarray) -> np.ndarray:  # the flat grid cell of each point (a copy, scaled in place)
-        q = p - lo
-        q /= cell
-        ijk = q.astype(np.intp)
-        np.minimum(ijk, shape - 1, out=ijk)
-        return (ijk[:, 0] * shape[1] + ijk[:, 1]) * shape[2] + ijk[:, 2]
+    def cells(idx: np.ndarray) -> np.ndarray:
+        """The flat grid cell of the points ``idx``, column by column (no (N, 3) temporaries)."""
+        flat = None
+        for a in range(3):
+            c = points[idx, a]
+            c -= lo[a]
+            c /= cell
+            i = c.astype(np.intp)
+            np.minimum(i, shape[a] - 1, out=i)
+            if flat is None:
+                flat = i
+            else:
+                flat *= shape[a]
+                flat += i
+        return flat
 
     occupied = np.zeros(int(np.prod(shape)), bool)
     occupied[cells(fg)] = True
     near = (ndimage.distance_transform_edt(~occupied.reshape(shape)) * cell <= margin_mm).ravel()
     box = in_box(points, lo, hi)
-    return box[near[cells(points[box])]]
+    return box[near[cells(box)]]
 
 
 def pin_vote(labels: np.ndarray) -> float:
