@@ -127,16 +127,16 @@ def ransac_plane(points: np.ndarray, threshold_mm: float, iterations: int, seed:
         return np.zeros(0, dtype=np.int64)
     score_pts = pts if n <= SCORE_POINTS else pts[rng.choice(n, SCORE_POINTS, replace=False)]
     centre = score_pts.mean(axis=0)  # float32 scoring is exact enough once centred
-    local = (score_pts - centre).astype(np.float32)
+    local_t = np.ascontiguousarray((score_pts - centre).T, dtype=np.float32)  # (3, M): rows of distances
     off32 = (offsets + normals @ centre).astype(np.float32)
     nrm32 = normals.astype(np.float32)
-    block = max(1, int(2e6 // len(local)))
+    block = max(1, int(2e6 // local_t.shape[1]))
     counts = np.empty(len(normals), dtype=np.int64)
     for i in range(0, len(normals), block):
-        d = local @ nrm32[i : i + block].T
-        d += off32[i : i + block]
+        d = nrm32[i : i + block] @ local_t  # one hypothesis per row: the count runs along memory
+        d += off32[i : i + block, None]
         np.abs(d, out=d)
-        counts[i : i + block] = np.count_nonzero(d <= threshold_mm, axis=0)
+        counts[i : i + block] = np.count_nonzero(d <= threshold_mm, axis=1)
     best = int(np.argmax(counts))  # ties: the first drawn
     return np.flatnonzero(np.abs(pts @ normals[best] + offsets[best]) <= threshold_mm)
 

@@ -35,6 +35,8 @@ MAX_PIN_EXTENT_MM = 180.0
 LOCAL_PLANE_POINTS = 30_000
 #: The local plane looks at every k-th scan point, k chosen to leave about this many in all.
 LOCAL_SCAN_POINTS = 150_000
+#: The first (dominant) plane, which only finds the candidates, is fitted on about this many.
+FIRST_PLANE_POINTS = 40_000
 #: With the network: the search region reaches this far (mm) beyond its pin and plate points.
 ROI_MARGIN_MM = 40.0
 #: With the network: the search region around its pin points (a pin's radius plus plate for its plane).
@@ -52,10 +54,10 @@ GEOMETRY_FALLBACK = True
 MIN_PLATE_WIDTH_MM = 60.0
 
 
-def scan_subset(points: np.ndarray) -> tuple[int, np.ndarray]:
+def scan_subset(points: np.ndarray, n: int = LOCAL_SCAN_POINTS) -> tuple[int, np.ndarray]:
     """``(k, points[::k])``: every k-th scan point (a view, no copy), k chosen to leave about
-    ``LOCAL_SCAN_POINTS``; a plate plane needs thousands of points, not a million."""
-    k = max(1, -(-len(points) // LOCAL_SCAN_POINTS))
+    ``n``; a plate plane needs thousands of points, not a million."""
+    k = max(1, -(-len(points) // n))
     return k, points[::k]
 
 
@@ -255,7 +257,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         # subset is plenty, and it keeps this stage's cost flat in the cloud size
         plate_votes = votes == 1 if depth == 0 and votes is not None else None
         on = points[plate_votes] if plate_votes is not None and np.count_nonzero(plate_votes) >= MIN_PLATE_VOTES else points
-        k, sub = scan_subset(on)
+        k, sub = scan_subset(on, FIRST_PLANE_POINTS)
         pl = plane.fit_plane(sub, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
                              max(3, opts.min_plane_inliers // k))
         pl.sampling = k
