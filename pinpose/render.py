@@ -1,7 +1,8 @@
 """Pictures an operator can check at a glance (matplotlib, headless: the Agg backend, files only).
 
 * :func:`render_locate` — the scene from the camera's viewpoint, coloured by segment (plate,
-  pin band by slab, background), the fitted plate outline, the densest slab, the end-face centre,
+  pin band by slab, background), each pin's plate outline, the densest slab or the fitted pin
+  circle, the end-face centre,
   the X'Y'Z' axes and the numbers.
 * :func:`render_slices` — points per slab (the paper's Eq. 14 histogram), the chosen slab marked.
 * :func:`render_cloud` — any cloud, coloured by labels when given, with truth markers
@@ -119,6 +120,42 @@ def segment_points(points: np.ndarray, pin: dict, plate_tol_mm: float = 1.5) -> 
     return {"height": height, "plate": plate, "band": band, "slab": slab, "plate_offset_mm": offset}
 
 
+def own_plate(points: np.ndarray, plate: np.ndarray, pin: dict, others: Sequence[dict] = (),
+              cell_mm: float = 8.0) -> np.ndarray:
+    """The part of a pin's plate layer ``plate`` (bool, N) that is this pin's own plate.
+
+    Points nearer another located pin's centre belong to that pin (two joints along one member
+    have coplanar plates); of the rest, the connected patch (``cell_mm`` grid in the plate plane)
+    nearest the pin's centre is kept, so a coplanar face elsewhere in the scene is not outlined.
+    """
+    from scipy import ndimage
+
+    idx = np.flatnonzero(plate)
+    if len(idx) < 10:
+        return plate
+    c = np.asarray(pin["center_mm"], dtype=float)
+    p = points[idx]
+    d2 = ((p - c) ** 2).sum(axis=1)
+    for o in others:
+        keep = d2 <= ((p - np.asarray(o["center_mm"], dtype=float)) ** 2).sum(axis=1)
+        idx, p, d2 = idx[keep], p[keep], d2[keep]
+    if len(idx) < 10:
+        return np.zeros(len(points), bool)
+    R = np.asarray(pin["rotation"], dtype=float)
+    xy = (p - c) @ R[:, :2]
+    ij = np.floor((xy - xy.min(axis=0)) / cell_mm).astype(int)
+    grid = np.zeros(ij.max(axis=0) + 1, bool)
+    grid[ij[:, 0], ij[:, 1]] = True
+    lab, n = ndimage.label(ndimage.binary_closing(grid, iterations=1) | grid)
+    comp = lab[ij[:, 0], ij[:, 1]]
+    if n > 1:  # the patch holding the plate point nearest the pin (its bore is a hole in it)
+        comp_keep = comp == comp[int(np.argmin(d2))]
+        idx = idx[comp_keep]
+    out = np.zeros(len(points), bool)
+    out[idx] = True
+    return out
+
+
 def _plate_outline(points: np.ndarray, plate: np.ndarray, pin: dict, offset: float) -> Optional[np.ndarray]:
     """3-D polygon (closed) of the plate's convex hull in the fitted plane."""
     from scipy.spatial import ConvexHull, QhullError
@@ -170,6 +207,19 @@ def _axes_length(points: np.ndarray, pin: dict, band: np.ndarray) -> float:
         r = np.linalg.norm(np.cross(points[band] - c, np.asarray(pin["normal"], dtype=float)), axis=1)
         return float(np.clip(np.percentile(r, 95) * 1.3, 15.0, 150.0))
     return 40.0
+
+
+def _rim_circle(pin: dict, n: int = 120) -> Optional[np.ndarray]:
+    """3-D points of the pin's fitted circle (``quality.diameter_mm``) around its centre, in the
+    plane of X' and Y'; ``None`` when the method reports no diameter (``paper``)."""
+    q = pin.get("quality", {}) or {}
+    dia = q.get("diameter_mm")
+    if dia is None or not np.isfinite(dia) or dia <= 0:
+        return None
+    R = np.asarray(pin["rotation"], dtype=float)
+    t = np.linspace(0, 2 * np.pi, n)
+    ring = 0.5 * dia * (np.outer(np.cos(t), R[:, 0]) + np.outer(np.sin(t), R[:, 1]))
+    return np.asarray(pin["center_mm"], dtype=float) + ring
 
 
 def _draw_axes(ax, cam: _Camera, pin: dict, length: float) -> None:
@@ -231,19 +281,27 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
         best = q.get("slab_index")
         if labels is None:
             m = s["band"][keep] & (s["slab"][keep] != best)
-            if m.any():
+            if m.any() and q.get("slab_edges_mm"):
                 ax.scatter(uv[m, 0], uv[m, 1], s=1.5, c=s["slab"][keep][m], cmap=cmap, vmin=0, vmax=max(1, n_slabs - 1),
                            lw=0, label="pin band, by slab", rasterized=True)
+            elif m.any():  # no slabs (robust): the band between the pin range's ends, one colour
+                ax.scatter(uv[m, 0], uv[m, 1], s=1.5, c=cmap(0.15), lw=0, label="pin (within its pin range)",
+                           rasterized=True)
         if best is not None:
             m = s["band"] & (s["slab"] == best)
             if m.any():
                 suv = cam(pts[m][_subsample(int(m.sum()), 20000)])
                 ax.scatter(suv[:, 0], suv[:, 1], s=3.0, c="#e31a1c", lw=0, label="densest slab (end face)", zorder=4,
                            rasterized=True)
-        ring = _plate_outline(pts, s["plate"], pin, s["plate_offset_mm"])
+        others = [o for o in pins if o is not pin]
+        ring = _plate_outline(pts, own_plate(pts, s["plate"], pin, others), pin, s["plate_offset_mm"])
         if ring is not None:
             r = cam(ring)
             ax.plot(r[:, 0], r[:, 1], "-", color="#08306b", lw=1.6, label="plate outline", zorder=5)
+        circle = _rim_circle(pin)
+        if circle is not None:
+            r = cam(circle)
+            ax.plot(r[:, 0], r[:, 1], "--", color="#e31a1c", lw=1.4, label="fitted pin circle", zorder=6)
         o = cam(np.asarray(pin["center_mm"]))[0]
         ax.plot(*o, marker="+", ms=22, mew=2.5, color="black", zorder=8)
         ax.plot(*o, marker="o", ms=7, mfc="yellow", mec="black", zorder=9, label="end-face centre")

@@ -90,3 +90,26 @@ def test_cli_view(located, tmp_path):
     np.save(tmp_path / "short.npy", s["labels"][:10])
     res = CliRunner().invoke(app, ["view", str(tmp_path / "c.ply"), "--labels", str(tmp_path / "short.npy")])
     assert res.exit_code == 2 and "labels" in res.output
+
+
+def test_each_pin_outlines_its_own_plate():
+    """Two coplanar plates (two joints on one member): each pin's outline holds its own plate only."""
+    rng = np.random.default_rng(0)
+    rot = np.eye(3)[:, [1, 0, 2]] * np.array([1, 1, 1.0])  # any rotation: X', Y' span the plate
+    plates = []
+    for cx in (0.0, 300.0):  # 200 mm squares, 100 mm apart, all at z = 600
+        xy = rng.uniform(-100, 100, (4000, 2)) + [cx, 0]
+        plates.append(np.column_stack([xy, np.full(len(xy), 600.0)]))
+    pts = np.vstack(plates)
+    pins = [{"center_mm": [cx, 0.0, 560.0], "rotation": rot.tolist(), "normal": [0, 0, 1.0]} for cx in (0.0, 300.0)]
+    layer = np.ones(len(pts), bool)
+    a = render.own_plate(pts, layer, pins[0], [pins[1]])
+    b = render.own_plate(pts, layer, pins[1], [pins[0]])
+    assert a[:4000].all() and not a[4000:].any()
+    assert b[4000:].all() and not b[:4000].any()
+    # a lone coplanar patch far from the only pin is dropped too
+    alone = render.own_plate(pts, layer, pins[0])
+    assert alone[:4000].all() and not alone[4000:].any()
+    ring = render._rim_circle({**pins[0], "quality": {"diameter_mm": 50.0}})
+    assert np.allclose(np.linalg.norm(ring - pins[0]["center_mm"], axis=1), 25.0)
+    assert render._rim_circle({**pins[0], "quality": {}}) is None
