@@ -35,7 +35,8 @@ MAX_PIN_EXTENT_MM = 180.0
 LOCAL_PLANE_POINTS = 30_000
 #: The local plane looks at every k-th scan point, k chosen to leave about this many in all.
 LOCAL_SCAN_POINTS = 150_000
-#: The first (dominant) plane, which only finds the candidates, is fitted on about this many.
+#: The first (dominant) plane, which only finds the candidates, is fitted on about this many of
+#: the network's plate points (the whole-cloud search keeps ``LOCAL_SCAN_POINTS``).
 FIRST_PLANE_POINTS = 40_000
 #: With the network: the search region reaches this far (mm) beyond its pin and plate points.
 ROI_MARGIN_MM = 40.0
@@ -256,8 +257,11 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         # the dominant plane only finds the candidates (each pin gets its own local plane): a scan
         # subset is plenty, and it keeps this stage's cost flat in the cloud size
         plate_votes = votes == 1 if depth == 0 and votes is not None else None
-        on = points[plate_votes] if plate_votes is not None and np.count_nonzero(plate_votes) >= MIN_PLATE_VOTES else points
-        k, sub = scan_subset(on, FIRST_PLANE_POINTS)
+        voted = plate_votes is not None and np.count_nonzero(plate_votes) >= MIN_PLATE_VOTES
+        on = points[plate_votes] if voted else points
+        # on the network's plate points the dominant plane is the plate: fewer points find it as well
+        # (on a whole cloud, 40k of a million lost the plate to other steel on 2 calibration scenes)
+        k, sub = scan_subset(on, FIRST_PLANE_POINTS if voted else LOCAL_SCAN_POINTS)
         pl = plane.fit_plane(sub, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
                              max(3, opts.min_plane_inliers // k))
         pl.sampling = k
