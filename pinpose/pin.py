@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from .arrays import col_max, col_min
 from .plane import Plane, signed_distance
 
 
@@ -109,8 +110,8 @@ def instances_2d(uv: np.ndarray, cell_mm: float = 3.0, min_points: int = 50, min
     """
     if len(uv) == 0:
         return []
-    ij = np.floor((uv - uv.min(axis=0)) / cell_mm).astype(np.int64)
-    shape = ij.max(axis=0) + 1
+    ij = np.floor((uv - col_min(uv)) / cell_mm).astype(np.int64)
+    shape = col_max(ij) + 1
     grid = np.zeros(shape, dtype=bool)
     grid[ij[:, 0], ij[:, 1]] = True
     lab, n = ndimage.label(grid, structure=np.ones((3, 3)))

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import col_mean
 from .errors import PinposeError
 
 
@@ -95,7 +96,7 @@ def refine_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     The normal is the eigenvector of the smallest eigenvalue of the 3×3 scatter matrix (the same
     answer as the SVD of the centred points, in O(N) with a 3×3 eigenproblem).
     """
-    centroid = points.mean(axis=0)
+    centroid = col_mean(points)
     c = points - centroid
     _, vecs = np.linalg.eigh(c.T @ c)
     n = vecs[:, 0]
@@ -126,7 +127,7 @@ def ransac_plane(points: np.ndarray, threshold_mm: float, iterations: int, seed:
     if len(normals) == 0:
         return np.zeros(0, dtype=np.int64)
     score_pts = pts if n <= SCORE_POINTS else pts[rng.choice(n, SCORE_POINTS, replace=False)]
-    centre = score_pts.mean(axis=0)  # float32 scoring is exact enough once centred
+    centre = col_mean(score_pts)  # float32 scoring is exact enough once centred
     local_t = np.ascontiguousarray((score_pts - centre).T, dtype=np.float32)  # (3, M): rows of distances
     off32 = (offsets + normals @ centre).astype(np.float32)
     nrm32 = normals.astype(np.float32)

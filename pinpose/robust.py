@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import centre, confidence, frame, pin, plane
+from .arrays import col_max, col_mean, col_min
 from .errors import PinposeError
 from .options import LocateOptions
 from .pipeline import Timer, register_method
@@ -179,7 +180,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         c_side = centre.fit_circle(uv[side], 0.6, RADIUS_RANGE_MM, seed=rng_seed + 1)
         if c_side is not None and _side_wall_plausible(c_side, c_face):
             fits.append(("side_wall", c_side))
-    centroid_uv = face_uv.mean(axis=0)
+    centroid_uv = col_mean(face_uv)
     disagreement = 0.0
     if not fits:
         centre_uv, source, radius, rms, coverage = centroid_uv, "centroid", float("nan"), float("nan"), 0.0
@@ -237,7 +238,7 @@ def plate_width_mm(inliers: np.ndarray) -> float:
     """Width of a planar patch across its narrow direction (4 standard deviations of its points)."""
     if len(inliers) < 10:
         return 0.0
-    sv = np.linalg.svd(inliers[:: max(1, len(inliers) // 5000)] - inliers.mean(axis=0), compute_uv=False)
+    sv = np.linalg.svd(inliers[:: max(1, len(inliers) // 5000)] - col_mean(inliers), compute_uv=False)
     n = min(len(inliers), 5000)
     return float(4.0 * sv[1] / np.sqrt(n))
 
@@ -277,7 +278,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
     for k, grp in enumerate(groups[:12]):
         idx = cand[grp]
         guv = uv[grp]
-        ext = float((guv.max(axis=0) - guv.min(axis=0)).max())
+        ext = float((col_max(guv) - col_min(guv)).max())
         if ext > MAX_PIN_EXTENT_MM:
             pts = points[idx]
             if depth < 2 and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
