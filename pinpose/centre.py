@@ -128,13 +128,13 @@ def fit_circle(xy: np.ndarray, threshold_mm: float = 0.8, radius_range_mm: tuple
     if inl.sum() < 8:
         return None
     c, r = circle_hyper(xy[inl])
-    for _ in range(2):
-        c, r, _rms, _cov = circle_geometric(xy[inl], c, r)
+    c, r, rms, cov = circle_geometric(xy[inl], c, r)
+    for _ in range(2):  # re-select the inliers around the refined circle (a fit on the same set again changes nothing)
         new = np.abs(np.hypot(xy[:, 0] - c[0], xy[:, 1] - c[1]) - r) < threshold_mm
-        if new.sum() < 8:
+        if new.sum() < 8 or np.array_equal(new, inl):
             break
         inl = new
-    c, r, rms, cov = circle_geometric(xy[inl], c, r)
+        c, r, rms, cov = circle_geometric(xy[inl], c, r)
     if not (radius_range_mm[0] * 0.8 <= r <= radius_range_mm[1] * 1.2):
         return None
     return {"centre": c, "radius": r, "rms": rms, "inliers": inl, "coverage": arc_coverage(xy[inl], c),
