@@ -47,9 +47,8 @@ def circle_ransac(
         return np.zeros(n, bool)
     centres, radii = centres[ok], radii[ok]
     sub = xy if n <= max_eval else xy[rng.choice(n, max_eval, replace=False)]
-    # | |q - c| - r | < t  ⇔  (r - t)² < |q - c|² < (r + t)² (r > t: the radius range starts above
-    # any threshold used), with |q - c|² = |q|² - 2 q·c + |c|² as one matrix product: no
-    # (circles × points × 2) difference array and no square roots
+    # | |q - c| - r | < t  ⇔  max(r - t, 0)² < |q - c|² < (r + t)², with |q - c|² = |q|² - 2 q·c + |c|²
+    # as one matrix product: no (circles × points × 2) difference array and no square roots
     mean = sub.mean(axis=0)
     q, c = sub - mean, centres - mean
     d2 = (q * q).sum(axis=1)[None, :] - 2.0 * (c @ q.T)
