@@ -51,6 +51,10 @@ MIN_PLATE_VOTES = 500
 MIN_PIN_VOTE = 0.3
 #: With the network: when its region gives no accepted pin, search the whole cloud by geometry.
 GEOMETRY_FALLBACK = True
+#: With the network: a group too wide for one pin is searched for its pin-labelled clusters of at
+#: least this many points, each taken with the group's points within this margin (mm).
+MIN_SPLIT_PIN_POINTS = 200
+SPLIT_MARGIN_MM = 8.0
 #: A plate that carries a pin is at least this wide (bore plus two ligaments); narrower planes
 #: (a plate's edge, a flange) are not searched for pins.
 MIN_PLATE_WIDTH_MM = 60.0
@@ -275,21 +279,26 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         uv = (points[cand] - pl.point) @ g[:, :2]
         groups = pin.instances_2d(uv)
     found, errors = [], []
+    candidates = []  # (seed index, indices into cand, extent in the plate plane)
     for k, grp in enumerate(groups[:12]):
-        idx = cand[grp]
         guv = uv[grp]
         ext = float((col_max(guv) - col_min(guv)).max())
-        if ext > MAX_PIN_EXTENT_MM:
-            pts = points[idx]
-            if depth < 2 and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
-                try:
-                    more, errs = find_pins(pts, opts, timer, depth + 1,
-                                           votes=None if votes is None else votes[idx])
-                    found += more
-                    errors += errs
-                except PinposeError as exc:
-                    errors.append(exc)
+        if ext <= MAX_PIN_EXTENT_MM:
+            candidates.append((k, grp, ext))
             continue
+        if votes is not None:  # a pin touching other steel (a keeper bar, a bolt): the network's pins in it
+            candidates += [(100 * (k + 1) + j, g, e) for j, (g, e) in enumerate(voted_pins(grp, uv, votes[cand[grp]]))]
+        pts = points[cand[grp]]
+        if depth < 2 and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
+            try:
+                more, errs = find_pins(pts, opts, timer, depth + 1,
+                                       votes=None if votes is None else votes[cand[grp]])
+                found += more
+                errors += errs
+            except PinposeError as exc:
+                errors.append(exc)
+    for k, grp, ext in candidates:
+        idx = cand[grp]
         if float(np.median(h[idx])) <= 0:
             continue  # behind the plate: not a pin standing toward the camera
         vote = None if votes is None else pin_vote(votes[idx])
@@ -309,6 +318,33 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
             m["quality"]["network_pin_vote"] = vote
         found.append(m)
     return found, errors
+
+
+def voted_pins(grp: np.ndarray, uv: np.ndarray, group_votes: np.ndarray,
+               margin_mm: float = SPLIT_MARGIN_MM) -> list[tuple[np.ndarray, float]]:
+    """The network's pins inside an off-plate group too wide to be one pin.
+
+    A pin whose head touches other steel (a keeper bar, a bolt, a brace) joins it in one group;
+    the points the network calls pin are grouped again in the plate plane, and each of their
+    clusters no wider than a pin becomes a candidate with every point of the group (labelled or
+    not) within ``margin_mm`` of the cluster's extent: the network says where, the geometry measures.
+
+    Returns ``(indices into uv, extent mm)`` per candidate.
+    """
+    pv = grp[group_votes == 2]
+    if len(pv) < MIN_SPLIT_PIN_POINTS:
+        return []
+    out = []
+    for sg in pin.instances_2d(uv[pv]):
+        suv = uv[pv[sg]]
+        lo, hi = col_min(suv), col_max(suv)
+        ext = float((hi - lo).max())
+        if ext > MAX_PIN_EXTENT_MM or len(sg) < MIN_SPLIT_PIN_POINTS:
+            continue
+        r = 0.5 * ext + margin_mm
+        d = uv[grp] - 0.5 * (lo + hi)
+        out.append((grp[np.einsum("ij,ij->i", d, d) <= r * r], ext + 2 * margin_mm))
+    return out
 
 
 def in_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -430,7 +466,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
                 found, errors = find_pins(points[roi], opts, timer, votes=labels[roi])
             except PinposeError as exc:
                 errors = [exc]
-        results = _score(found, opts, timer, "network_roi")
+        results = _dedupe(_score(found, opts, timer, "network_roi"))  # a split pin can also be found by recursion
         if GEOMETRY_FALLBACK and not any(r["status"] == "ok" for r in results):
             # the network missed the joint (or only gave doubtful pins): search the whole cloud by
             # geometry alone; the confidence still decides what is reported as a pose

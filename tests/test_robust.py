@@ -182,3 +182,39 @@ def test_a_region_dominated_by_another_face_still_gives_the_pin(scene):
     found = locate_robust(allp, make_options(method="robust"), Timer(), labels=labels)
     ok = [f for f in found if f["status"] == "ok"]
     assert ok and np.linalg.norm(ok[0]["center_mm"] - c) < 0.3
+
+
+def test_a_pin_touching_a_bar_is_split_out_by_the_network_labels(scene, monkeypatch):
+    """A keeper bar lying against the pin joins it in one off-plate group too wide for a pin; the
+    points the network calls pin pick the pin out of it, and the geometry measures it."""
+    import pinpose.robust as robust
+    from pinpose.errors import PinposeError
+    from pinpose.options import make_options
+    from pinpose.pipeline import Timer
+    from pinpose.plane import signed_distance
+
+    pts, lab, c, n = scene["points"], scene["labels"], scene["center_mm"], scene["normal"]
+    rng = np.random.default_rng(2)
+    # the plate frame: n away from the camera, two in-plane axes
+    e1 = np.cross(n, [1.0, 0, 0]); e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    base = c + n * scene["protrusion_mm"]  # the pin's axis point on the plate
+    # sparser than the end face, so the group's own dominant plane is the face and a search of
+    # the group for pins standing off that plane finds none
+    x, y = np.meshgrid(np.arange(scene["diameter_mm"] / 2 - 1, 260, 2.5), np.arange(-12, 12, 2.5))
+    x = np.r_[x.ravel(), -x.ravel()]  # a strap on either side of the pin
+    y = np.r_[y.ravel(), y.ravel()]
+    bar = base + x.reshape(-1, 1) * e1 + y.reshape(-1, 1) * e2 - 12.0 * n  # its top 12 mm off the plate
+    bar += rng.normal(0, 0.1, bar.shape)
+    allp = np.vstack([pts, bar])
+    labels = np.r_[lab, np.zeros(len(bar), np.uint8)]
+    opts = make_options(method="robust")
+    found = robust.locate_robust(allp, opts, Timer(), labels=labels)
+    ok = [f for f in found if f["status"] == "ok"]
+    assert ok and ok[0]["quality"]["search"] == "network_roi"
+    assert np.linalg.norm(ok[0]["center_mm"] - c) < 0.3
+    assert abs(signed_distance(bar[:1], n, base)[0] + 12.0) < 0.5  # the bar is where the test says
+    monkeypatch.setattr(robust, "voted_pins", lambda *a, **k: [])
+    monkeypatch.setattr(robust, "GEOMETRY_FALLBACK", False)
+    with pytest.raises(PinposeError, match="no pin"):  # without the split the pin is lost
+        robust.locate_robust(allp, opts, Timer(), labels=labels)
