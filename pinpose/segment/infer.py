@@ -311,19 +311,30 @@ def segment(
                 flabs[j] = lab
         t["fine"] = time.perf_counter() - t2
         t3 = time.perf_counter()
-        _, nn = cKDTree(pts[cidx]).query(pool, k=1)
-        pool_lab = clab[nn]
+        # each pool voxel takes the label of its nearest point in the fine crop whose centre is
+        # nearest (within use_radius_mm), else of its nearest coarse point: the coarse query is
+        # made only for the voxels outside every crop
+        owner = np.zeros(len(pool), np.intp)
+        inside = np.zeros(len(pool), bool)
         if views:
-            cen = np.stack([v.center_mm for v in views])
-            d = np.sqrt(((pool[:, None, :] - cen[None]) ** 2).sum(-1))  # (P, joints)
-            owner = d.argmin(1)
-            for j, (v, lab) in enumerate(zip(views, flabs)):
-                m = np.flatnonzero((owner == j) & (d[:, j] < use_radius_mm))
-                if not len(m):
-                    continue
-                fidx, flab = _unique_labels(v.index, lab)
-                _, nn = cKDTree(pts[fidx]).query(pool[m], k=1)
-                pool_lab[m] = flab[nn]
+            d2 = np.empty((len(pool), len(views)))
+            for j, v in enumerate(views):
+                q = pool - v.center_mm
+                d2[:, j] = np.einsum("ij,ij->i", q, q)
+            owner = d2.argmin(1)
+            inside = d2[np.arange(len(pool)), owner] < use_radius_mm**2
+        pool_lab = np.empty(len(pool), np.uint8)
+        outside = np.flatnonzero(~inside)
+        if len(outside):
+            _, nn = cKDTree(pts[cidx]).query(pool[outside], k=1)
+            pool_lab[outside] = clab[nn]
+        for j, (v, lab) in enumerate(zip(views, flabs)):
+            m = np.flatnonzero(inside & (owner == j))
+            if not len(m):
+                continue
+            fidx, flab = _unique_labels(v.index, lab)
+            _, nn = cKDTree(pts[fidx]).query(pool[m], k=1)
+            pool_lab[m] = flab[nn]
         out = pool_lab[inv]  # every input point takes its 2 mm voxel's label
         t["carry_back"] = time.perf_counter() - t3
     if info is not None:
