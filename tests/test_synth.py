@@ -253,6 +253,8 @@ def test_synth_cli_family_and_camera_errors(tmp_path):
     assert r.exit_code == 2 and "unknown pin family" in r.output
     r = CliRunner().invoke(app, ["synth", "--out", str(tmp_path / "d"), "--n", "1", "--camera", "nope"])
     assert r.exit_code == 2 and "user-3mp" in r.output
+    r = CliRunner().invoke(app, ["synth", "--out", str(tmp_path / "d"), "--n", "1", "--aim-spread", "1.2"])
+    assert r.exit_code == 2 and "--aim-spread" in r.output and not (tmp_path / "d" / "manifest.json").exists()
 
 
 def test_aim_spread_moves_the_joint_off_centre_and_nothing_else():
