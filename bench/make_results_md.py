@@ -89,6 +89,8 @@ def accepted_lines(records: dict) -> str:
         acc = [r for r in recs if r.get("status") == "ok" and r.get("errors")]
         wrong = [r for r in acc if not is_success(r, 1.5, 1.5)]
         line = f"- `{m}`: {len(acc)} poses accepted, {len(wrong)} of them wrong (outside 1.5 mm / 1.5°)"
+        if any("unmatched_accepted" in r for r in recs):
+            line += f", and {sum(r.get('unmatched_accepted', 0) for r in recs)} accepted where the scene has no pin"
         src = [r.get("quality", {}).get("search") for r in acc]
         if any(src):
             line += (f"; found in the network's region {src.count('network_roi')}, by the whole-cloud "

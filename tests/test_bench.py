@@ -114,3 +114,17 @@ def test_orbit_pose_turns_the_camera_about_its_x_axis():
         assert np.linalg.norm(C - centre_w) == pytest.approx(np.linalg.norm(centre_w))  # distance kept
         c_cam = R.T @ (centre_w - C)
         assert np.allclose(c_cam[:2], 0, atol=1e-9)  # the end face stays on the optical axis
+
+
+def test_accepted_poses_at_no_pin_are_counted():
+    """An accepted pose far from every truth pin counts as 'accepted where the scene has no pin';
+    rejected ones and ones at a pin (in view or not) do not."""
+    from types import SimpleNamespace as NS
+
+    from pinpose.bench.runner import unmatched_accepted
+
+    truth = [{"center_mm": [0, 0, 500], "diameter_mm": 60.0}, {"center_mm": [300, 0, 520], "diameter_mm": 60.0}]
+    res = NS(pins=[NS(status="ok", center_mm=[0.4, 0, 500]), NS(status="ok", center_mm=[310, 5, 520]),
+                   NS(status="ok", center_mm=[-200, 80, 600]), NS(status="rejected", center_mm=[100, 100, 500])])
+    assert unmatched_accepted(res, truth) == 1
+    assert unmatched_accepted(NS(pins=[]), truth) == 0

@@ -203,7 +203,32 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
             if p.status != "ok":
                 rec["code"] = "REJECTED"
             out.append(rec)
+    _count_unmatched(out, cache, truth["pins"])
     return out
+
+
+def unmatched_accepted(result, truth_pins: Sequence[dict]) -> int:
+    """Accepted poses of one whole-scene result farther than the match gate from every truth pin
+    (in view or not): poses a robot would act on where there is no pin."""
+    n = 0
+    for p in result.pins:
+        if p.status != "ok":
+            continue
+        near = [np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"])) <= max(MATCH_GATE_MM, 0.5 * float(tp["diameter_mm"]))
+                for tp in truth_pins]
+        n += not any(near)
+    return n
+
+
+def _count_unmatched(records: list[dict], cache: dict, truth_pins: Sequence[dict]) -> None:
+    """Put each whole-scene result's :func:`unmatched_accepted` count on the scene's first record of
+    that method (``unmatched_accepted``; so a sum over records counts every scene once)."""
+    for (m, pid), res in cache.items():
+        if pid is not False:  # per-pin runs (segmentation none) see one pin's points only
+            continue
+        first = next((r for r in records if r["method"] == m), None)
+        if first is not None:
+            first["unmatched_accepted"] = unmatched_accepted(res, truth_pins)
 
 
 def _small(q: dict) -> dict:
