@@ -34,6 +34,10 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     # a filled disc scores about 1 (0.72 was the lowest of 129 correct poses on the calibration
     # split); a washer or retaining ring taken for the end face scores about 0
     ("end_face_fill", "<", 0.35, "END_FACE_IS_A_RING"),
+    # the other way: most face points well inside the fitted circle, so the circle is not the face's
+    # rim (a bolt head's dome inside its washer was accepted at 2.35 on the calibration split, where
+    # correct poses score 0.71-1.31, the tuning split's too)
+    ("end_face_fill", ">", 1.8, "END_FACE_NOT_A_DISC"),
 )
 
 

@@ -142,6 +142,7 @@ def test_a_washer_taken_for_the_end_face_is_refused():
             "centre_source": "face_rim", "end_face_fill": 1.02, "circle_rms_mm": 0.2}
     assert confidence.score(good) == (1.0, None)
     assert confidence.score({**good, "end_face_fill": 0.02}) == (0.0, "END_FACE_IS_A_RING")
+    assert confidence.score({**good, "end_face_fill": 2.3}) == (0.0, "END_FACE_NOT_A_DISC")
     assert confidence.score({**good, "end_face_fill": None})[1] is None  # not measured: no verdict
 
 
