@@ -256,7 +256,8 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
     (in a region with more of other steel than of plate, the dominant plane is not the plate).
 
     Off-plate groups no wider than a pin are measured against their own local plate plane; wider
-    groups (another joint's plate, a member) are searched again with a plane of their own.
+    groups (another joint's plate, a member) are searched again with a plane of their own and,
+    with ``votes``, for the clusters the network calls pin inside them (:func:`voted_pins`).
     """
     with timer.stage("plane"):
         # the dominant plane only finds the candidates (each pin gets its own local plane): a scan
