@@ -30,8 +30,8 @@ def synth_cmd(
                                          "user-3mp, test-lowres (only when named)."),
     family: Optional[str] = typer.Option(None, "--family", help="Pin family: standard (default: pins 40-90 mm, plates 20-40 mm) "
                                          "or light (pins 24-40 mm, plates 10-18 mm)."),
-    aim_spread: float = typer.Option(0.3, "--aim-spread", help="How far off the image centre the camera may aim at the "
-                                     "first joint, as a fraction of the half field of view (0-0.95; 0.3 default). "
+    aim_spread: Optional[float] = typer.Option(None, "--aim-spread", help="How far off the image centre the camera may aim at the "
+                                     "first joint, as a fraction of the half field of view (0-0.95; default 0.3). "
                                      "The same seed gives the same scenes, aimed differently."),
     workers: int = typer.Option(1, "--workers", help="Parallel processes (results do not depend on it)."),
     fmt: str = typer.Option("ply", "--format", help="ply, pcd or ply,pcd (organized PCD with NaN)."),

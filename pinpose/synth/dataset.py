@@ -113,7 +113,7 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, conditions: Optional[s
         field of view (default :data:`pinpose.synth.scene.AIM_SPREAD`, 0.3). The scenes of a seed are
         the same scenes at any spread, only aimed differently.
     """
-    from .scene import AIM_SPREAD
+    from .scene import AIM_SPREAD, check_aim_spread
     from .sensor import PRESETS
 
     if n < 1:
@@ -125,9 +125,7 @@ def write_dataset(out: str | Path, n: int, seed: int = 0, conditions: Optional[s
     from .scene import pin_family
 
     pin_family(family)
-    spread = AIM_SPREAD if aim_spread is None else float(aim_spread)
-    if not 0.0 <= spread <= 0.95:
-        raise PinposeError("BAD_ARGUMENT", f"--aim-spread must be in [0, 0.95], got {aim_spread}")
+    spread = check_aim_spread(AIM_SPREAD if aim_spread is None else aim_spread, "--aim-spread")
     mode, tags = dmg.parse_conditions(conditions)
     fmts = parse_formats(formats)
     out = Path(out)

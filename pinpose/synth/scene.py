@@ -254,6 +254,14 @@ AIM_SPREAD = 0.3
 """Default :func:`sample_camera_pose` aim spread: the target within 0.3 of the half field of view."""
 
 
+def check_aim_spread(value: float, name: str = "aim spread") -> float:
+    """``value`` as a float when it is a valid aim spread (0–0.95), else ``BAD_ARGUMENT`` naming ``name``."""
+    if not 0.0 <= float(value) <= 0.95:
+        from ..errors import PinposeError
+        raise PinposeError("BAD_ARGUMENT", f"{name} must be in [0, 0.95], got {value}")
+    return float(value)
+
+
 def sample_camera_pose(rng: np.random.Generator, cam: Camera, target: np.ndarray, normal: np.ndarray,
                        far: bool, aim_spread: float = AIM_SPREAD) -> tuple[np.ndarray, dict]:
     """Camera pose (camera → world) looking at ``target`` on a plate with ``normal`` (toward camera).
@@ -447,9 +455,7 @@ def make_scene(seed: int, conditions: Optional[Sequence[str]] = None, camera: Op
         of the vertical half field of view (default 0.3; see :func:`sample_camera_pose`). Training
         data for a network should not always have its joint at the image centre.
     """
-    if not 0.0 <= aim_spread <= 0.95:
-        from ..errors import PinposeError
-        raise PinposeError("BAD_ARGUMENT", f"aim spread must be in [0, 0.95], got {aim_spread}")
+    check_aim_spread(aim_spread)
     rng = np.random.default_rng(seed)
     if conditions is None:
         tags = dmg.draw_conditions(rng)
