@@ -185,7 +185,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
                                          load_ms, len(pts)))
                 continue
             p = min(res.pins, key=lambda q: float(np.linalg.norm(np.subtract(q.center_mm, tp["center_mm"]))))
-            gate = max(MATCH_GATE_MM, 0.5 * float(tp["diameter_mm"]))
+            gate = match_gate_mm(tp)
             if float(np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"]))) > gate:
                 # the poses returned belong to other pins: this one was missed, not located wrongly
                 out.append(_error_record(folder.name, pid, m, "MISSED", f"no returned pin within {gate:.0f} mm",
@@ -203,32 +203,26 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
             if p.status != "ok":
                 rec["code"] = "REJECTED"
             out.append(rec)
-    _count_unmatched(out, cache, truth["pins"])
+    if segmentation != "none":  # whole-scene runs (per-pin runs see one pin's points only)
+        for (m, _), res in cache.items():
+            # on the scene's first record of the method, so a sum over records counts every scene once
+            first = next((r for r in out if r["method"] == m), None)
+            if first is not None:
+                first["unmatched_accepted"] = unmatched_accepted(res, truth["pins"])
     return out
 
 
+def match_gate_mm(truth_pin: dict) -> float:
+    """How near (mm) a returned pose must be to a truth pin to be taken as that pin's answer."""
+    return max(MATCH_GATE_MM, 0.5 * float(truth_pin["diameter_mm"]))
+
+
 def unmatched_accepted(result, truth_pins: Sequence[dict]) -> int:
-    """Accepted poses of one whole-scene result farther than the match gate from every truth pin
-    (in view or not): poses a robot would act on where there is no pin."""
-    n = 0
-    for p in result.pins:
-        if p.status != "ok":
-            continue
-        near = [np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"])) <= max(MATCH_GATE_MM, 0.5 * float(tp["diameter_mm"]))
-                for tp in truth_pins]
-        n += not any(near)
-    return n
-
-
-def _count_unmatched(records: list[dict], cache: dict, truth_pins: Sequence[dict]) -> None:
-    """Put each whole-scene result's :func:`unmatched_accepted` count on the scene's first record of
-    that method (``unmatched_accepted``; so a sum over records counts every scene once)."""
-    for (m, pid), res in cache.items():
-        if pid is not False:  # per-pin runs (segmentation none) see one pin's points only
-            continue
-        first = next((r for r in records if r["method"] == m), None)
-        if first is not None:
-            first["unmatched_accepted"] = unmatched_accepted(res, truth_pins)
+    """Accepted poses of one whole-scene result farther than :func:`match_gate_mm` from every truth
+    pin (in view or not): poses a robot would act on where there is no pin."""
+    return sum(p.status == "ok" and all(np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"])) > match_gate_mm(tp)
+                                        for tp in truth_pins)
+               for p in result.pins)
 
 
 def _small(q: dict) -> dict:
