@@ -287,13 +287,13 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         if ext <= MAX_PIN_EXTENT_MM:
             candidates.append((k, grp, ext))
             continue
+        idx = cand[grp]
         if votes is not None:  # a pin touching other steel (a keeper bar, a bolt): the network's pins in it
-            candidates += [(100 * (k + 1) + j, g, e) for j, (g, e) in enumerate(voted_pins(grp, uv, votes[cand[grp]]))]
-        pts = points[cand[grp]]
+            candidates += [(100 * (k + 1) + j, g, e) for j, (g, e) in enumerate(voted_pins(grp, uv, votes[idx]))]
+        pts = points[idx]
         if depth < 2 and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
             try:
-                more, errs = find_pins(pts, opts, timer, depth + 1,
-                                       votes=None if votes is None else votes[cand[grp]])
+                more, errs = find_pins(pts, opts, timer, depth + 1, votes=None if votes is None else votes[idx])
                 found += more
                 errors += errs
             except PinposeError as exc:
@@ -336,6 +336,7 @@ def voted_pins(grp: np.ndarray, uv: np.ndarray, group_votes: np.ndarray,
     if len(pv) < MIN_SPLIT_PIN_POINTS:
         return []
     out = []
+    guv = uv[grp]
     for sg in pin.instances_2d(uv[pv]):
         suv = uv[pv[sg]]
         lo, hi = col_min(suv), col_max(suv)
@@ -343,7 +344,7 @@ def voted_pins(grp: np.ndarray, uv: np.ndarray, group_votes: np.ndarray,
         if ext > MAX_PIN_EXTENT_MM or len(sg) < MIN_SPLIT_PIN_POINTS:
             continue
         r = 0.5 * ext + margin_mm
-        d = uv[grp] - 0.5 * (lo + hi)
+        d = guv - 0.5 * (lo + hi)
         out.append((grp[np.einsum("ij,ij->i", d, d) <= r * r], ext + 2 * margin_mm))
     return out
 
@@ -385,9 +386,8 @@ def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_
         fg = np.flatnonzero(labels > 0)
     if len(fg) == 0:
         return np.zeros(0, np.intp)
-    cols = [points[fg, a] for a in range(3)]
-    lo = np.array([c.min() for c in cols]) - margin_mm
-    hi = np.array([c.max() for c in cols]) + margin_mm
+    p = points[fg]
+    lo, hi = col_min(p) - margin_mm, col_max(p) + margin_mm
     cell = max(margin_mm / 9.0, float(np.prod(hi - lo) / ROI_GRID_CELLS) ** (1.0 / 3.0))
     shape = np.maximum(1, np.ceil((hi - lo) / cell).astype(int))
 
