@@ -38,6 +38,10 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     # rim (a bolt head's dome inside its washer was accepted at 2.35 on the calibration split, where
     # correct poses score 0.71-1.31, the tuning split's too)
     ("end_face_fill", ">", 1.8, "END_FACE_NOT_A_DISC"),
+    # a "rim" that is only the edge of a cut from a larger flat surface: the face's height goes on
+    # outside it (a member's flange cut out around a few network pin votes scored 0.76 on the
+    # calibration split; correct poses there score at most 0.013)
+    ("face_beyond_rim", ">", 0.3, "END_FACE_UNBOUNDED"),
 )
 
 

@@ -32,6 +32,10 @@ SIDE_MINUS_FACE_MM = (-3.5, 4.5)
 LIP_ZONE_MM = 9.0
 #: Off-plate groups wider than this (mm) are other plates or members, searched for pins of their own.
 MAX_PIN_EXTENT_MM = 180.0
+#: ``face_beyond_rim`` counts face-height points in the ring this far (mm) outside the fitted rim …
+BEYOND_RIM_MM = 4.0
+#: … and this wide (mm).
+BEYOND_RING_MM = 10.0
 #: A pin's local plate plane is fitted on at most this many of its neighbours (every k-th in scan order).
 LOCAL_PLANE_POINTS = 30_000
 #: The local plane looks at every k-th scan point, k chosen to leave about this many in all.
@@ -134,9 +138,35 @@ def _side_wall_plausible(side: dict, face: dict | None) -> bool:
     return SIDE_MINUS_FACE_MM[0] <= side["radius"] - face["radius"] <= SIDE_MINUS_FACE_MM[1]
 
 
-def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int) -> dict:
+def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.ndarray, rot: np.ndarray,
+                    centre_uv: np.ndarray, radius: float, w_face: float, half_mm: float, n_face: int) -> float | None:
+    """Density of points at the end face's height in a ring just outside the fitted rim, relative
+    to the face's own density (about 0 for a pin's end face, whose edge is its rim; about 1 when the
+    "rim" is only the edge of a crop from a larger flat surface).
+
+    Parameters
+    ----------
+    context : (M, 3) points around the candidate (mm), or None (then None is returned).
+    origin, axis, rot : the pin frame of :func:`pin_coordinates`.
+    centre_uv, radius : the fitted rim circle in that frame (mm).
+    w_face, half_mm : the end face's height above the plate and the half-thickness of its layer (mm).
+    n_face : the number of end-face points (inside the rim).
+    """
+    if context is None or not np.isfinite(radius) or radius <= 0 or n_face <= 0:
+        return None
+    uv, w, _ = pin_coordinates(context, origin, axis)
+    layer = np.abs(w - w_face) < half_mm
+    r = np.hypot(*(uv[layer] - centre_uv).T)
+    r0, r1 = radius + BEYOND_RIM_MM, radius + BEYOND_RIM_MM + BEYOND_RING_MM
+    n_ring = int(np.count_nonzero((r > r0) & (r < r1)))
+    return float((n_ring / (np.pi * (r1 * r1 - r0 * r0))) / (n_face / (np.pi * radius * radius)))
+
+
+def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int,
+                context: np.ndarray | None = None) -> dict:
     """Centre, axis and quality figures of one pin from its points and its plate plane.
 
+    ``context``: points around the candidate (its off-plate neighbours) for ``face_beyond_rim``.
     Raises ``NO_PIN`` when no end face can be found.
     """
     h = pin.height_above_plate(pts, pl)
@@ -223,6 +253,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "pin_range_mm": [max(0.5, face_h - 6.0), face_h + 6.0] if opts.pin_range_mm is None else list(opts.pin_range_mm),
         "end_face_points": int(face.sum()),
         "end_face_fill": fill,
+        "face_beyond_rim": face_beyond_rim(context, pl.point, axis, rot, centre_uv, radius, w_face, half,
+                                           int(face.sum())),
         "centre_source": source,
         "diameter_mm": float(2 * radius),
         "diameter_source": "side_wall" if "side_wall" in source else "end_face",
@@ -308,9 +340,13 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         pts = points[idx]
         with timer.stage("plane"):
             lp = local_plane(points, np.median(pts, axis=0), ext + 60.0, opts, pl, exclude=idx)
+        # the off-plate points around the candidate (for face_beyond_rim)
+        d = uv - 0.5 * (col_min(uv[grp]) + col_max(uv[grp]))
+        reach = 0.5 * ext + BEYOND_RIM_MM + BEYOND_RING_MM + 5.0
+        context = points[cand[np.einsum("ij,ij->i", d, d) < reach * reach]]
         try:
             with timer.stage("centre"):
-                m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth)
+                m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth, context=context)
         except PinposeError as exc:
             errors.append(exc)
             continue

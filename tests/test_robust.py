@@ -149,6 +149,36 @@ def test_a_washer_taken_for_the_end_face_is_refused():
 def test_end_face_fill_of_a_real_face(scene):
     p = pinpose.locate(scene["points"], method="robust", segmentation="none").pins[0]
     assert 0.7 < p.quality["end_face_fill"] < 1.4 and p.quality["plane_sampling"] >= 1
+    assert p.quality["face_beyond_rim"] < 0.05  # nothing at the face's height outside its rim
+
+
+def test_a_disc_cut_from_a_larger_flat_is_not_an_end_face():
+    """face_beyond_rim: about 0 when the face ends at its rim, about 1 when the flat goes on."""
+    from pinpose import confidence
+    from pinpose.robust import face_beyond_rim, pin_coordinates
+
+    rng = np.random.default_rng(5)
+    axis = np.array([0.0, 0.0, -1.0])  # toward the camera
+    origin = np.zeros(3)
+    _, _, rot = pin_coordinates(origin[None], origin, axis)
+
+    def flat(r_max, n):
+        r, a = r_max * np.sqrt(rng.random(n)), rng.uniform(0, 2 * np.pi, n)
+        uv = np.c_[r * np.cos(a), r * np.sin(a)]
+        return origin + uv @ rot[:, :2].T - axis * 20.0 + rng.normal(0, 0.1, (n, 3))
+
+    face = flat(25.0, 4000)
+    wall = flat(45.0, 13000)  # the same height, going on to 45 mm
+    steps = wall @ rot[:, :2]
+    below = wall[np.hypot(*steps.T) > 25.0] + axis * 15.0  # a washer 15 mm lower: not at the face's height
+    args = (origin, axis, rot, np.zeros(2), 25.0, 20.0, 1.2, len(face))
+    assert face_beyond_rim(np.vstack([face, below]), *args) < 0.02
+    assert face_beyond_rim(wall, *args) > 0.7
+    assert face_beyond_rim(None, *args) is None
+    good = {"plane_inliers": 5000, "end_face_points": 2000, "rim_fraction": 0.9, "end_face_height_mm": 20.0,
+            "centre_source": "face_rim", "end_face_fill": 1.02, "circle_rms_mm": 0.2, "face_beyond_rim": 0.0}
+    assert confidence.score(good) == (1.0, None)
+    assert confidence.score({**good, "face_beyond_rim": 0.8}) == (0.0, "END_FACE_UNBOUNDED")
 
 
 def test_in_box_matches_the_reference_test():
