@@ -102,6 +102,29 @@ def auto_pin_range(height_mm: np.ndarray, margin_mm: float = 6.0) -> tuple[float
     return max(0.5, face - margin_mm), face + margin_mm
 
 
+def grid_components(uv: np.ndarray, cell_mm: float, diagonal: bool = True, close: bool = False) -> tuple[np.ndarray, int]:
+    """Connected patches of 2-D points on a grid of ``cell_mm`` cells.
+
+    Parameters
+    ----------
+    uv : (N, 2) array, mm (N ≥ 1).
+    cell_mm : grid cell size.
+    diagonal : 8-connectivity (else 4).
+    close : bridge one-cell gaps first (a morphological closing; the gaps stay in their patch).
+
+    Returns
+    -------
+    (N,) patch label of each point (1..n) and the number of patches n.
+    """
+    ij = np.floor((uv - col_min(uv)) / cell_mm).astype(np.int64)
+    grid = np.zeros(col_max(ij) + 1, dtype=bool)
+    grid[ij[:, 0], ij[:, 1]] = True
+    if close:
+        grid |= ndimage.binary_closing(grid, iterations=1)
+    lab, n = ndimage.label(grid, structure=np.ones((3, 3)) if diagonal else None)
+    return lab[ij[:, 0], ij[:, 1]], int(n)
+
+
 def instances_2d(uv: np.ndarray, cell_mm: float = 3.0, min_points: int = 50, min_extent_mm: float = 12.0) -> list[np.ndarray]:
     """Split points into connected groups on a 2-D grid of ``cell_mm`` cells (8-connectivity).
 
@@ -110,12 +133,7 @@ def instances_2d(uv: np.ndarray, cell_mm: float = 3.0, min_points: int = 50, min
     """
     if len(uv) == 0:
         return []
-    ij = np.floor((uv - col_min(uv)) / cell_mm).astype(np.int64)
-    shape = col_max(ij) + 1
-    grid = np.zeros(shape, dtype=bool)
-    grid[ij[:, 0], ij[:, 1]] = True
-    lab, n = ndimage.label(grid, structure=np.ones((3, 3)))
-    point_lab = lab[ij[:, 0], ij[:, 1]]
+    point_lab, n = grid_components(uv, cell_mm)
     # the points of every group big enough, in one stable sort (not a pass over all points per
     # group: a cluttered whole scene has hundreds of groups and a million points)
     counts = np.bincount(point_lab, minlength=n + 1)

@@ -128,7 +128,7 @@ def own_plate(points: np.ndarray, plate: np.ndarray, pin: dict, others: Sequence
     have coplanar plates); of the rest, the connected patch (``cell_mm`` grid in the plate plane)
     nearest the pin's centre is kept, so a coplanar face elsewhere in the scene is not outlined.
     """
-    from scipy import ndimage
+    from .pin import grid_components
 
     idx = np.flatnonzero(plate)
     if len(idx) < 10:
@@ -142,12 +142,7 @@ def own_plate(points: np.ndarray, plate: np.ndarray, pin: dict, others: Sequence
     if len(idx) < 10:
         return np.zeros(len(points), bool)
     R = np.asarray(pin["rotation"], dtype=float)
-    xy = (p - c) @ R[:, :2]
-    ij = np.floor((xy - xy.min(axis=0)) / cell_mm).astype(int)
-    grid = np.zeros(ij.max(axis=0) + 1, bool)
-    grid[ij[:, 0], ij[:, 1]] = True
-    lab, n = ndimage.label(ndimage.binary_closing(grid, iterations=1) | grid)
-    comp = lab[ij[:, 0], ij[:, 1]]
+    comp, n = grid_components((p - c) @ R[:, :2], cell_mm, diagonal=False, close=True)
     if n > 1:  # the patch holding the plate point nearest the pin (its bore is a hole in it)
         comp_keep = comp == comp[int(np.argmin(d2))]
         idx = idx[comp_keep]
