@@ -34,8 +34,9 @@ LIP_ZONE_MM = 9.0
 MAX_PIN_EXTENT_MM = 180.0
 #: ``face_beyond_rim`` counts face-height points in the ring this far (mm) outside the fitted rim …
 BEYOND_RIM_MM = 4.0
-#: … and this wide (mm).
+#: … and this wide (mm), on about this many of the candidate's neighbours.
 BEYOND_RING_MM = 10.0
+BEYOND_SAMPLE = 8000
 #: A pin's local plate plane is fitted on at most this many of its neighbours (every k-th in scan order).
 LOCAL_PLANE_POINTS = 30_000
 #: The local plane looks at every k-th scan point, k chosen to leave about this many in all.
@@ -154,11 +155,12 @@ def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.nda
     """
     if context is None or not np.isfinite(radius) or radius <= 0 or n_face <= 0:
         return None
-    uv, w, _ = pin_coordinates(context, origin, axis)
-    layer = np.abs(w - w_face) < half_mm
-    r = np.hypot(*(uv[layer] - centre_uv).T)
+    step = max(1, len(context) // BEYOND_SAMPLE)  # a density ratio: a regular subset will do
+    d = context[::step] - origin
+    layer = np.abs(-(d @ axis) - w_face) < half_mm  # the height first: few points are at the face's
+    r = np.hypot(*(d[layer] @ rot[:, :2] - centre_uv).T)
     r0, r1 = radius + BEYOND_RIM_MM, radius + BEYOND_RIM_MM + BEYOND_RING_MM
-    n_ring = int(np.count_nonzero((r > r0) & (r < r1)))
+    n_ring = step * int(np.count_nonzero((r > r0) & (r < r1)))
     return float((n_ring / (np.pi * (r1 * r1 - r0 * r0))) / (n_face / (np.pi * radius * radius)))
 
 
@@ -341,9 +343,10 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         with timer.stage("plane"):
             lp = local_plane(points, np.median(pts, axis=0), ext + 60.0, opts, pl, exclude=idx)
         # the off-plate points around the candidate (for face_beyond_rim)
-        d = uv - 0.5 * (col_min(uv[grp]) + col_max(uv[grp]))
+        mid = 0.5 * (col_min(uv[grp]) + col_max(uv[grp]))
         reach = 0.5 * ext + BEYOND_RIM_MM + BEYOND_RING_MM + 5.0
-        context = points[cand[np.einsum("ij,ij->i", d, d) < reach * reach]]
+        near = (np.abs(uv[:, 0] - mid[0]) < reach) & (np.abs(uv[:, 1] - mid[1]) < reach)
+        context = points[cand[near]]
         try:
             with timer.stage("centre"):
                 m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth, context=context)
