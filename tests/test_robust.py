@@ -158,22 +158,22 @@ def test_a_disc_cut_from_a_larger_flat_is_not_an_end_face():
     from pinpose.robust import face_beyond_rim, pin_coordinates
 
     rng = np.random.default_rng(5)
-    axis = np.array([0.0, 0.0, -1.0])  # toward the camera
-    origin = np.zeros(3)
+    axis = np.array([0.0, 0.0, 1.0])  # the plate normal, away from the camera
+    origin = np.zeros(3)  # on the plate
     _, _, rot = pin_coordinates(origin[None], origin, axis)
 
-    def flat(r_max, n):
+    def disc(r_max, n, height_mm):  # a flat disc of uniform density, height_mm toward the camera
         r, a = r_max * np.sqrt(rng.random(n)), rng.uniform(0, 2 * np.pi, n)
         uv = np.c_[r * np.cos(a), r * np.sin(a)]
-        return origin + uv @ rot[:, :2].T - axis * 20.0 + rng.normal(0, 0.1, (n, 3))
+        return origin + uv @ rot[:, :2].T - axis * height_mm + rng.normal(0, 0.1, (n, 3))
 
-    face = flat(25.0, 4000)
-    wall = flat(45.0, 13000)  # the same height, going on to 45 mm
-    steps = wall @ rot[:, :2]
-    below = wall[np.hypot(*steps.T) > 25.0] + axis * 15.0  # a washer 15 mm lower: not at the face's height
+    face = disc(25.0, 4000, 20.0)
+    larger_flat = disc(45.0, 13000, 20.0)  # the same height and density, going on to 45 mm
+    washer = disc(45.0, 13000, 5.0)
+    washer = washer[np.hypot(*(washer @ rot[:, :2]).T) > 25.0]  # around the pin, 15 mm lower
     args = (origin, axis, rot, np.zeros(2), 25.0, 20.0, 1.2, len(face))
-    assert face_beyond_rim(np.vstack([face, below]), *args) < 0.02
-    assert face_beyond_rim(wall, *args) > 0.7
+    assert face_beyond_rim(np.vstack([face, washer]), *args) < 0.02
+    assert face_beyond_rim(larger_flat, *args) > 0.7
     assert face_beyond_rim(None, *args) is None
     good = {"plane_inliers": 5000, "end_face_points": 2000, "rim_fraction": 0.9, "end_face_height_mm": 20.0,
             "centre_source": "face_rim", "end_face_fill": 1.02, "circle_rms_mm": 0.2, "face_beyond_rim": 0.0}
