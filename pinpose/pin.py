@@ -102,7 +102,8 @@ def auto_pin_range(height_mm: np.ndarray, margin_mm: float = 6.0) -> tuple[float
     return max(0.5, face - margin_mm), face + margin_mm
 
 
-def grid_components(uv: np.ndarray, cell_mm: float, diagonal: bool = True, close: bool = False) -> tuple[np.ndarray, int]:
+def grid_components(uv: np.ndarray, cell_mm: float, diagonal: bool = True, close: bool = False,
+                    thin: bool = False) -> tuple[np.ndarray, int]:
     """Connected patches of 2-D points on a grid of ``cell_mm`` cells.
 
     Parameters
@@ -111,17 +112,27 @@ def grid_components(uv: np.ndarray, cell_mm: float, diagonal: bool = True, close
     cell_mm : grid cell size.
     diagonal : 8-connectivity (else 4).
     close : bridge one-cell gaps first (a morphological closing; the gaps stay in their patch).
+    thin : patches are found on the grid less its strips one or two cells wide (a morphological
+        opening), then take back the cells next to them: a coplanar edge of other steel touching a
+        plate does not join it, and the plate keeps its own edge.
 
     Returns
     -------
-    (N,) patch label of each point (1..n) and the number of patches n.
+    (N,) patch label of each point (1..n; 0 for a point in a dropped strip) and the number of patches n.
     """
     ij = np.floor((uv - col_min(uv)) / cell_mm).astype(np.int64)
     grid = np.zeros(col_max(ij) + 1, dtype=bool)
     grid[ij[:, 0], ij[:, 1]] = True
     if close:
         grid |= ndimage.binary_closing(grid, iterations=1)
-    lab, n = ndimage.label(grid, structure=np.ones((3, 3)) if diagonal else None)
+    structure = np.ones((3, 3)) if diagonal else None
+    if not thin:
+        lab, n = ndimage.label(grid, structure=structure)
+        return lab[ij[:, 0], ij[:, 1]], int(n)
+    # patches are found on the grid's core (an opening); the cells around the core take its label
+    # back (a patch keeps its edge), a strip's further cells none
+    lab, n = ndimage.label(ndimage.binary_opening(grid, iterations=1), structure=structure)
+    lab = np.where(lab > 0, lab, ndimage.grey_dilation(lab, size=(3, 3))) * grid
     return lab[ij[:, 0], ij[:, 1]], int(n)
 
 

@@ -98,11 +98,18 @@ def segment_points(points: np.ndarray, pin: dict, plate_tol_mm: float = 1.5) -> 
     d = (points - c) @ n  # positive away from the camera; the plate sits near +protrusion
     q = pin.get("quality", {}) or {}
     lo, hi = q.get("pin_range_mm") or (0.0, 0.0)
-    # the plate is the densest layer behind the end face: the mode of d over d > 0
-    behind = d[d > 0.5]
+    # the plate is the densest layer behind the end face (the mode of d over d > 0), looked for near
+    # the height the method measured when it reports one: a larger flat behind the face (a member,
+    # another plate) can hold more points than the pin's own plate
+    expected = q.get("end_face_height_mm")
+    edges_mm, best = q.get("slab_edges_mm"), q.get("slab_index")
+    if expected is None and edges_mm and best is not None:
+        expected = 0.5 * (edges_mm[best] + edges_mm[best + 1])  # the paper's centre: the densest slab's middle
+    lo_d, hi_d = (0.0, max(float(hi) + 10.0, 1.0)) if expected is None else (max(0.0, expected - 4.0), expected + 4.0)
+    behind = d[(d > max(0.5, lo_d)) & (d < hi_d)]
     if len(behind):
-        span = max(float(hi) + 10.0, 1.0)
-        hist, edges = np.histogram(behind, bins=max(8, int(span / 0.5)), range=(0.0, span))
+        span = hi_d - lo_d
+        hist, edges = np.histogram(behind, bins=max(8, int(span / 0.5)), range=(lo_d, hi_d))
         k = int(np.argmax(hist))
         sel = behind[(behind >= edges[k] - 1.0) & (behind <= edges[k + 1] + 1.0)]
         offset = float(np.median(sel)) if len(sel) else float(edges[k])
@@ -112,7 +119,6 @@ def segment_points(points: np.ndarray, pin: dict, plate_tol_mm: float = 1.5) -> 
     plate = np.abs(height) <= plate_tol_mm
     band = (height > lo) & (height < hi) & ~plate if hi > lo else np.zeros(len(points), bool)
     slab = np.full(len(points), -1)
-    edges_mm = q.get("slab_edges_mm")
     if edges_mm:
         e = np.asarray(edges_mm, dtype=float)
         idx = np.clip(np.searchsorted(e, height, side="right") - 1, 0, len(e) - 2)
@@ -125,8 +131,9 @@ def own_plate(points: np.ndarray, plate: np.ndarray, pin: dict, others: Sequence
     """The part of a pin's plate layer ``plate`` (bool, N) that is this pin's own plate.
 
     Points nearer another located pin's centre belong to that pin (two joints along one member
-    have coplanar plates); of the rest, the connected patch (``cell_mm`` grid in the plate plane)
-    nearest the pin's centre is kept, so a coplanar face elsewhere in the scene is not outlined.
+    have coplanar plates); of the rest, the connected patch (``cell_mm`` grid in the plate plane,
+    thin strips dropped) holding most plate points around the pin is kept, so a coplanar face
+    elsewhere in the scene, or a coplanar edge touching the plate, is not outlined.
     """
     from .pin import grid_components
 
@@ -142,10 +149,16 @@ def own_plate(points: np.ndarray, plate: np.ndarray, pin: dict, others: Sequence
     if len(idx) < 10:
         return np.zeros(len(points), bool)
     R = np.asarray(pin["rotation"], dtype=float)
-    comp, n = grid_components((p - c) @ R[:, :2], cell_mm, diagonal=False, close=True)
-    if n > 1:  # the patch holding the plate point nearest the pin (its bore is a hole in it)
-        comp_keep = comp == comp[int(np.argmin(d2))]
-        idx = idx[comp_keep]
+    comp, n = grid_components((p - c) @ R[:, :2], cell_mm, diagonal=False, close=True, thin=True)
+    # the patch with most of the plate points around the pin (its bore is a hole in it; the single
+    # nearest point may be a stray one at the plate's height, a washer's or a flying pixel)
+    diameter = float((pin.get("quality") or {}).get("diameter_mm") or 0.0)
+    reach = max(60.0, diameter if np.isfinite(diameter) else 0.0)
+    around = comp[(d2 <= reach * reach) & (comp > 0)]
+    if len(around):
+        idx = idx[comp == np.bincount(around).argmax()]
+    elif n > 0:
+        idx = idx[comp == comp[int(np.argmin(np.where(comp > 0, d2, np.inf)))]]
     out = np.zeros(len(points), bool)
     out[idx] = True
     return out

@@ -110,6 +110,27 @@ def test_each_pin_outlines_its_own_plate():
     # a lone coplanar patch far from the only pin is dropped too
     alone = render.own_plate(pts, layer, pins[0])
     assert alone[:4000].all() and not alone[4000:].any()
+    # a coplanar strip (a member's edge) 5 mm wide touching plate 0 does not join its outline
+    strip = np.column_stack([rng.uniform(-400, -100, 1500), rng.uniform(-2.5, 2.5, 1500), np.full(1500, 600.0)])
+    with_strip = np.vstack([plates[0], strip])
+    own = render.own_plate(with_strip, np.ones(len(with_strip), bool), pins[0])
+    assert own[:4000].all() and own[4000:].mean() < 0.15  # a cell or three at the junction
     ring = render._rim_circle({**pins[0], "quality": {"diameter_mm": 50.0}})
     assert np.allclose(np.linalg.norm(ring - pins[0]["center_mm"], axis=1), 25.0)
     assert render._rim_circle({**pins[0], "quality": {}}) is None
+
+
+def test_the_plate_is_looked_for_at_the_measured_height():
+    """A larger flat behind the end face (a member) must not be drawn as the pin's plate."""
+    rng = np.random.default_rng(2)
+
+    def layer(depth_mm, n, r_mm):
+        xy = rng.uniform(-r_mm, r_mm, (n, 2))
+        return np.c_[xy, np.full(n, 500.0 + depth_mm) + rng.normal(0, 0.1, n)]
+
+    pts = np.vstack([layer(0.0, 2000, 25.0), layer(30.0, 3000, 90.0), layer(48.0, 20000, 300.0)])
+    pin = {"normal": [0.0, 0.0, 1.0], "center_mm": [0.0, 0.0, 500.0],
+           "quality": {"pin_range_mm": [24.0, 50.0], "end_face_height_mm": 30.0}}
+    assert abs(render.segment_points(pts, pin)["plate_offset_mm"] - 30.0) < 0.5
+    pin["quality"].pop("end_face_height_mm")  # nothing measured: the densest layer, the member at 48 mm
+    assert abs(render.segment_points(pts, pin)["plate_offset_mm"] - 48.0) < 0.5
