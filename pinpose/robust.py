@@ -342,11 +342,15 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         pts = points[idx]
         with timer.stage("plane"):
             lp = local_plane(points, np.median(pts, axis=0), ext + 60.0, opts, pl, exclude=idx)
-        # the off-plate points around the candidate (for face_beyond_rim)
-        mid = 0.5 * (col_min(uv[grp]) + col_max(uv[grp]))
-        reach = 0.5 * ext + BEYOND_RIM_MM + BEYOND_RING_MM + 5.0
-        near = (np.abs(uv[:, 0] - mid[0]) < reach) & (np.abs(uv[:, 1] - mid[1]) < reach)
-        context = points[cand[near]]
+        # the points around the candidate for face_beyond_rim: a whole off-plate group is its own
+        # (a flat that goes on past the rim is connected to it); a network pin cut from a wider
+        # group (voted_pins, keys from 100) needs the group's points around the cut
+        context = pts
+        if k >= 100:
+            mid = 0.5 * (col_min(uv[grp]) + col_max(uv[grp]))
+            reach = 0.5 * ext + BEYOND_RIM_MM + BEYOND_RING_MM + 5.0
+            near = (np.abs(uv[:, 0] - mid[0]) < reach) & (np.abs(uv[:, 1] - mid[1]) < reach)
+            context = points[cand[near]]
         try:
             with timer.stage("centre"):
                 m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth, context=context)
