@@ -21,6 +21,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from .errors import PinposeError
+from .pin import grid_components
 
 MAX_DRAWN_POINTS = 80_000
 SEGMENT_COLOURS = {0: "#b0b0b0", 1: "#4c72b0", 2: "#dd8452"}
@@ -135,8 +136,6 @@ def own_plate(points: np.ndarray, plate: np.ndarray, pin: dict, others: Sequence
     thin strips dropped) holding most plate points around the pin is kept, so a coplanar face
     elsewhere in the scene, or a coplanar edge touching the plate, is not outlined.
     """
-    from .pin import grid_components
-
     idx = np.flatnonzero(plate)
     if len(idx) < 10:
         return plate

@@ -240,6 +240,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
             radius = float(np.median(np.linalg.norm(centre.rim_samples(outer, centre_uv, bins=bins, quantile=1.0) - centre_uv, axis=1)))
         coverage = max(f["coverage"] for _, f in fits)
     # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
+    n_face = int(len(face_uv))
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
     # a pin's end face is a filled disc: about 36 % of its points lie within 0.6 R of the centre;
     # a washer or a retaining ring taken for the face is a ring with (almost) none there
@@ -253,10 +254,9 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "pin_points": int(len(pts)),
         "end_face_height_mm": float(w_c),
         "pin_range_mm": [max(0.5, face_h - 6.0), face_h + 6.0] if opts.pin_range_mm is None else list(opts.pin_range_mm),
-        "end_face_points": int(face.sum()),
+        "end_face_points": n_face,
         "end_face_fill": fill,
-        "face_beyond_rim": face_beyond_rim(context, pl.point, axis, rot, centre_uv, radius, w_face, half,
-                                           int(face.sum())),
+        "face_beyond_rim": face_beyond_rim(context, pl.point, axis, rot, centre_uv, radius, w_face, half, n_face),
         "centre_source": source,
         "diameter_mm": float(2 * radius),
         "diameter_source": "side_wall" if "side_wall" in source else "end_face",
@@ -314,16 +314,16 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         uv = (points[cand] - pl.point) @ g[:, :2]
         groups = pin.instances_2d(uv)
     found, errors = [], []
-    candidates = []  # (seed index, indices into cand, extent in the plate plane)
+    candidates = []  # (seed index, indices into cand, extent in the plate plane, cut from a wider group)
     for k, grp in enumerate(groups[:12]):
         guv = uv[grp]
         ext = float((col_max(guv) - col_min(guv)).max())
         if ext <= MAX_PIN_EXTENT_MM:
-            candidates.append((k, grp, ext))
+            candidates.append((k, grp, ext, False))
             continue
         idx = cand[grp]
         if votes is not None:  # a pin touching other steel (a keeper bar, a bolt): the network's pins in it
-            candidates += [(100 * (k + 1) + j, g, e) for j, (g, e) in enumerate(voted_pins(grp, uv, votes[idx]))]
+            candidates += [(100 * (k + 1) + j, g, e, True) for j, (g, e) in enumerate(voted_pins(grp, uv, votes[idx]))]
         pts = points[idx]
         if depth < 2 and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
             try:
@@ -332,7 +332,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
                 errors += errs
             except PinposeError as exc:
                 errors.append(exc)
-    for k, grp, ext in candidates:
+    for k, grp, ext, cut in candidates:
         idx = cand[grp]
         if float(np.median(h[idx])) <= 0:
             continue  # behind the plate: not a pin standing toward the camera
@@ -344,9 +344,9 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
             lp = local_plane(points, np.median(pts, axis=0), ext + 60.0, opts, pl, exclude=idx)
         # the points around the candidate for face_beyond_rim: a whole off-plate group is its own
         # (a flat that goes on past the rim is connected to it); a network pin cut from a wider
-        # group (voted_pins, keys from 100) needs the group's points around the cut
+        # group (voted_pins) needs the group's points around the cut
         context = pts
-        if k >= 100:
+        if cut:
             mid = 0.5 * (col_min(uv[grp]) + col_max(uv[grp]))
             reach = 0.5 * ext + BEYOND_RIM_MM + BEYOND_RING_MM + 5.0
             near = (np.abs(uv[:, 0] - mid[0]) < reach) & (np.abs(uv[:, 1] - mid[1]) < reach)
