@@ -115,6 +115,8 @@ def main() -> None:
         arun, arecs = read_predictions(a.auto)
         asum = json.loads((Path(a.auto) / "summary.json").read_text())
         at = tables(asum, arun["methods"])
+        frame_file = Path(a.auto) / "frame_table.md"
+        frame_md = frame_file.read_text().strip() if frame_file.is_file() else "(run `pinpose bench` again to write frame_table.md)"
         auto_md = f"""## With the shipped network (`--segmentation auto`)
 The same test set, raw scenes in: the network (docs/model-card.md) labels every point; `paper` gets
 the points it calls pin or plate (data1), `robust` gets the whole cloud with the labels (the network
@@ -133,6 +135,13 @@ centre), `paper` for none, so `robust`'s `segment` stage below holds them. Wall 
 {at['conditions']}
 
 {at['failures']}
+
+By how much of each pin's end-face rim lies inside the image (`frame_table.md`: the true rim
+circle projected with truth.json's camera; occlusion not counted). A pin counts as in view, and is
+scored above, from 30 returns on the pin; a further joint at the image's edge can have its end face
+mostly or wholly outside the frame, where no method can see the centre it is asked for.
+
+{frame_md}
 
 {at['timing']}
 """

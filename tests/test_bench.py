@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from pinpose.bench.metrics import attitude_deg, is_success, pose_errors, summarize, wrap_deg
+from pinpose.bench.metrics import attitude_deg, is_success, pose_errors, rim_in_frame, summarize, wrap_deg
 from pinpose.frame import frame_from_normal
 from pinpose.io import write_ply
 from pinpose.testing import analytic_scene
@@ -33,7 +33,10 @@ def dataset(tmp_path_factory):
         pin = {"id": 0, "center_mm": s["center_mm"].tolist(), "normal": s["normal"].tolist(),
                "euler_deg": frame_from_normal(s["normal"]).euler_deg, "diameter_mm": s["diameter_mm"],
                "protrusion_mm": s["protrusion_mm"], "pin_range_mm": list(s["pin_range_mm"]), "conditions": conds}
-        (f / "truth.json").write_text(json.dumps({"scene": name, "seed": i, "conditions": conds, "pins": [pin]}))
+        fpx = 120 / np.tan(np.radians(20))  # analytic_scene's 40° across 240 pixels
+        cam = {"fx": fpx, "fy": fpx, "cx": 119.5, "cy": 89.5, "width": 240, "height": 180}
+        (f / "truth.json").write_text(json.dumps({"scene": name, "seed": i, "conditions": conds, "pins": [pin],
+                                                  "camera": cam}))
         names.append(name)
     (d / "manifest.json").write_text(json.dumps({"seed": 0, "scenes": [{"scene": n} for n in names]}))
     return d
@@ -56,6 +59,17 @@ def test_metrics_conventions():
     assert s["success"]["1.5/1.5"]["rate"] == 0.5 and s["mae"]["X"] == pytest.approx(1.0)
 
 
+def test_rim_in_frame_measures_the_share_of_the_rim_inside_the_image():
+    cam = {"fx": 500.0, "fy": 500.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}
+    pin = {"center_mm": [0.0, 0.0, 500.0], "axis": [0.0, 0.0, 1.0], "diameter_mm": 60.0}
+    assert rim_in_frame(pin, cam) == 1.0
+    # centre on the right edge of the image (x = 320 px from the centre, 320 mm at z = 500 mm)
+    edge = dict(pin, center_mm=[320.0 * 500 / 500.0, 0.0, 500.0])
+    assert rim_in_frame(edge, cam) == pytest.approx(0.5, abs=0.03)
+    assert rim_in_frame(dict(pin, center_mm=[0.0, 0.0, -500.0]), cam) == 0.0  # behind the camera
+    assert rim_in_frame({"center_mm": [0, 0, 500]}, cam) is None
+
+
 def test_bench_cli_end_to_end(dataset, tmp_path):
     out = tmp_path / "res"
     r = subprocess.run([sys.executable, "-m", "pinpose", "bench", "--data", str(dataset), "--methods", "paper,fpfh-icp",
@@ -70,6 +84,7 @@ def test_bench_cli_end_to_end(dataset, tmp_path):
     assert set(summary["by_condition"]) == {"clean", "far"}
     report = (out / "report.md").read_text()
     assert "success 1.5 mm/1.5°" in report and "`fpfh-icp`" in report
+    assert "| whole rim in the image | `paper` | 2 | 100.0%" in (out / "frame_table.md").read_text()
     for png in ("errors.png", "axis_errors.png", "success_by_condition.png"):
         assert (out / png).stat().st_size > 1000
 

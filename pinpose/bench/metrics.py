@@ -55,6 +55,37 @@ def pose_errors(center_mm, normal, truth_pin: dict) -> dict:
     return out
 
 
+def rim_in_frame(pin: dict, camera: dict, n: int = 72) -> Optional[float]:
+    """Share of a truth pin's end-face rim that the camera's image holds (0–1), or None.
+
+    The rim is the circle of ``pin["diameter_mm"]`` about ``pin["center_mm"]`` in the plane normal
+    to ``pin["axis"]`` (camera frame, mm), sampled at ``n`` angles and projected with the pinhole
+    ``camera`` of truth.json (``fx, fy, cx, cy, width, height``, pixels); a sample counts when it
+    lies in front of the camera and within the image. Occlusion is not considered: this measures
+    the frame, not the view. None when the truth lacks a field.
+    """
+    try:
+        c = np.asarray(pin["center_mm"], dtype=np.float64)
+        a = np.asarray(pin.get("axis", pin.get("normal")), dtype=np.float64)
+        r = 0.5 * float(pin["diameter_mm"])
+        fx, fy, cx, cy = (float(camera[k]) for k in ("fx", "fy", "cx", "cy"))
+        w, h = float(camera["width"]), float(camera["height"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    a = a / np.linalg.norm(a)
+    u = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(a, u)
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    p = c + r * (np.cos(th)[:, None] * u + np.sin(th)[:, None] * v)
+    z = p[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        px, py = fx * p[:, 0] / z + cx, fy * p[:, 1] / z + cy
+    # pixel centres run 0..w-1: a sample within half a pixel of the outer ones is in the image
+    inside = (z > 0) & (px >= -0.5) & (px <= w - 0.5) & (py >= -0.5) & (py <= h - 0.5)
+    return float(inside.mean())
+
+
 def is_success(rec: dict, tol_mm: float, tol_deg: float) -> bool:
     """True when the record is an accepted pose within the tolerances on every axis."""
     e = rec.get("errors")

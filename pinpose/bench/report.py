@@ -103,6 +103,48 @@ def view_table(records: dict[str, list[dict]], angles: dict[str, float], methods
                    "median \\|Δc\\| mm", "median normal err °"], rows)
 
 
+#: Bins of :func:`~pinpose.bench.metrics.rim_in_frame` (share of the end face's rim inside the image).
+FRAME_BINS = (("whole rim in the image", 1.0, 1.01), ("rim cut by the image edge, ≥ 50 % inside", 0.5, 1.0),
+              ("rim mostly outside the image (< 50 % inside)", 0.0, 0.5))
+
+
+def frame_shares(data: str, scenes: list[str]) -> dict[tuple[str, int], float]:
+    """Per ``(scene, pin id)`` the share of the pin's end-face rim inside the image (truth camera)."""
+    from .metrics import rim_in_frame
+
+    out = {}
+    for name in scenes:
+        try:
+            truth = json.loads((Path(data) / name / "truth.json").read_text())
+        except (OSError, ValueError):
+            continue
+        cam = truth.get("camera")
+        for pin in truth.get("pins", []) if cam else []:
+            share = rim_in_frame(pin, cam)
+            if share is not None:
+                out[(name, int(pin.get("id", 0)))] = share
+    return out
+
+
+def frame_table(records: dict[str, list[dict]], shares: dict[tuple[str, int], float], methods: list[str]) -> str:
+    """Success at both tolerances and the reported failures by how much of the end face's rim is in the image."""
+    from .metrics import summarize
+
+    rows = []
+    for label, lo, hi in FRAME_BINS:
+        for m in methods:
+            g = [r for r in records[m] if r.get("status") != "not_visible"
+                 and lo <= shares.get((r["scene"], int(r.get("pin_id", -1))), -1.0) < hi]
+            if not g:
+                continue
+            s = summarize(g)
+            codes = ", ".join(f"{c} {k}" for c, k in sorted(s["failure_codes"].items())) or "none"
+            rows.append([label, f"`{m}`", str(s["n"]),
+                         *(_pct(s["success"][f"{a:g}/{b:g}"]["rate"]) for a, b in TOLERANCES), codes])
+    return _table(["end face in the image", "method", "pins", "success 1.5/1.5", "success 0.5/0.5",
+                   "reported failures"], rows)
+
+
 def plot_errors(records: dict[str, list[dict]], path: Path) -> None:
     """Cumulative distributions of the centre and normal errors per method (failures at +∞)."""
     import matplotlib
@@ -209,6 +251,9 @@ def write_report(out: str | Path, run: Optional[dict] = None, records: Optional[
     angles = view_angles(cfg["data"], run["scenes"])
     t["view"] = view_table(records, angles, methods) if angles else "(no view angles in the truth)"
     (out / "view_table.md").write_text(t["view"] + "\n")
+    shares = frame_shares(cfg["data"], run["scenes"])
+    t["frame"] = frame_table(records, shares, methods) if shares else "(no camera in the truth)"
+    (out / "frame_table.md").write_text(t["frame"] + "\n")
     n_scenes = len(run["scenes"])
     text = f"""# pinpose bench report
 
@@ -228,6 +273,9 @@ the angle (paper §3.6); reported failures are never successes. MSE/MAE are over
 
 ## By view angle (camera axis vs plate normal, truth.json `view`)
 {t['view']}
+
+## By end face in the image (share of the true rim that projects inside the frame, truth.json `camera`)
+{t['frame']}
 
 ## Reported failures
 {t['failures']}
