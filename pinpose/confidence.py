@@ -19,6 +19,10 @@ RAMPS: tuple[tuple[str, float, float], ...] = (
     ("tilt_deg", 1.5, 3.0),
     ("end_face_points", 300, 40),
 )
+#: A pin refused ``RIM_NOT_SEEN`` whose fitted rim runs this far out of the view (``rim_in_view``
+#: below this share) is refused ``END_FACE_OUT_OF_FRAME`` instead: the rest of the rim was never in
+#: the image, so the robot should aim the camera at the pin (not clean it, not give up on it).
+IN_VIEW_SHARE = 0.9
 #: Reject below this confidence.
 THRESHOLD = 0.5
 #: Hard limits: (figure, comparison, limit, reason code).
@@ -58,6 +62,9 @@ def score(quality: dict) -> tuple[float, str | None]:
     for key, op, limit, code in HARD_LIMITS:
         v = quality.get(key)
         if v is not None and ((op == "<" and v < limit) or (op == ">" and v > limit)):
+            seen = quality.get("rim_in_view")
+            if code == "RIM_NOT_SEEN" and seen is not None and seen < IN_VIEW_SHARE:
+                code = "END_FACE_OUT_OF_FRAME"
             return 0.0, code
     if quality.get("centre_source") == "centroid":
         return 0.0, "NO_RIM_CIRCLE"

@@ -37,6 +37,8 @@ BEYOND_RIM_MM = 4.0
 #: … and this wide (mm), on about this many of the candidate's neighbours.
 BEYOND_RING_MM = 10.0
 BEYOND_SAMPLE = 8000
+#: The view's extent (:func:`view_bounds`) is taken over about this many scan points.
+VIEW_BOUNDS_POINTS = 40_000
 #: A pin's local plate plane is fitted on at most this many of its neighbours (every k-th in scan order).
 LOCAL_PLANE_POINTS = 30_000
 #: The local plane looks at every k-th scan point, k chosen to leave about this many in all.
@@ -272,6 +274,43 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     return {"center_mm": c3, "quality": quality, "end_face_normal": face_normal}
 
 
+def view_bounds(points: np.ndarray, n: int = VIEW_BOUNDS_POINTS) -> np.ndarray | None:
+    """The cloud's extent in normalised image coordinates: ``[[x/z min, y/z min], [x/z max, y/z max]]``
+    over every k-th point (about ``n``: every row of a scan keeps points within a few pixels of its
+    ends), None when no point lies in front of the camera. Within a camera's frame this is the
+    image, less the parts where nothing returned."""
+    _, sub = scan_subset(points, n)
+    z = sub[:, 2]
+    if not (z > 0).all():
+        sub = sub[z > 0]
+        z = sub[:, 2]
+    if not len(sub):
+        return None
+    x, y = sub[:, 0] / z, sub[:, 1] / z
+    return np.array([[x.min(), y.min()], [x.max(), y.max()]])
+
+
+def rim_in_view(center_mm: np.ndarray, axis: np.ndarray, radius_mm: float, bounds: np.ndarray | None,
+                n: int = 72) -> float | None:
+    """Share of the circle (``radius_mm`` about ``center_mm``, normal to ``axis``; camera frame)
+    whose points lie in front of the camera and within ``bounds`` (normalised image coordinates,
+    :func:`view_bounds`). None without bounds or radius."""
+    if bounds is None or not np.isfinite(radius_mm) or radius_mm <= 0:
+        return None
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    u = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(a, u)
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    p = np.asarray(center_mm, dtype=np.float64) + radius_mm * (np.cos(th)[:, None] * u + np.sin(th)[:, None] * v)
+    z = p[:, 2]
+    front = z > 0
+    xy = p[front, :2] / z[front, None]
+    inside = np.all((xy >= bounds[0]) & (xy <= bounds[1]), axis=1)
+    return float(np.count_nonzero(inside) / n)
+
+
 def plate_width_mm(inliers: np.ndarray) -> float:
     """Width of a planar patch across its narrow direction (4 standard deviations of its points)."""
     if len(inliers) < 10:
@@ -462,8 +501,9 @@ def pin_vote(labels: np.ndarray) -> float:
     return float((labels == 2).mean()) if len(labels) else 0.0
 
 
-def _score(found: list[dict], opts: LocateOptions, timer: Timer, search: str) -> list[dict]:
-    """Frame, confidence and status of each measured pin; ``search`` says where it was found."""
+def _score(found: list[dict], opts: LocateOptions, timer: Timer, search: str, bounds: np.ndarray | None) -> list[dict]:
+    """Frame, confidence and status of each measured pin; ``search`` says where it was found,
+    ``bounds`` (:func:`view_bounds`) how far the view reaches."""
     results = []
     for m in found:
         with timer.stage("frame"):
@@ -471,6 +511,7 @@ def _score(found: list[dict], opts: LocateOptions, timer: Timer, search: str) ->
             fr = frame.frame_from_normal(z)
         m["quality"]["reference_axis"] = fr.reference_axis
         m["quality"]["search"] = search
+        m["quality"]["rim_in_view"] = rim_in_view(m["center_mm"], z, 0.5 * m["quality"]["diameter_mm"], bounds)
         conf, reason = confidence.score(m["quality"])
         results.append({"center_mm": m["center_mm"], "rotation": fr.rotation, "quality": m["quality"],
                         "confidence": conf, "status": "ok" if reason is None else "rejected", "reason": reason})
@@ -499,9 +540,11 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
     search runs on the region around its pin and plate points, and a candidate that the network
     does not call pin (``MIN_PIN_VOTE``) is dropped: a bolt head or a member's end is not a pin.
     """
+    with timer.stage("frame"):
+        bounds = view_bounds(points)
     if labels is None:
         found, errors = find_pins(points, opts, timer)
-        results = _score(found, opts, timer, "whole_cloud")
+        results = _score(found, opts, timer, "whole_cloud", bounds)
     else:
         found, errors = [], []
         with timer.stage("region"):  # the network's search region (its own stage: not the network)
@@ -511,7 +554,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
                 found, errors = find_pins(points[roi], opts, timer, votes=labels[roi])
             except PinposeError as exc:
                 errors = [exc]
-        results = _dedupe(_score(found, opts, timer, "network_roi"))  # a split pin can also be found by recursion
+        results = _dedupe(_score(found, opts, timer, "network_roi", bounds))  # a split pin can also be found by recursion
         if GEOMETRY_FALLBACK and not any(r["status"] == "ok" for r in results):
             # the network missed the joint (or only gave doubtful pins): search the whole cloud by
             # geometry alone; the confidence still decides what is reported as a pose
@@ -519,7 +562,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
                 more, errs = find_pins(points, opts, timer)
             except PinposeError as exc:
                 more, errs = [], [exc]
-            results += _score(more, opts, timer, "whole_cloud")
+            results += _score(more, opts, timer, "whole_cloud", bounds)
             errors += errs
             results = _dedupe(results)
     if not results:

@@ -249,3 +249,20 @@ def test_a_pin_touching_a_bar_is_split_out_by_the_network_labels(scene, monkeypa
     monkeypatch.setattr(robust, "GEOMETRY_FALLBACK", False)
     with pytest.raises(PinposeError, match="no pin"):  # without the split the pin is lost
         robust.locate_robust(allp, opts, Timer(), labels=labels)
+
+
+def test_a_pin_cut_by_the_image_edge_is_refused_as_out_of_frame():
+    s = analytic_scene(seed=3)
+    pts = s["points"]
+    c = s["center_mm"]
+    x0 = (c[0] - 0.45 * s["diameter_mm"] / 2) / c[2]  # an image column through the end face: ~35 % of the rim left of it
+    left = pts[:, 0] / pts[:, 2] < x0
+    cut = pinpose.locate(pts[left], method="robust", segmentation="none").pins[0]  # the frame ends there
+    assert cut.status == "rejected" and cut.reason == "END_FACE_OUT_OF_FRAME"
+    assert cut.quality["rim_in_view"] < 0.5 and cut.quality["rim_fraction"] < 0.42
+    # the same part of the face missing inside the view (the plate beyond it still seen): not the frame
+    hidden = pinpose.locate(pts[left | (s["labels"] == 1)], method="robust", segmentation="none").pins[0]
+    assert hidden.status == "rejected" and hidden.reason == "RIM_NOT_SEEN"
+    assert hidden.quality["rim_in_view"] == 1.0
+    whole = pinpose.locate(pts, method="robust", segmentation="none").pins[0]
+    assert whole.status == "ok" and whole.quality["rim_in_view"] == 1.0

@@ -72,18 +72,11 @@ def rim_in_frame(pin: dict, camera: dict, n: int = 72) -> Optional[float]:
         w, h = float(camera["width"]), float(camera["height"])
     except (KeyError, TypeError, ValueError):
         return None
-    a = a / np.linalg.norm(a)
-    u = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(a, u)
-    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
-    p = c + r * (np.cos(th)[:, None] * u + np.sin(th)[:, None] * v)
-    z = p[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        px, py = fx * p[:, 0] / z + cx, fy * p[:, 1] / z + cy
-    # pixel centres run 0..w-1: a sample within half a pixel of the outer ones is in the image
-    inside = (z > 0) & (px >= -0.5) & (px <= w - 0.5) & (py >= -0.5) & (py <= h - 0.5)
-    return float(inside.mean())
+    from ..robust import rim_in_view
+
+    # pixel centres run 0..w-1: a rim point within half a pixel of the outer ones is in the image
+    bounds = np.array([[(-0.5 - cx) / fx, (-0.5 - cy) / fy], [(w - 0.5 - cx) / fx, (h - 0.5 - cy) / fy]])
+    return rim_in_view(c, a, r, bounds, n)
 
 
 def is_success(rec: dict, tol_mm: float, tol_deg: float) -> bool:
