@@ -34,6 +34,11 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     # network of the third session, one correct pose at 39 % is refused here (another also fails
     # END_FACE_IS_A_RING). Not moved after any test run.
     ("rim_fraction", "<", 0.42, "RIM_NOT_SEEN"),
+    # the end face's own rim, too: a side wall alone does not say where the face is (a keeper bar's
+    # rounded end labelled pin was accepted from its "wall" at 58 %, face rim 0 %, on a development
+    # split, seed 8500; every correct pose accepted on the calibration, tuning and development
+    # splits saw at least 47 % of its face's rim)
+    ("face_rim_fraction", "<", 0.42, "RIM_NOT_SEEN"),
     ("end_face_height_mm", "<", 5.0, "NOT_A_PIN"),
     # a filled disc scores about 1 (0.72 was the lowest of 129 correct poses on the calibration
     # split); a washer or retaining ring taken for the end face scores about 0

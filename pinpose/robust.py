@@ -56,7 +56,9 @@ ROI_GRID_CELLS = 400_000
 MIN_PLATE_VOTES = 500
 #: With the network: a candidate is a pin when at least this share of its points is labelled pin.
 MIN_PIN_VOTE = 0.3
-#: With the network: when its region gives no accepted pin, search the whole cloud by geometry.
+#: With the network: when its region gives no accepted pin, search around its plate points by
+#: geometry alone (``PLATE_FALLBACK``), then, still without, the whole cloud (``GEOMETRY_FALLBACK``).
+PLATE_FALLBACK = True
 GEOMETRY_FALLBACK = True
 #: With the network: a group too wide for one pin is searched for its pin-labelled clusters of at
 #: least this many points, each taken with the group's points within this margin (mm).
@@ -321,10 +323,11 @@ def plate_width_mm(inliers: np.ndarray) -> float:
 
 
 def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int = 0,
-              votes: np.ndarray | None = None) -> tuple[list[dict], list[PinposeError]]:
+              votes: np.ndarray | None = None, veto: bool = True) -> tuple[list[dict], list[PinposeError]]:
     """Pins standing off the dominant plate of ``points``, and those of other plates (recursively).
 
-    ``votes`` (the network's labels of ``points``, optional) drop candidates it does not call pin;
+    ``votes`` (the network's labels of ``points``, optional) drop candidates it does not call pin
+    (unless ``veto`` is False: then they only choose the first plane and split wide groups);
     where it calls enough points plate (``MIN_PLATE_VOTES``), the first plane is fitted on those
     (in a region with more of other steel than of plate, the dominant plane is not the plate).
 
@@ -366,7 +369,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         pts = points[idx]
         if depth < 2 and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
             try:
-                more, errs = find_pins(pts, opts, timer, depth + 1, votes=None if votes is None else votes[idx])
+                more, errs = find_pins(pts, opts, timer, depth + 1, votes=None if votes is None else votes[idx], veto=veto)
                 found += more
                 errors += errs
             except PinposeError as exc:
@@ -376,7 +379,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         if float(np.median(h[idx])) <= 0:
             continue  # behind the plate: not a pin standing toward the camera
         vote = None if votes is None else pin_vote(votes[idx])
-        if vote is not None and vote < MIN_PIN_VOTE:
+        if veto and vote is not None and vote < MIN_PIN_VOTE:
             continue  # the network does not call it a pin
         pts = points[idx]
         with timer.stage("plane"):
@@ -447,9 +450,10 @@ def in_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return idx[(z >= lo[2]) & (z < hi[2])]
 
 
-def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_MARGIN_MM) -> np.ndarray:
+def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_MARGIN_MM,
+                 plate: bool = False) -> np.ndarray:
     """Indices (ascending) of the points within ``PIN_ROI_MM`` of what the network calls pin (or within
-    ``margin_mm`` of its plate points when it sees no pin).
+    ``margin_mm`` of its plate points when it sees no pin, or when ``plate`` is True).
 
     The network is asked only where the joints are; the geometry inside that region decides which
     points are plate and pin, so coarse or ragged network boundaries do not move the pose.
@@ -461,7 +465,7 @@ def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_
     """
     from scipy import ndimage
 
-    fg = np.flatnonzero(labels == 2)
+    fg = np.flatnonzero(labels == 2) if not plate else np.zeros(0, np.intp)
     if len(fg) >= 50:
         margin_mm = max(margin_mm, PIN_ROI_MM)  # around the pins: enough plate for their local planes
     else:
@@ -555,6 +559,18 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
             except PinposeError as exc:
                 errors = [exc]
         results = _dedupe(_score(found, opts, timer, "network_roi", bounds))  # a split pin can also be found by recursion
+        if PLATE_FALLBACK and not any(r["status"] == "ok" for r in results) and np.count_nonzero(labels == 2) >= 50:
+            # a few stray pin labels can pull the region away from a joint whose pin the network
+            # missed but whose plate it saw: search around its plate points, by geometry alone
+            with timer.stage("region"):
+                plate_roi = joint_region(points, labels, plate=True)
+            if len(plate_roi) >= max(200, opts.min_plane_inliers):
+                try:
+                    more, errs = find_pins(points[plate_roi], opts, timer, votes=labels[plate_roi], veto=False)
+                except PinposeError as exc:
+                    more, errs = [], [exc]
+                results = _dedupe(results + _score(more, opts, timer, "network_plate", bounds))
+                errors += errs
         if GEOMETRY_FALLBACK and not any(r["status"] == "ok" for r in results):
             # the network missed the joint (or only gave doubtful pins): search the whole cloud by
             # geometry alone; the confidence still decides what is reported as a pose

@@ -77,6 +77,9 @@ def test_sparse_pin_scores_lower_and_bad_figures_are_rejected(scene):
     assert sparse.confidence < dense.confidence
     conf, reason = score({**dense.quality, "rim_fraction": 0.05})
     assert conf == 0.0 and reason == "RIM_NOT_SEEN"
+    # a well-seen side wall does not stand in for the end face's own rim
+    side_only = {**dense.quality, "rim_fraction": 0.58, "face_rim_fraction": 0.0, "centre_source": "side_wall"}
+    assert score(side_only) == (0.0, "RIM_NOT_SEEN")
     conf, reason = score({**dense.quality, "circle_rms_mm": 1.4, "plane_rmse_mm": 1.8})
     assert conf < 0.5 and reason == "LOW_CONFIDENCE"
 
@@ -266,3 +269,26 @@ def test_a_pin_cut_by_the_image_edge_is_refused_as_out_of_frame():
     assert hidden.quality["rim_in_view"] == 1.0
     whole = pinpose.locate(pts, method="robust", segmentation="none").pins[0]
     assert whole.status == "ok" and whole.quality["rim_in_view"] == 1.0
+
+
+def test_stray_pin_labels_away_from_the_joint_fall_back_to_the_networks_plate(scene, monkeypatch):
+    """The network calls the plate plate, misses the pin and calls a few points elsewhere pin: the
+    region around those finds nothing, and the plate's region, searched by geometry, finds the pin
+    before the whole cloud is searched."""
+    import pinpose.robust as robust
+    from pinpose.options import make_options
+    from pinpose.pipeline import Timer
+
+    pts, lab, c = scene["points"], scene["labels"], scene["center_mm"]
+    labels = np.where(lab == 1, 1, 0).astype(np.uint8)
+    far = np.linalg.norm(pts - c, axis=1)
+    stray = np.argsort(-far * (lab == 1))[:80]  # plate points at the corner farthest from the pin
+    labels[stray] = 2
+    assert far[stray].min() > robust.PIN_ROI_MM + scene["diameter_mm"]
+    found = robust.locate_robust(pts, make_options(method="robust"), Timer(), labels=labels)
+    ok = [f for f in found if f["status"] == "ok"]
+    assert len(ok) == 1 and ok[0]["quality"]["search"] == "network_plate"
+    assert np.linalg.norm(ok[0]["center_mm"] - c) < 0.3
+    monkeypatch.setattr(robust, "PLATE_FALLBACK", False)  # without it only the whole cloud finds it
+    found = robust.locate_robust(pts, make_options(method="robust"), Timer(), labels=labels)
+    assert [f["quality"]["search"] for f in found if f["status"] == "ok"] == ["whole_cloud"]
