@@ -379,11 +379,20 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         if float(np.median(h[idx])) <= 0:
             continue  # behind the plate: not a pin standing toward the camera
         vote = None if votes is None else pin_vote(votes[idx])
+        lp = None
         if veto and vote is not None and vote < MIN_PIN_VOTE:
-            continue  # the network does not call it a pin
+            if cut or np.count_nonzero(votes[idx] == 2) < MIN_SPLIT_PIN_POINTS:
+                continue  # the network does not call it a pin
+            # a further joint's pin with some of its own plate around it (a plane off this one)
+            with timer.stage("plane"):
+                lp = voted_plate(points[idx], votes[idx], opts)
+            vote = None if lp is None else upper_pin_vote(points[idx], votes[idx], lp)
+            if vote is None or vote < MIN_PIN_VOTE:
+                continue
         pts = points[idx]
-        with timer.stage("plane"):
-            lp = local_plane(points, np.median(pts, axis=0), ext + 60.0, opts, pl, exclude=idx)
+        if lp is None:
+            with timer.stage("plane"):
+                lp = local_plane(points, np.median(pts, axis=0), ext + 60.0, opts, pl, exclude=idx)
         # the points around the candidate for face_beyond_rim: a whole off-plate group is its own
         # (a flat that goes on past the rim is connected to it); a network pin cut from a wider
         # group (voted_pins) needs the group's points around the cut
@@ -404,6 +413,29 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
             m["quality"]["network_pin_vote"] = vote
         found.append(m)
     return found, errors
+
+
+def voted_plate(points: np.ndarray, votes: np.ndarray, opts: LocateOptions) -> plane.Plane | None:
+    """The plane of what the network calls plate among a candidate's points (RANSAC), or None
+    when it calls too few points plate or no plane holds them."""
+    plate_pts = points[votes == 1]
+    if len(plate_pts) < max(200, opts.min_plane_inliers):
+        return None
+    k, sub = scan_subset(plate_pts, LOCAL_PLANE_POINTS)
+    try:
+        pl = plane.fit_plane(sub, opts.ransac_threshold_mm, max(opts.ransac_iterations, 100), opts.seed,
+                             max(3, opts.min_plane_inliers // k))
+    except PinposeError:
+        return None
+    pl.sampling = k
+    return pl
+
+
+def upper_pin_vote(points: np.ndarray, votes: np.ndarray, pl: plane.Plane) -> float:
+    """Share of the candidate's upper half (above half its height over ``pl``: above washers,
+    grease and keepers) that the network calls pin."""
+    h = pin.height_above_plate(points, pl)
+    return pin_vote(votes[h > 0.5 * np.percentile(h, 99)])
 
 
 def voted_pins(grp: np.ndarray, uv: np.ndarray, group_votes: np.ndarray,

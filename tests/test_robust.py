@@ -292,3 +292,27 @@ def test_stray_pin_labels_away_from_the_joint_fall_back_to_the_networks_plate(sc
     monkeypatch.setattr(robust, "PLATE_FALLBACK", False)  # without it only the whole cloud finds it
     found = robust.locate_robust(pts, make_options(method="robust"), Timer(), labels=labels)
     assert [f["quality"]["search"] for f in found if f["status"] == "ok"] == ["whole_cloud"]
+
+
+def test_a_further_joints_pin_with_its_plate_around_it_is_not_vetoed():
+    """A second joint's plate stands off the first: its pin and the plate around it make one group
+    of pin size, mostly plate; the network's pin labels on its upper half still count."""
+    import pinpose.robust as robust
+    from pinpose.options import make_options
+    from pinpose.pipeline import Timer
+
+    a = analytic_scene(seed=4, offset_mm=(-60.0, 0.0))
+    b = analytic_scene(seed=5, diameter_mm=50.0, protrusion_mm=30.0, distance_mm=470.0, offset_mm=(120.0, 0.0),
+                       plate_mm=120.0)
+    # b's plate stands 30 mm in front of a's; the network calls b's pin plate but for its end face
+    hb = -(b["points"] - b["center_mm"]) @ b["normal"] + 30.0  # height above b's plate
+    lab_b = np.where((b["labels"] == 2) & (hb > 25.0), 2, np.minimum(b["labels"], 1)).astype(np.uint8)
+    pts = np.vstack([a["points"], b["points"]])
+    labels = np.r_[a["labels"], lab_b]
+    grp = b["labels"] > 0
+    assert robust.pin_vote(lab_b[grp]) < robust.MIN_PIN_VOTE  # the whole group would be vetoed
+    found = robust.locate_robust(pts, make_options(method="robust"), Timer(), labels=labels)
+    ok = [f for f in found if f["status"] == "ok"]
+    assert len(ok) == 2
+    for s in (a, b):
+        assert min(np.linalg.norm(f["center_mm"] - s["center_mm"]) for f in ok) < 0.3
