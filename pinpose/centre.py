@@ -115,12 +115,14 @@ def arc_coverage(xy: np.ndarray, centre: np.ndarray, bins: int = 36) -> float:
 
 
 def fit_circle(xy: np.ndarray, threshold_mm: float = 0.8, radius_range_mm: tuple[float, float] = (10.0, 60.0),
-               seed: int = 0, iterations: int = 200) -> dict | None:
+               seed: int = 0, iterations: int = 200, coverage_bins: int = 36) -> dict | None:
     """Robust circle: RANSAC inliers → Hyper fit → geometric refinement on the inliers (re-selected once).
 
     Returns ``None`` when fewer than 8 inliers are found, else a dict with ``centre``, ``radius``,
-    ``rms``, ``inliers`` (mask), ``coverage`` (fraction of 10° sectors seen) and ``centre_sd_mm``
-    (the centre's standard deviation from the fit's covariance).
+    ``rms``, ``inliers`` (mask), ``coverage`` (fraction of ``coverage_bins`` equal sectors, 10° by
+    default, that hold an inlier: points sampled one per sector, as the rim is, need no finer
+    sectors than theirs) and ``centre_sd_mm`` (the centre's standard deviation from the fit's
+    covariance).
     """
     rng = np.random.default_rng(seed)
     inl = circle_ransac(xy, threshold_mm, radius_range_mm, iterations, rng)
@@ -136,7 +138,7 @@ def fit_circle(xy: np.ndarray, threshold_mm: float = 0.8, radius_range_mm: tuple
         c, r, rms, cov = circle_geometric(xy[inl], c, r)
     if not (radius_range_mm[0] * 0.8 <= r <= radius_range_mm[1] * 1.2):
         return None
-    return {"centre": c, "radius": r, "rms": rms, "inliers": inl, "coverage": arc_coverage(xy[inl], c),
+    return {"centre": c, "radius": r, "rms": rms, "inliers": inl, "coverage": arc_coverage(xy[inl], c, coverage_bins),
             "centre_sd_mm": float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))}
 
 

@@ -209,7 +209,9 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     r_rough = np.hypot(*(rim_uv - rough).T)
     outer = rim_uv[r_rough >= 0.5 * np.percentile(r_rough, 99)]  # the rim is among the outer points
     rim = centre.rim_samples(outer, rough, bins=bins)
-    c_face = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed)
+    # one rim sample per sector: with fewer than 36 sectors (a sparse face) the coverage is counted
+    # in those, or a whole rim could never show more than bins / 36 of itself
+    c_face = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed, coverage_bins=min(36, bins))
     if c_face is not None:
         fits.append(("face_rim", c_face))
     # 2. the side wall between the washer zone and the lip (its projection is the pin's circle)

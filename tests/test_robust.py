@@ -316,3 +316,14 @@ def test_a_further_joints_pin_with_its_plate_around_it_is_not_vetoed():
     assert len(ok) == 2
     for s in (a, b):
         assert min(np.linalg.norm(f["center_mm"] - s["center_mm"]) for f in ok) < 0.3
+
+
+def test_a_sparse_whole_face_shows_its_whole_rim():
+    """Far or dark, a face has a few hundred points and its rim is sampled in fewer than 36
+    sectors: the share of the rim seen is counted in those sectors, so a whole face is not
+    refused for a rim it could not show."""
+    s = analytic_scene(seed=1, width=240, height=180, distance_mm=900, tilt_deg=(10.0, 5.0, 0.0))
+    p = pinpose.locate(s["points"], method="robust", segmentation="none").pins[0]
+    assert p.quality["end_face_points"] < 24 * 25  # the rim is sampled in 24 sectors
+    assert p.quality["rim_fraction"] > 24 / 36  # more than 36 sectors of 10° could ever hold
+    assert p.status == "ok" and np.linalg.norm(np.subtract(p.center_mm, s["center_mm"])) < 1.0
