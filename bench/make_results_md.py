@@ -94,10 +94,44 @@ def accepted_lines(records: dict) -> str:
             line += f", and {sum(r.get('unmatched_accepted', 0) for r in recs)} accepted where the scene has no pin"
         src = [r.get("quality", {}).get("search") for r in acc]
         if any(src):
-            line += (f"; found in the network's region {src.count('network_roi')}, by the whole-cloud "
-                     f"geometric search {src.count('whole_cloud')}")
+            line += (f"; found in the network's region {src.count('network_roi')}, around its plate points "
+                     f"by geometry {src.count('network_plate')}, by the whole-cloud geometric search "
+                     f"{src.count('whole_cloud')}")
         out.append(line + ".")
     return "\n".join(out)
+
+
+def splits_md(entries: list[str] | None) -> str:
+    """``NAME=RUN_DIR`` bench folders of the same method on other splits → one table of `robust`
+    beside the test set (what the confidence was calibrated and the geometry developed on)."""
+    if not entries:
+        return ""
+    from pinpose.bench.metrics import summarize
+
+    rows = []
+    for e in entries:
+        name, _, folder = e.partition("=")
+        _, recs = read_predictions(folder)
+        r = [x for x in recs.get("robust", []) if x.get("status") != "not_visible"]
+        if not r:
+            continue
+        s = summarize(r)
+        acc = [x for x in r if x.get("status") == "ok" and x.get("errors")]
+        wrong = sum(not is_success(x, 1.5, 1.5) for x in acc)
+        nopin = sum(x.get("unmatched_accepted", 0) for x in recs["robust"])
+        codes = ", ".join(f"{c} {k}" for c, k in sorted(s["failure_codes"].items())) or "none"
+        rows.append(f"| {name} | {s['n']} | {100 * s['success']['1.5/1.5']['rate']:.1f}% ({s['success']['1.5/1.5']['count']}) | "
+                    f"{100 * s['success']['0.5/0.5']['rate']:.1f}% ({s['success']['0.5/0.5']['count']}) | {len(acc)} | {wrong} | {nopin} | {codes} |")
+    head = ("| split | pins | success 1.5/1.5 | success 0.5/0.5 | accepted | of them wrong | accepted at no pin | reported failures |\n"
+            "|---|---|---|---|---|---|---|---|")
+    return f"""### `robust` on the other splits (same command, same network)
+The confidence's thresholds were set on the calibration split (seed 8000) and the geometry's later
+changes checked on it, the tuning split (seed 7000) and a development split (seed 8500, made to
+look at failures without the test set); none of them trains the network.
+
+{head}
+{chr(10).join(rows)}
+"""
 
 
 def main() -> None:
@@ -108,6 +142,7 @@ def main() -> None:
     ap.add_argument("--commands", required=True, help="a text file with the exact commands that were run")
     ap.add_argument("--auto", default=None, help="a bench run folder with --segmentation auto (the shipped network)")
     ap.add_argument("--stages", default=None, help="bench/locate_stages.py --json-out of a quiet moment")
+    ap.add_argument("--splits", nargs="*", default=None, help="NAME=DIR bench folders of robust on other splits (auto segmentation)")
     ap.add_argument("--e2e", nargs="*", default=None, help="bench/locate_stages.py --data DIR --segmentation auto --json-out (one or more)")
     a = ap.parse_args()
     auto_md = ""
@@ -127,6 +162,8 @@ centre), `paper` for none, so `robust`'s `segment` stage below holds them. Wall 
 {arun['wall_s']:.0f} s, {arun['config']['workers']} worker(s).
 
 {accepted_lines(arecs)}
+
+{splits_md(a.splits)}
 
 {at['overall']}
 
