@@ -27,9 +27,6 @@ CHAMFER_SLOPE = 1.0
 #: the face is smaller by the chamfer (up to +4.5) or larger by a mushroomed lip (hammering flares
 #: the rim by 1-4 mm, plus its irregular edge).
 SIDE_MINUS_FACE_MM = (-3.5, 4.5)
-#: A face rim wider than the side wall by more than this (mm) is a mushroomed lip: where the two
-#: circles disagree, the wall gives the axis.
-LIP_OVER_WALL_MM = 1.0
 #: A hammered (mushroomed) end deforms the side wall this far below the face; the side-wall
 #: circle uses the wall below it when enough wall is seen.
 LIP_ZONE_MM = 9.0
@@ -236,11 +233,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         cs = np.array([f["centre"] for _, f in fits])
         disagreement = float(np.linalg.norm(cs[0] - cs[-1]))
         if len(fits) == 2 and disagreement > 1.0 + 3.0 * np.hypot(*sds):
-            # they cannot both be right: trust the face's rim when most of it is seen, unless the
-            # rim stands out past the wall (a mushroomed lip: hammering flares it unevenly, the
-            # shaft below stays round)
-            lip = fits[0][1]["radius"] - fits[1][1]["radius"] > LIP_OVER_WALL_MM
-            k = 1 if lip else 0 if fits[0][1]["coverage"] >= 0.5 else int(np.argmax(weights))
+            # they cannot both be right: trust the face's rim when most of it is seen
+            k = 0 if fits[0][1]["coverage"] >= 0.5 else int(np.argmax(weights))
             centre_uv, source = cs[k], fits[k][0]
         else:
             centre_uv, source = (weights[:, None] * cs).sum(0) / weights.sum(), "+".join(n for n, _ in fits)

@@ -327,29 +327,3 @@ def test_a_sparse_whole_face_shows_its_whole_rim():
     assert p.quality["end_face_points"] < 24 * 25  # the rim is sampled in 24 sectors
     assert p.quality["rim_fraction"] > 24 / 36  # more than 36 sectors of 10° could ever hold
     assert p.status == "ok" and np.linalg.norm(np.subtract(p.center_mm, s["center_mm"])) < 1.0
-
-
-def test_a_mushroomed_lip_wider_than_the_shaft_gives_way_to_the_wall():
-    """Hammering flares the rim unevenly: the face's outer edge is a circle off the axis, wider than
-    the shaft below it. Where the two circles disagree, the shaft's wall gives the axis."""
-    from pinpose import plane
-    from pinpose.options import make_options
-    from pinpose.robust import measure_pin
-
-    rng = np.random.default_rng(0)
-    z0, h_face, r_wall = 500.0, 40.0, 30.0
-    lip_c, r_lip = np.array([1.6, 0.0]), 32.0  # 3.6 mm of flare on one side, 0.4 on the other
-    # the end face: a filled disc bounded by the lip (camera at the origin, the plate at z0)
-    d = rng.uniform(-r_lip, r_lip, (40000, 2))
-    d = d[np.hypot(*d.T) < r_lip] + lip_c
-    face = np.c_[d, np.full(len(d), z0 - h_face)]
-    # the shaft's wall below the lip, the half toward the camera's side
-    t = rng.uniform(-0.6 * np.pi, 0.6 * np.pi, 20000)
-    hw = rng.uniform(3.0, h_face - 10.0, len(t))
-    wall = np.c_[r_wall * np.cos(t), r_wall * np.sin(t), z0 - hw]
-    pts = np.vstack([face, wall]) + rng.normal(0, 0.05, (len(face) + len(wall), 3))
-    pl = plane.Plane(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, z0]), np.ones(3, bool), 0.05, 50, 3.0, 1)
-    m = measure_pin(pts, pl, make_options(method="robust"), 0)
-    q = m["quality"]
-    assert q["centre_source"] == "side_wall" and q["rim_wall_disagreement_mm"] > 1.2
-    assert np.hypot(*m["center_mm"][:2]) < 0.2  # the axis, not the lip's centre 1.6 mm off
