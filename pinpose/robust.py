@@ -48,8 +48,10 @@ LOCAL_SCAN_POINTS = 150_000
 FIRST_PLANE_POINTS = 40_000
 #: With the network: the search region reaches this far (mm) beyond its pin and plate points.
 ROI_MARGIN_MM = 40.0
-#: With the network: the search region around its pin points (a pin's radius plus plate for its plane).
+#: With the network: the search region around its pin points (a pin's radius plus plate for its plane),
+#: when it calls at least ``MIN_PIN_LABELS`` points pin (else around its plate points).
 PIN_ROI_MM = 90.0
+MIN_PIN_LABELS = 50
 #: The search region's voxel grid holds at most about this many cells.
 ROI_GRID_CELLS = 400_000
 #: With the network: the first plane is fitted on its plate points when it labels at least this many.
@@ -500,7 +502,7 @@ def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_
     from scipy import ndimage
 
     fg = np.flatnonzero(labels == 2) if not plate else np.zeros(0, np.intp)
-    if len(fg) >= 50:
+    if len(fg) >= MIN_PIN_LABELS:
         margin_mm = max(margin_mm, PIN_ROI_MM)  # around the pins: enough plate for their local planes
     else:
         fg = np.flatnonzero(labels > 0)
@@ -593,7 +595,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
             except PinposeError as exc:
                 errors = [exc]
         results = _dedupe(_score(found, opts, timer, "network_roi", bounds))  # a split pin can also be found by recursion
-        if PLATE_FALLBACK and not any(r["status"] == "ok" for r in results) and np.count_nonzero(labels == 2) >= 50:
+        if PLATE_FALLBACK and not any(r["status"] == "ok" for r in results) and np.count_nonzero(labels == 2) >= MIN_PIN_LABELS:
             # a few stray pin labels can pull the region away from a joint whose pin the network
             # missed but whose plate it saw: search around its plate points, by geometry alone
             with timer.stage("region"):
