@@ -134,3 +134,11 @@ def test_the_plate_is_looked_for_at_the_measured_height():
     assert abs(render.segment_points(pts, pin)["plate_offset_mm"] - 30.0) < 0.5
     pin["quality"].pop("end_face_height_mm")  # nothing measured: the densest layer, the member at 48 mm
     assert abs(render.segment_points(pts, pin)["plate_offset_mm"] - 48.0) < 0.5
+
+
+def test_the_caption_names_a_refusals_reason():
+    pin = {"id": 1, "status": "rejected", "reason": "END_FACE_OUT_OF_FRAME", "center_mm": [1.0, 2.0, 500.0],
+           "euler_deg": {"roll": 0.0, "pitch": 0.0, "yaw": -90.0}, "quality": {}}
+    assert "pin 1 (robust, rejected: END_FACE_OUT_OF_FRAME)" in render._numbers({"method": "robust"}, pin)
+    ok = dict(pin, status="ok", reason=None)
+    assert "pin 1 (robust, ok)\n" in render._numbers({"method": "robust"}, ok)
