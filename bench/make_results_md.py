@@ -163,8 +163,6 @@ centre), `paper` for none, so `robust`'s `segment` stage below holds them. Wall 
 
 {accepted_lines(arecs)}
 
-{splits_md(a.splits)}
-
 {at['overall']}
 
 {at['mse_mae']}
@@ -181,6 +179,8 @@ mostly or wholly outside the frame, where no method can see the centre it is ask
 {frame_md}
 
 {at['timing']}
+
+{splits_md(a.splits)}
 """
     run, _ = read_predictions(a.bench)
     summary = json.loads((Path(a.bench) / "summary.json").read_text())
