@@ -54,6 +54,21 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
 )
 
 
+#: What each reason code tells the cell (the human summary of ``pinpose locate`` prints it).
+REASON_TEXT: dict[str, str] = {
+    "FEW_PLATE_POINTS": "too little of the lug plate was seen to fit its plane",
+    "FEW_END_FACE_POINTS": "too few points on the end face",
+    "RIM_NOT_SEEN": "too little of the end face's rim was seen (damage, oil or grease, or a steep view)",
+    "END_FACE_OUT_OF_FRAME": "the end face runs out of the image: aim the camera at the pin",
+    "NOT_A_PIN": "the candidate stands less than 5 mm off the plate",
+    "END_FACE_IS_A_RING": "the face found is a ring (a washer or a retaining ring), not a pin's end",
+    "END_FACE_NOT_A_DISC": "the points lie well inside the fitted circle (a dome inside a washer)",
+    "END_FACE_UNBOUNDED": "the flat goes on past the fitted rim: a cut from a larger surface",
+    "NO_RIM_CIRCLE": "no circle fits the rim",
+    "LOW_CONFIDENCE": "the quality figures together fall below the threshold",
+}
+
+
 def ramp(value: float, good: float, bad: float) -> float:
     """1 at ``good``, 0 at ``bad``, linear between (either direction); NaN scores 0."""
     if value is None or (isinstance(value, float) and math.isnan(value)):

@@ -327,3 +327,22 @@ def test_a_sparse_whole_face_shows_its_whole_rim():
     assert p.quality["end_face_points"] < 24 * 25  # the rim is sampled in 24 sectors
     assert p.quality["rim_fraction"] > 24 / 36  # more than 36 sectors of 10° could ever hold
     assert p.status == "ok" and np.linalg.norm(np.subtract(p.center_mm, s["center_mm"])) < 1.0
+
+
+def test_every_reason_code_is_explained_and_the_summary_says_it(tmp_path):
+    import subprocess
+    import sys
+
+    from pinpose import confidence
+    from pinpose.io import write_ply
+
+    codes = {c for *_, c in confidence.HARD_LIMITS} | {"END_FACE_OUT_OF_FRAME", "NO_RIM_CIRCLE", "LOW_CONFIDENCE"}
+    assert codes <= set(confidence.REASON_TEXT)
+    s = analytic_scene(seed=3)
+    pts, c = s["points"], s["center_mm"]
+    x0 = (c[0] - 0.45 * s["diameter_mm"] / 2) / c[2]
+    write_ply(tmp_path / "cut.ply", pts[pts[:, 0] / pts[:, 2] < x0])
+    r = subprocess.run([sys.executable, "-m", "pinpose", "locate", str(tmp_path / "cut.ply"), "--segmentation", "none"],
+                       capture_output=True, text=True, timeout=120)
+    out = " ".join(r.stdout.split())  # the summary wraps lines
+    assert "END_FACE_OUT_OF_FRAME: the end face runs out of the image: aim the camera at the pin" in out, r.stdout

@@ -172,7 +172,10 @@ def _quality_line(pin) -> str:
         parts.append(f"diameter {q['diameter_mm']:.2f} mm, rim seen {100 * q.get('rim_fraction', 0):.0f}%, "
                      f"circle RMS {q.get('circle_rms_mm', float('nan')):.3f} mm, tilt {q.get('tilt_deg', float('nan')):.2f}°")
     if pin.confidence is not None:
-        parts.append(f"confidence {pin.confidence:.2f}" + (f" → rejected ({pin.reason})" if pin.reason else ""))
+        from ..confidence import REASON_TEXT
+
+        why = f": {REASON_TEXT[pin.reason]}" if pin.reason in REASON_TEXT else ""
+        parts.append(f"confidence {pin.confidence:.2f}" + (f" → rejected ({pin.reason}{why})" if pin.reason else ""))
     return "; ".join(parts)
 
 
