@@ -303,13 +303,9 @@ def rim_in_view(center_mm: np.ndarray, axis: np.ndarray, radius_mm: float, bound
     :func:`view_bounds`). None without bounds or radius."""
     if bounds is None or not np.isfinite(radius_mm) or radius_mm <= 0:
         return None
-    a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    u = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(a, u)
+    uv = frame.frame_from_normal(axis).rotation[:, :2]  # two unit vectors across the axis
     th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
-    p = np.asarray(center_mm, dtype=np.float64) + radius_mm * (np.cos(th)[:, None] * u + np.sin(th)[:, None] * v)
+    p = np.asarray(center_mm, dtype=np.float64) + radius_mm * (np.c_[np.cos(th), np.sin(th)] @ uv.T)
     z = p[:, 2]
     front = z > 0
     xy = p[front, :2] / z[front, None]
