@@ -73,32 +73,49 @@ def tables(summary: dict, methods: list[str]) -> dict[str, str]:
 VIEW_BINS_DEG = ((0, 15), (15, 30), (30, 46))
 
 
-def view_angles(data: str, scenes: list[str]) -> dict[str, float]:
-    """``truth.json["view"]["view_angle_deg"]`` (optical axis vs plate normal) per scene, where recorded."""
+def read_truths(data: str, scenes: list[str]) -> dict[str, dict]:
+    """Each scene's truth.json (scenes without a readable one left out), read once for the tables."""
     out = {}
     for name in scenes:
         try:
-            out[name] = float(json.loads((Path(data) / name / "truth.json").read_text())["view"]["view_angle_deg"])
-        except (OSError, KeyError, TypeError, ValueError):
+            out[name] = json.loads((Path(data) / name / "truth.json").read_text())
+        except (OSError, ValueError):
             continue
+    return out
+
+
+def view_angles(truths: dict[str, dict]) -> dict[str, float]:
+    """``truth.json["view"]["view_angle_deg"]`` (optical axis vs plate normal) per scene, where recorded."""
+    out = {}
+    for name, truth in truths.items():
+        try:
+            out[name] = float(truth["view"]["view_angle_deg"])
+        except (KeyError, TypeError, ValueError):
+            continue
+    return out
+
+
+def _binned(records: dict[str, list[dict]], methods: list[str], bins, value) -> list[tuple[str, str, dict]]:
+    """``(bin label, method, summary)`` for every ``(label, lo, hi)`` of ``bins`` and method with scored
+    records whose ``value(record)`` (None: in no bin) lies in ``[lo, hi)``."""
+    from .metrics import summarize
+
+    out = []
+    for label, lo, hi in bins:
+        for m in methods:
+            g = [r for r in records[m] if r.get("status") != "not_visible"
+                 and (v := value(r)) is not None and lo <= v < hi]
+            if g:
+                out.append((label, m, summarize(g)))
     return out
 
 
 def view_table(records: dict[str, list[dict]], angles: dict[str, float], methods: list[str]) -> str:
     """Success at both tolerances and median centre error by the camera's view angle to the plate normal."""
-    from .metrics import summarize
-
-    rows = []
-    for lo, hi in VIEW_BINS_DEG:
-        for m in methods:
-            g = [r for r in records[m] if r["scene"] in angles and lo <= angles[r["scene"]] < hi
-                 and r.get("status") != "not_visible"]
-            if not g:
-                continue
-            s = summarize(g)
-            rows.append([f"{lo}–{min(hi, 45)}°", f"`{m}`", str(s["n"]),
-                         *(_pct(s["success"][f"{a:g}/{b:g}"]["rate"]) for a, b in TOLERANCES), str(s["failures"]),
-                         _f(s["centre_median"]), _f(s["normal_median"])])
+    bins = [(f"{lo}–{min(hi, 45)}°", lo, hi) for lo, hi in VIEW_BINS_DEG]
+    rows = [[label, f"`{m}`", str(s["n"]), *(_pct(s["success"][f"{a:g}/{b:g}"]["rate"]) for a, b in TOLERANCES),
+             str(s["failures"]), _f(s["centre_median"]), _f(s["normal_median"])]
+            for label, m, s in _binned(records, methods, bins, lambda r: angles.get(r["scene"]))]
     return _table(["view angle", "method", "pins", "success 1.5/1.5", "success 0.5/0.5", "reported failures",
                    "median \\|Δc\\| mm", "median normal err °"], rows)
 
@@ -108,16 +125,12 @@ FRAME_BINS = (("whole rim in the image", 1.0, 1.01), ("rim cut by the image edge
               ("rim mostly outside the image (< 50 % inside)", 0.0, 0.5))
 
 
-def frame_shares(data: str, scenes: list[str]) -> dict[tuple[str, int], float]:
+def frame_shares(truths: dict[str, dict]) -> dict[tuple[str, int], float]:
     """Per ``(scene, pin id)`` the share of the pin's end-face rim inside the image (truth camera)."""
     from .metrics import rim_in_frame
 
     out = {}
-    for name in scenes:
-        try:
-            truth = json.loads((Path(data) / name / "truth.json").read_text())
-        except (OSError, ValueError):
-            continue
+    for name, truth in truths.items():
         cam = truth.get("camera")
         for pin in truth.get("pins", []) if cam else []:
             share = rim_in_frame(pin, cam)
@@ -128,19 +141,10 @@ def frame_shares(data: str, scenes: list[str]) -> dict[tuple[str, int], float]:
 
 def frame_table(records: dict[str, list[dict]], shares: dict[tuple[str, int], float], methods: list[str]) -> str:
     """Success at both tolerances and the reported failures by how much of the end face's rim is in the image."""
-    from .metrics import summarize
-
-    rows = []
-    for label, lo, hi in FRAME_BINS:
-        for m in methods:
-            g = [r for r in records[m] if r.get("status") != "not_visible"
-                 and lo <= shares.get((r["scene"], int(r.get("pin_id", -1))), -1.0) < hi]
-            if not g:
-                continue
-            s = summarize(g)
-            codes = ", ".join(f"{c} {k}" for c, k in sorted(s["failure_codes"].items())) or "none"
-            rows.append([label, f"`{m}`", str(s["n"]),
-                         *(_pct(s["success"][f"{a:g}/{b:g}"]["rate"]) for a, b in TOLERANCES), codes])
+    rows = [[label, f"`{m}`", str(s["n"]), *(_pct(s["success"][f"{a:g}/{b:g}"]["rate"]) for a, b in TOLERANCES),
+             ", ".join(f"{c} {k}" for c, k in sorted(s["failure_codes"].items())) or "none"]
+            for label, m, s in _binned(records, methods, FRAME_BINS,
+                                       lambda r: shares.get((r["scene"], int(r.get("pin_id", -1)))))]
     return _table(["end face in the image", "method", "pins", "success 1.5/1.5", "success 0.5/0.5",
                    "reported failures"], rows)
 
@@ -248,10 +252,11 @@ def write_report(out: str | Path, run: Optional[dict] = None, records: Optional[
     plot_conditions(summary, methods, out / "success_by_condition.png")
     t = tables(summary, methods)
     cfg = run["config"]
-    angles = view_angles(cfg["data"], run["scenes"])
+    truths = read_truths(cfg["data"], run["scenes"])
+    angles = view_angles(truths)
     t["view"] = view_table(records, angles, methods) if angles else "(no view angles in the truth)"
     (out / "view_table.md").write_text(t["view"] + "\n")
-    shares = frame_shares(cfg["data"], run["scenes"])
+    shares = frame_shares(truths)
     t["frame"] = frame_table(records, shares, methods) if shares else "(no camera in the truth)"
     (out / "frame_table.md").write_text(t["frame"] + "\n")
     n_scenes = len(run["scenes"])
