@@ -94,6 +94,31 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
     return float(np.median(h[near])) if near.any() else float(centre)
 
 
+def lower_layer_height(height_mm: np.ndarray, face_mm: float, bin_mm: float = 0.5, min_gap_mm: float = 2.0,
+                       peak_ratio: float = 4.0) -> float | None:
+    """Height of the highest flat layer below the end face (a washer's or a ring's top), or None.
+
+    Between the plate and the end face a pin's side wall spreads thinly over all heights; the
+    top of a washer or a retaining ring is a flat annulus, a peak in the height histogram. A
+    peak counts when its bin holds ``peak_ratio`` times the median bin of that range; only heights
+    from 0.5 mm above the plate to ``min_gap_mm`` below the face are looked at.
+    """
+    h = height_mm[np.isfinite(height_mm)]
+    h = h[(h > 0.5) & (h < face_mm - min_gap_mm)]
+    if len(h) < 20:
+        return None
+    edges = np.arange(0.5, face_mm - min_gap_mm + bin_mm, bin_mm)
+    if len(edges) < 4:
+        return None
+    counts, _ = np.histogram(h, edges)
+    smooth = np.convolve(counts, [0.25, 0.5, 0.25], mode="same")
+    floor = max(float(np.median(smooth)), 1.0)
+    peaks = np.flatnonzero(smooth >= peak_ratio * floor)
+    if not len(peaks):
+        return None
+    return float(edges[peaks.max() + 1])
+
+
 def auto_pin_range(height_mm: np.ndarray, margin_mm: float = 6.0) -> tuple[float, float] | None:
     """``(a, b)`` around the end face found by :func:`find_end_face_height` (the paper's ± margin)."""
     face = find_end_face_height(height_mm)

@@ -30,6 +30,11 @@ SIDE_MINUS_FACE_MM = (-3.5, 4.5)
 #: A hammered (mushroomed) end deforms the side wall this far below the face; the side-wall
 #: circle uses the wall below it when enough wall is seen.
 LIP_ZONE_MM = 9.0
+#: The side-wall circle starts this far above the plate, or above the highest flat layer under
+#: the face (a washer's or a ring's top: :func:`pinpose.pin.lower_layer_height`).
+SIDE_WALL_FLOOR_MM = 2.0
+#: A face rim wider than the side wall's circle by more than this is mushroomed (see measure_pin).
+MUSHROOM_MM = 0.5
 #: Off-plate groups wider than this (mm) are other plates or members, searched for pins of their own.
 MAX_PIN_EXTENT_MM = 180.0
 #: ``face_beyond_rim`` counts face-height points in the ring this far (mm) outside the fitted rim …
@@ -217,8 +222,15 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     if c_face is not None:
         fits.append(("face_rim", c_face))
     # 2. the side wall between the washer zone and the lip (its projection is the pin's circle)
-    top = w_face - LIP_ZONE_MM if w_face - LIP_ZONE_MM - max(0.35 * w_face, 9.0) >= 5.0 else w_face - 3.0
-    side = (w > max(0.35 * w_face, 9.0)) & (w < top)
+    bottom, top = max(0.35 * w_face, 9.0), w_face - LIP_ZONE_MM
+    if top - bottom < 5.0:
+        # a short pin: no room above the washer zone and below the lip; start the wall just above
+        # the highest flat layer under the face (a washer's top) instead, else above the lip anyway
+        layer = pin.lower_layer_height(w, w_face)
+        bottom = max(SIDE_WALL_FLOOR_MM, (layer + SIDE_WALL_FLOOR_MM) if layer is not None else 0.0)
+        if top - bottom < 3.0:
+            bottom, top = max(0.35 * w_face, 9.0), w_face - 3.0
+    side = (w > bottom) & (w < top)
     c_side = None
     if side.sum() >= 30:
         c_side = centre.fit_circle(uv[side], 0.6, RADIUS_RANGE_MM, seed=rng_seed + 1)
@@ -235,8 +247,11 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         cs = np.array([f["centre"] for _, f in fits])
         disagreement = float(np.linalg.norm(cs[0] - cs[-1]))
         if len(fits) == 2 and disagreement > 1.0 + 3.0 * np.hypot(*sds):
-            # they cannot both be right: trust the face's rim when most of it is seen
-            k = 0 if fits[0][1]["coverage"] >= 0.5 else int(np.argmax(weights))
+            # they cannot both be right. A face wider than its shaft has been beaten out (mushroomed):
+            # its rim is not concentric with the axis, the shaft below the lip is. Otherwise trust
+            # the face's rim when most of it is seen.
+            mushroomed = fits[0][0] == "face_rim" and fits[-1][1]["radius"] < fits[0][1]["radius"] - MUSHROOM_MM
+            k = len(fits) - 1 if mushroomed else 0 if fits[0][1]["coverage"] >= 0.5 else int(np.argmax(weights))
             centre_uv, source = cs[k], fits[k][0]
         else:
             centre_uv, source = (weights[:, None] * cs).sum(0) / weights.sum(), "+".join(n for n, _ in fits)

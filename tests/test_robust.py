@@ -3,7 +3,7 @@ import pytest
 
 import pinpose
 from pinpose.pin import find_end_face_height
-from pinpose.testing import analytic_scene
+from pinpose.testing import analytic_scene, plate_pose
 
 from conftest import angle_deg
 
@@ -346,3 +346,30 @@ def test_every_reason_code_is_explained_and_the_summary_says_it(tmp_path):
                        capture_output=True, text=True, timeout=120)
     out = " ".join(r.stdout.split())  # the summary wraps lines
     assert "END_FACE_OUT_OF_FRAME: the end face runs out of the image: aim the camera at the pin" in out, r.stdout
+
+
+def _mushroomed_short_pin(seed: int, tilt=(25.0, 10.0, 0.0)) -> dict:
+    """A pin 18 mm proud whose top 6 mm are beaten out: 2 mm on average, 1 to 3 mm around the rim
+    (a hammered end is rarely beaten out evenly), and its face spread with the lip."""
+    s = analytic_scene(seed=seed, diameter_mm=64.0, protrusion_mm=18.0, tilt_deg=tilt, noise_mm=0.05)
+    rot, origin = plate_pose(500.0, tilt)
+    loc = (s["points"] - origin) @ rot
+    r, th = np.hypot(loc[:, 0], loc[:, 1]), np.arctan2(loc[:, 1], loc[:, 0])
+    flare = 2.0 + 1.0 * np.cos(th - 0.7)
+    lip = (s["labels"] == 2) & (loc[:, 2] > 12.0)
+    grow = np.where(loc[:, 2] > 17.7, r / 32.0, ((loc[:, 2] - 12.0) / 6.0) ** 2) * flare
+    loc[:, :2] *= np.where(lip, (r + grow) / np.maximum(r, 1e-9), 1.0)[:, None]
+    s["points"] = loc @ rot.T + origin
+    return s
+
+
+def test_a_short_mushroomed_pin_is_measured_on_its_shaft():
+    """The rim of a beaten-out face is not concentric with the pin (0.8 mm off here); on a short
+    pin the side wall below the lip, not the lip, gives the axis."""
+    for seed in range(3):
+        s = _mushroomed_short_pin(seed)
+        p = pinpose.locate(s["points"], method="robust", segmentation="none").pins[0]
+        assert p.status == "ok"
+        assert "side_wall" in p.quality["centre_source"]
+        assert abs(p.quality["diameter_mm"] - 64.0) < 0.2  # the shaft's, not the lip's
+        assert np.linalg.norm(np.subtract(p.center_mm, s["center_mm"])) < 0.3
