@@ -50,6 +50,7 @@ def main() -> None:
     ap.add_argument("--labels", default=None)
     ap.add_argument("--limit", type=int, default=0)
     ap.add_argument("--json-out", default=None)
+    ap.add_argument("--no-refine", action="store_true", help="the network's labels without the plate refinement")
     a = ap.parse_args()
 
     import torch
@@ -67,7 +68,7 @@ def main() -> None:
         if a.labels:
             pred = np.load(Path(a.labels) / f"{sc.name}.npy")
         else:
-            pred = segment(sc.points, model=model)
+            pred = segment(sc.points, model=model, refine=not a.no_refine)
         r = {"scene": sc.name, "conditions": sc.conditions or ["clean"]}
         pins = sc.truth["pins"]
         r["net"] = score(sc.points, pred > 0, tp, pins)

@@ -581,9 +581,12 @@ def _dedupe(results: list[dict], radius_mm: float = 15.0) -> list[dict]:
 #: The network's extra passes with a moved origin that ``robust`` asks for (its ``segment_origins``;
 #: calibration split with the shipped network: 1 / 2 / 4 passes gave 122 / 123 / 126 of 132 pins).
 ORIGIN_PASSES = 4
+# ``segment_refine=False``: robust fits its own plane around each pin and reads the labels as
+# votes; with the plate refinement the development split lost 2 of 210 pins (a further joint's
+# plate labels were dropped as off the first plate) and one pose was accepted wrong.
 
 
-@register_method("robust", segment_origins=ORIGIN_PASSES)
+@register_method("robust", segment_origins=ORIGIN_PASSES, segment_refine=False)
 def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels: np.ndarray | None = None) -> list[dict]:
     """Every pin in the cloud: local plate plane, rim-circle centre, end-face normal, confidence.
 

@@ -111,11 +111,13 @@ def test_each_method_asks_the_network_for_its_origins(monkeypatch):
     from pinpose.options import make_options
 
     seen = []
-    monkeypatch.setattr(pinpose.segment, "segment_points", lambda pts, weights=None, seed=0, origins=0: seen.append(origins) or np.zeros(len(pts), np.uint8))
+    monkeypatch.setattr(pinpose.segment, "segment_points",
+                        lambda pts, weights=None, seed=0, origins=0, refine=True: seen.append((origins, refine)) or np.zeros(len(pts), np.uint8))
     pts = np.zeros((10, 3))
     import pinpose.robust  # noqa: F401  (registers robust)
 
-    for kw, want in [({"method": "robust"}, 4), ({"method": "paper"}, 0), ({"method": "robust", "segment_origins": 0}, 0),
-                     ({"method": "paper", "segment_origins": 2}, 2)]:
+    # robust reads the labels as votes around its own planes: it asks for them unrefined
+    for kw, want in [({"method": "robust"}, (4, False)), ({"method": "paper"}, (0, True)),
+                     ({"method": "robust", "segment_origins": 0}, (0, False)), ({"method": "paper", "segment_origins": 2}, (2, True))]:
         pipeline.segment_scene(pts, make_options(**kw))
         assert seen[-1] == want

@@ -83,6 +83,7 @@ def evaluate_cmd(
     seed: int = typer.Option(0, "--seed", help="Sampling seed of the segmenter."),
     limit: int = typer.Option(0, "--limit", help="Only the first N scenes (0: all)."),
     fine: bool = typer.Option(True, "--fine/--coarse-only", help="Run the fine pass around each joint."),
+    refine: bool = typer.Option(True, "--refine/--no-refine", help="Make the plate labels follow the plate plane that carries the pin."),
     json_out: Optional[Path] = typer.Option(None, "--json-out", help="Also write the metrics as JSON here."),
     save_labels: Optional[Path] = typer.Option(None, "--save-labels", help="Write each scene's predicted labels here (<scene>.npy)."),
     as_json: bool = typer.Option(False, "--json", help="Print the metrics as one JSON object on stdout."),
@@ -109,7 +110,7 @@ def evaluate_cmd(
         for s in scenes:
             sc = D.load_scene(s)
             info: dict = {}
-            pred = segment(sc.points, model=model, seed=seed, fine=fine, info=info)
+            pred = segment(sc.points, model=model, seed=seed, fine=fine, refine=refine, info=info)
             meter.add(sc.labels, pred, sc.conditions)
             if save_labels:
                 with atomic_write(Path(save_labels) / f"{sc.name}.npy") as fh:
@@ -118,6 +119,7 @@ def evaluate_cmd(
             prog.advance(task)
     summary = meter.summary()
     summary["weights"] = str(weights) if weights else "shipped"
+    summary["refine"] = bool(refine)
     summary["data"] = str(data)
     summary["median_ms_per_scene"] = float(np.median(times)) if times else None
     if json_out:
@@ -139,6 +141,7 @@ def segment_cmd(
     unit: Unit = typer.Option(Unit.mm, "--unit", help="Unit of the file's coordinates."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="Weights (default: the shipped ones)."),
     seed: int = typer.Option(0, "--seed", help="Sampling seed."),
+    refine: bool = typer.Option(True, "--refine/--no-refine", help="Make the plate labels follow the plate plane that carries the pin."),
 ) -> None:
     """Label every finite point: 0 background, 1 lug plate, 2 pin."""
     import numpy as np  # noqa: PLC0415
@@ -150,7 +153,7 @@ def segment_cmd(
         raise PinposeError("BAD_ARGUMENT", f"--out {out}: labels are written as .npy")
     cl = load_cloud(cloud, unit.value)
     info: dict = {}
-    labels = segment(cl.points, weights=str(weights) if weights else None, seed=seed, info=info)
+    labels = segment(cl.points, weights=str(weights) if weights else None, seed=seed, refine=refine, info=info)
     with atomic_write(out) as fh:
         np.save(fh, labels)
     counts = np.bincount(labels, minlength=3)

@@ -6,7 +6,7 @@ one uint8 label per input point. Torch and Open3D are imported on first use only
 
 Modules: :mod:`.ops` (sampling / grouping / interpolation ops, Open3D-ML or PyTorch),
 :mod:`.model` (the network), :mod:`.data` (datasets, sampling, normalisation, augmentation),
-:mod:`.train`, :mod:`.infer`, :mod:`.metrics`.
+:mod:`.train`, :mod:`.infer`, :mod:`.refine` (plate labels made to follow the plate plane), :mod:`.metrics`.
 """
 
 from __future__ import annotations
@@ -16,18 +16,21 @@ import numpy as np
 BACKGROUND, PLATE, PIN = 0, 1, 2
 
 
-def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int = 0, origins: int = 0) -> np.ndarray:
+def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int = 0, origins: int = 0,
+                   refine: bool = True) -> np.ndarray:
     """Labels (uint8, 0 background, 1 plate, 2 pin) for every point of an (N, 3) mm cloud.
 
     ``weights``: a ``.safetensors`` (or training ``.pt``) file; default the shipped weights.
     ``origins``: more coarse passes with the view's origin moved over the scene (joints far from
     the image centre; see :func:`pinpose.segment.infer.segment`).
+    ``refine``: the plate labels follow the plate plane that carries the pin
+    (:func:`pinpose.segment.refine.refine_plate`).
     The model is loaded once per weights file and cached. Raises
     :class:`pinpose.errors.PinposeError` for bad input or missing weights.
     """
     from .infer import segment  # noqa: PLC0415  (torch is heavy: import on first use)
 
-    return segment(points_mm, weights=weights, seed=seed, origins=origins)
+    return segment(points_mm, weights=weights, seed=seed, origins=origins, refine=refine)
 
 
 __all__ = ["BACKGROUND", "PIN", "PLATE", "segment_points"]

@@ -13,7 +13,9 @@
    having a pin at its centre, which is what every training crop has).
 4. Carry-back: every point of the 2 mm pool takes the label of its nearest network point:
    from the fine crop whose centre is nearest when it lies within ``use_radius_mm`` of one,
-   else from the coarse pass; every input point then takes its pool voxel's label.
+   else from the coarse pass.
+5. Plate refinement (:mod:`pinpose.segment.refine`): the pool's plate labels follow the plate
+   plane that carries the pin; then every input point takes its pool voxel's label.
 
 The same sampling and normalisation code serves training (:mod:`pinpose.segment.data`).
 """
@@ -33,6 +35,7 @@ import torch
 from ..errors import PinposeError
 from . import data as D
 from .model import PointNet2Seg, load_weights
+from .refine import refine_plate
 
 #: Shipped weights, inside the package.
 DEFAULT_WEIGHTS = "pinpose-seg.safetensors"
@@ -217,6 +220,7 @@ def segment(
     origins: int = 0,
     origin_shift: float = 0.5,
     origin_stride: int = 2,
+    refine: bool = True,
     info: dict | None = None,
 ) -> np.ndarray:
     """One label per input point (uint8: 0 background, 1 plate, 2 pin), in input order.
@@ -243,6 +247,9 @@ def segment(
         half a crop from those found already); their fine crops decide the labels. They see
         every ``origin_stride``-th point of the coarse view (2: half the cost, as many joints
         found on the calibration split).
+    refine : make the plate labels follow the plate plane that carries the pin
+        (:func:`pinpose.segment.refine.refine_plate`, on the 2 mm pool before every input point
+        takes its voxel's label).
     threads : torch intra-op threads for this call (default :func:`default_threads`).
     info : if a dict, filled with timings (ms) and the joint centres found.
     """
@@ -335,8 +342,12 @@ def segment(
             fidx, flab = _unique_labels(v.index, lab)
             _, nn = cKDTree(pts[fidx]).query(pool[m], k=1)
             pool_lab[m] = flab[nn]
-        out = pool_lab[inv]  # every input point takes its 2 mm voxel's label
         t["carry_back"] = time.perf_counter() - t3
+        if refine:
+            t4 = time.perf_counter()
+            pool_lab = refine_plate(pool, pool_lab, seed=seed)
+            t["refine"] = time.perf_counter() - t4
+        out = pool_lab[inv]  # every input point takes its 2 mm voxel's label
     if info is not None:
         info["timing_ms"] = {k: 1000 * v for k, v in t.items()}
         info["timing_ms"]["total"] = 1000 * (time.perf_counter() - t0)

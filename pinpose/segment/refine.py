@@ -1,0 +1,104 @@
+"""Refine the network's plate labels with the plate's own geometry (after the carry-back).
+
+The network's weakest class is the lug plate: most of a plate lies far from the pin, outside
+the fine crop, where only the coarse pass (3–8 mm spacing) labels it, so large parts of it come
+back as background, and some other steel as plate. But a lug plate is a plane that carries the
+pin. So:
+
+1. RANSAC finds the plane of most of the points the network calls plate.
+2. The points within ``threshold_mm`` of that plane (any label but pin) are cut into connected
+   patches on a grid in the plane; the network's pin points standing on the plane (up to
+   ``PIN_HEIGHT_MM`` toward the camera), projected onto it, fill the bore and join its patch.
+3. A patch is the plate when at least ``min_vote`` of its points are plate to the network, it
+   holds a tenth of the plane's plate votes, and the pin stands on it (``min_pin`` projected pin
+   points); its points become plate.
+4. Plate labels off that plate and farther than ``keep_mm`` from every pin point (washers and
+   rings stand on the plate around the pin, so they stay) become background.
+
+Only the first plane is used: a second plane of plate votes is as often the inner clevis plate
+or a lug behind the pin (which the pin's projection also meets) as a further joint's plate.
+Measured on 40 validation scenes (seed 2000) with the shipped weights: mIoU 88.4 → 93.7 %; the
+worst scene lost 2.6 points (docs/model-card.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import pin as pinmod
+from .. import plane as planemod
+from ..frame import frame_from_normal
+
+#: Pin points up to this far above the plane (toward the camera) count as standing on it.
+PIN_HEIGHT_MM = 150.0
+
+
+def refine_plate(
+    points_mm: np.ndarray,
+    labels: np.ndarray,
+    seed: int = 0,
+    threshold_mm: float = 1.5,
+    cell_mm: float = 4.0,
+    min_vote: float = 0.2,
+    min_pin: int = 30,
+    keep_mm: float = 30.0,
+    min_plate: int = 500,
+    iterations: int = 100,
+) -> np.ndarray:
+    """Plate labels made to follow the plate plane that carries the pin.
+
+    Parameters
+    ----------
+    points_mm : (N, 3) points (mm), e.g. a scene's 2 mm voxel pool.
+    labels : (N,) uint8 labels from the network (0 background, 1 plate, 2 pin).
+    seed : seeds the RANSAC.
+    threshold_mm : plane inlier distance.
+    cell_mm : grid cell of the patches in the plane.
+    min_vote, min_pin : a patch is the plate when this share of its points is plate to the network
+        and this many projected pin points fall in it.
+    keep_mm : off-plane plate labels within this distance of a pin point are kept (washers, rings).
+    min_plate : fewer plate labels than this: nothing to refine.
+
+    Returns
+    -------
+    (N,) uint8 labels; pin labels are never changed. Unchanged when no plate carrying a pin is found.
+    """
+    lab = np.asarray(labels, dtype=np.uint8)
+    plate = np.flatnonzero(lab == 1)
+    pin_pts = points_mm[lab == 2]
+    if len(plate) < min_plate or len(pin_pts) < min_pin:
+        return lab
+    inl = planemod.ransac_plane(points_mm[plate], threshold_mm, iterations, seed)
+    if len(inl) < min_plate:
+        return lab
+    normal, centre = planemod.refine_plane(points_mm[plate[inl]])
+    normal = planemod.orient_away_from_camera(normal, centre)
+    cand = np.flatnonzero((np.abs((points_mm - centre) @ normal) < threshold_mm) & (lab != 2))
+    if not len(cand):
+        return lab
+    rot = frame_from_normal(normal).rotation[:, :2]
+    height = -((pin_pts - centre) @ normal)  # toward the camera
+    standing = pin_pts[(height > -5.0) & (height < PIN_HEIGHT_MM)]
+    uv = np.vstack([(points_mm[cand] - centre) @ rot, (standing - centre) @ rot])
+    comp, n = pinmod.grid_components(uv, cell_mm)
+    comp_pts, comp_pin = comp[: len(cand)], comp[len(cand):]
+    votes = np.bincount(comp_pts, weights=(lab[cand] == 1), minlength=n + 1)
+    size = np.bincount(comp_pts, minlength=n + 1)
+    support = np.bincount(comp_pin, minlength=n + 1)
+    good = (votes >= min_vote * size) & (votes >= 0.1 * len(inl)) & (support >= min_pin)
+    good[0] = False
+    on = cand[good[comp_pts]]
+    if not len(on):
+        return lab
+    out = lab.copy()
+    out[on] = 1
+    off = np.zeros(len(lab), bool)
+    off[plate] = True
+    off[on] = False
+    off = np.flatnonzero(off)
+    if len(off):
+        from scipy.spatial import cKDTree  # noqa: PLC0415
+
+        dist, _ = cKDTree(pin_pts).query(points_mm[off], k=1, distance_upper_bound=keep_mm)
+        out[off[~np.isfinite(dist)]] = 0
+    return out

@@ -1,0 +1,48 @@
+import numpy as np
+
+from pinpose.segment.refine import refine_plate
+from pinpose.testing import analytic_scene
+
+
+def _iou(truth, pred, cls):
+    t, p = truth == cls, pred == cls
+    return (t & p).sum() / max((t | p).sum(), 1)
+
+
+def _network_like_labels():
+    """An analytic joint whose network labels go wrong the way the coarse pass does: the plate
+    far from the pin called background, and steel behind and beside the joint called plate."""
+    s = analytic_scene(seed=3, plate_mm=300.0, tilt_deg=(15.0, -10.0, 0.0), noise_mm=0.2)
+    pts, truth = s["points"], s["labels"].astype(np.uint8)
+    rng = np.random.default_rng(0)
+    n = -np.asarray(s["normal"])  # toward the camera
+    c = np.asarray(s["center_mm"])
+    # the inner clevis plate 30 mm behind the outer one and a bar off to the side: background
+    u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u); v = np.cross(n, u)
+    a, b = rng.uniform(-150, 150, (2, 20000))
+    behind = c - n * (30.0 + 35.0) + a[:, None] * u + b[:, None] * v
+    bar = c + np.array([260.0, 0.0, 40.0]) + rng.normal(0, 8, (5000, 3))
+    pts = np.vstack([pts, behind, bar])
+    truth = np.r_[truth, np.zeros(len(behind) + len(bar), np.uint8)]
+    net = truth.copy()
+    far = np.linalg.norm(np.cross(pts - c, n), axis=1) > 90.0
+    net[(truth == 1) & far] = 0  # the coarse pass loses the plate away from the pin
+    net[len(s["points"]): len(s["points"]) + 8000] = 1  # part of the inner plate called plate
+    net[-2000:] = 1  # and part of the bar
+    return pts, truth, net
+
+
+def test_plate_labels_follow_the_plate_that_carries_the_pin():
+    pts, truth, net = _network_like_labels()
+    assert _iou(truth, net, 1) < 0.6
+    out = refine_plate(pts, net, seed=0)
+    assert _iou(truth, out, 1) > 0.97
+    assert np.array_equal(out == 2, net == 2)  # pin labels are never changed
+    assert out.dtype == np.uint8 and out.shape == net.shape
+    assert np.array_equal(out, refine_plate(pts, net, seed=0))  # seeded
+
+
+def test_without_a_pin_standing_on_it_no_plane_is_grown():
+    pts, truth, net = _network_like_labels()
+    no_pin = np.where(net == 2, 0, net).astype(np.uint8)
+    assert np.array_equal(refine_plate(pts, no_pin, seed=0), no_pin)
