@@ -1,6 +1,6 @@
 import numpy as np
 
-from pinpose.segment.refine import refine_plate
+from pinpose.segment.refine import drop_stray_pins, refine_labels, refine_plate
 from pinpose.testing import analytic_scene
 
 
@@ -29,20 +29,35 @@ def _network_like_labels():
     net[(truth == 1) & far] = 0  # the coarse pass loses the plate away from the pin
     net[len(s["points"]): len(s["points"]) + 8000] = 1  # part of the inner plate called plate
     net[-2000:] = 1  # and part of the bar
-    return pts, truth, net
+    return pts, truth, net, s
 
 
 def test_plate_labels_follow_the_plate_that_carries_the_pin():
-    pts, truth, net = _network_like_labels()
+    pts, truth, net, s = _network_like_labels()
     assert _iou(truth, net, 1) < 0.6
     out = refine_plate(pts, net, seed=0)
     assert _iou(truth, out, 1) > 0.97
-    assert np.array_equal(out == 2, net == 2)  # pin labels are never changed
+    # pin labels change only on the plate itself (the pin's foot at the plate's level)
+    changed = (out == 2) != (net == 2)
+    assert changed.sum() < 0.02 * (net == 2).sum()
     assert out.dtype == np.uint8 and out.shape == net.shape
     assert np.array_equal(out, refine_plate(pts, net, seed=0))  # seeded
 
 
 def test_without_a_pin_standing_on_it_no_plane_is_grown():
-    pts, truth, net = _network_like_labels()
+    pts, truth, net, _ = _network_like_labels()
     no_pin = np.where(net == 2, 0, net).astype(np.uint8)
     assert np.array_equal(refine_plate(pts, no_pin, seed=0), no_pin)
+
+
+def test_small_stray_pin_clusters_become_background():
+    pts, truth, net, _ = _network_like_labels()
+    rng = np.random.default_rng(1)
+    stray = np.asarray(pts[truth == 2].mean(0)) + np.array([0.0, 200.0, 30.0]) + rng.normal(0, 3, (150, 3))
+    pts2 = np.vstack([pts, stray])
+    net2 = np.r_[net, np.full(len(stray), 2, np.uint8)]
+    out = drop_stray_pins(pts2, net2)
+    assert (out[-len(stray):] == 0).all()  # the stray patch
+    assert np.array_equal(out[: len(net)], net)  # the pin itself is kept
+    both = refine_labels(pts2, net2)
+    assert (both[-len(stray):] == 0).all() and _iou(np.r_[truth, np.zeros(len(stray), np.uint8)], both, 1) > 0.97

@@ -14,8 +14,9 @@
 4. Carry-back: every point of the 2 mm pool takes the label of its nearest network point:
    from the fine crop whose centre is nearest when it lies within ``use_radius_mm`` of one,
    else from the coarse pass.
-5. Plate refinement (:mod:`pinpose.segment.refine`): the pool's plate labels follow the plate
-   plane that carries the pin; then every input point takes its pool voxel's label.
+5. Refinement (:mod:`pinpose.segment.refine`): the pool's plate labels follow the plate plane
+   that carries the pin, and small stray pin clusters become background; then every input
+   point takes its pool voxel's label.
 
 The same sampling and normalisation code serves training (:mod:`pinpose.segment.data`).
 """
@@ -35,7 +36,7 @@ import torch
 from ..errors import PinposeError
 from . import data as D
 from .model import PointNet2Seg, load_weights
-from .refine import refine_plate
+from .refine import refine_labels
 
 #: Shipped weights, inside the package.
 DEFAULT_WEIGHTS = "pinpose-seg.safetensors"
@@ -247,9 +248,9 @@ def segment(
         half a crop from those found already); their fine crops decide the labels. They see
         every ``origin_stride``-th point of the coarse view (2: half the cost, as many joints
         found on the calibration split).
-    refine : make the plate labels follow the plate plane that carries the pin
-        (:func:`pinpose.segment.refine.refine_plate`, on the 2 mm pool before every input point
-        takes its voxel's label).
+    refine : make the plate labels follow the plate plane that carries the pin and drop stray
+        pin clusters (:func:`pinpose.segment.refine.refine_labels`, on the 2 mm pool before
+        every input point takes its voxel's label).
     threads : torch intra-op threads for this call (default :func:`default_threads`).
     info : if a dict, filled with timings (ms) and the joint centres found.
     """
@@ -345,7 +346,7 @@ def segment(
         t["carry_back"] = time.perf_counter() - t3
         if refine:
             t4 = time.perf_counter()
-            pool_lab = refine_plate(pool, pool_lab, seed=seed)
+            pool_lab = refine_labels(pool, pool_lab, seed=seed)
             t["refine"] = time.perf_counter() - t4
         out = pool_lab[inv]  # every input point takes its 2 mm voxel's label
     if info is not None:

@@ -1,24 +1,26 @@
-"""Refine the network's plate labels with the plate's own geometry (after the carry-back).
+"""Refine the network's labels with the joint's own geometry (after the carry-back).
 
 The network's weakest class is the lug plate: most of a plate lies far from the pin, outside
 the fine crop, where only the coarse pass (3–8 mm spacing) labels it, so large parts of it come
 back as background, and some other steel as plate. But a lug plate is a plane that carries the
-pin. So:
+pin. So (:func:`refine_plate`):
 
 1. RANSAC finds the plane of most of the points the network calls plate.
-2. The points within ``threshold_mm`` of that plane (any label but pin) are cut into connected
-   patches on a grid in the plane; the network's pin points standing on the plane (up to
-   ``PIN_HEIGHT_MM`` toward the camera), projected onto it, fill the bore and join its patch.
+2. The points within ``threshold_mm`` of that plane are cut into connected patches on a grid in
+   the plane; the network's pin points standing on the plane (up to ``PIN_HEIGHT_MM`` toward the
+   camera), projected onto it, fill the bore and join its patch.
 3. A patch is the plate when at least ``min_vote`` of its points are plate to the network, it
    holds a tenth of the plane's plate votes, and the pin stands on it (``min_pin`` projected pin
-   points); its points become plate.
+   points); its points become plate (pin labels on the plate itself too).
 4. Plate labels off that plate and farther than ``keep_mm`` from every pin point (washers and
    rings stand on the plate around the pin, so they stay) become background.
 
 Only the first plane is used: a second plane of plate votes is as often the inner clevis plate
 or a lug behind the pin (which the pin's projection also meets) as a further joint's plate.
-Measured on 40 validation scenes (seed 2000) with the shipped weights: mIoU 88.4 → 93.7 %; the
-worst scene lost 2.6 points (docs/model-card.md).
+Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background.
+:func:`refine_labels` runs both. Measured on 40 validation scenes (seed 2000) with the shipped
+weights: mIoU 88.4 → 94.3 % (plate) → 94.9 % (both); no scene lost more than 2.7 points
+(docs/model-card.md).
 """
 
 from __future__ import annotations
@@ -61,7 +63,8 @@ def refine_plate(
 
     Returns
     -------
-    (N,) uint8 labels; pin labels are never changed. Unchanged when no plate carrying a pin is found.
+    (N,) uint8 labels; pin labels change only on the plate itself. Unchanged when no plate
+    carrying a pin is found.
     """
     lab = np.asarray(labels, dtype=np.uint8)
     plate = np.flatnonzero(lab == 1)
@@ -73,7 +76,7 @@ def refine_plate(
         return lab
     normal, centre = planemod.refine_plane(points_mm[plate[inl]])
     normal = planemod.orient_away_from_camera(normal, centre)
-    cand = np.flatnonzero((np.abs((points_mm - centre) @ normal) < threshold_mm) & (lab != 2))
+    cand = np.flatnonzero(np.abs((points_mm - centre) @ normal) < threshold_mm)
     if not len(cand):
         return lab
     rot = frame_from_normal(normal).rotation[:, :2]
@@ -102,3 +105,36 @@ def refine_plate(
         dist, _ = cKDTree(pin_pts).query(points_mm[off], k=1, distance_upper_bound=keep_mm)
         out[off[~np.isfinite(dist)]] = 0
     return out
+
+
+def drop_stray_pins(points_mm: np.ndarray, labels: np.ndarray, link_mm: float = 6.0,
+                    min_fraction: float = 0.3) -> np.ndarray:
+    """Pin labels of small separate clusters made background.
+
+    The pin-labelled points are linked into clusters (single linkage at ``link_mm``); a cluster
+    under ``min_fraction`` of the largest is a stray patch on some other steel (the same rule that
+    keeps the inference from opening a fine crop there), and becomes background.
+    """
+    from scipy.sparse import coo_matrix  # noqa: PLC0415
+    from scipy.sparse.csgraph import connected_components  # noqa: PLC0415
+    from scipy.spatial import cKDTree  # noqa: PLC0415
+
+    lab = np.asarray(labels, dtype=np.uint8)
+    idx = np.flatnonzero(lab == 2)
+    if len(idx) < 2:
+        return lab
+    pairs = cKDTree(points_mm[idx]).query_pairs(link_mm, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(idx), len(idx)))
+    _, comp = connected_components(graph, directed=False)
+    sizes = np.bincount(comp)
+    small = sizes[comp] < min_fraction * sizes.max()
+    if not small.any():
+        return lab
+    out = lab.copy()
+    out[idx[small]] = 0
+    return out
+
+
+def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0) -> np.ndarray:
+    """:func:`refine_plate`, then :func:`drop_stray_pins` (what ``segment(refine=True)`` runs)."""
+    return drop_stray_pins(points_mm, refine_plate(points_mm, labels, seed=seed))
