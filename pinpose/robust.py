@@ -35,6 +35,9 @@ LIP_ZONE_MM = 9.0
 SIDE_WALL_FLOOR_MM = 2.0
 #: A face rim wider than the side wall's circle by more than this is mushroomed (see measure_pin).
 MUSHROOM_MM = 0.5
+#: ... and the side wall must be seen over this share of its circle: a greased pin's short arc
+#: (28 %, a 36 mm "wall" beside a face rim seen at 89 %) once passed as a shaft (stop 14's note).
+MUSHROOM_WALL_SEEN = 0.35
 #: Off-plate groups wider than this (mm) are other plates or members, searched for pins of their own.
 MAX_PIN_EXTENT_MM = 180.0
 #: ``face_beyond_rim`` counts face-height points in the ring this far (mm) outside the fitted rim …
@@ -250,7 +253,9 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
             # they cannot both be right. A face wider than its shaft has been beaten out (mushroomed):
             # its rim is not concentric with the axis, the shaft below the lip is. Otherwise trust
             # the face's rim when most of it is seen.
-            mushroomed = fits[0][0] == "face_rim" and fits[-1][1]["radius"] < fits[0][1]["radius"] - MUSHROOM_MM
+            wall = fits[-1][1]
+            mushroomed = (fits[0][0] == "face_rim" and wall["radius"] < fits[0][1]["radius"] - MUSHROOM_MM
+                          and wall["coverage"] >= MUSHROOM_WALL_SEEN)
             k = len(fits) - 1 if mushroomed else 0 if fits[0][1]["coverage"] >= 0.5 else int(np.argmax(weights))
             centre_uv, source = cs[k], fits[k][0]
         else:
