@@ -61,3 +61,18 @@ def test_small_stray_pin_clusters_become_background():
     assert np.array_equal(out[: len(net)], net)  # the pin itself is kept
     both = refine_labels(pts2, net2)
     assert (both[-len(stray):] == 0).all() and _iou(np.r_[truth, np.zeros(len(stray), np.uint8)], both, 1) > 0.97
+
+
+def test_the_plate_beyond_a_shadow_is_plate_too():
+    """A strip with no returns (a shadow, a bar lying across) cuts the plate in two; the far part,
+    which the pin does not stand on, is half plate to the network and all plate after."""
+    pts, truth, net, s = _network_like_labels()
+    c, n = np.asarray(s["center_mm"]), -np.asarray(s["normal"])
+    u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u)
+    along = (pts - c) @ u
+    keep = ~((along > 95.0) & (along < 110.0))  # the shadow
+    pts, truth, net = pts[keep], truth[keep], net[keep].copy()
+    beyond = (truth == 1) & ((pts - c) @ u > 110.0)
+    net[beyond] = np.where(np.arange(beyond.sum()) % 2 == 0, 1, 0)
+    out = refine_plate(pts, net, seed=0)
+    assert (out[beyond] == 1).mean() > 0.98

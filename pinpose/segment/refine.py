@@ -11,7 +11,9 @@ pin. So (:func:`refine_plate`):
    camera), projected onto it, fill the bore and join its patch.
 3. A patch is the plate when at least ``min_vote`` of its points are plate to the network, it
    holds a tenth of the plane's plate votes, and the pin stands on it (``min_pin`` projected pin
-   points); its points become plate (pin labels on the plate itself too).
+   points); so is any other patch of that plane with ``min_vote`` of its points plate and
+   ``COPLANAR_SHARE`` of the plane's votes (the plate beyond a shadow or a bar lying across it).
+   Their points become plate (pin labels on the plate itself too).
 4. Plate labels off that plate and farther than ``keep_mm`` from every pin point (washers and
    rings stand on the plate around the pin, so they stay) become background.
 
@@ -19,8 +21,8 @@ Only the first plane is used: a second plane of plate votes is as often the inne
 or a lug behind the pin (which the pin's projection also meets) as a further joint's plate.
 Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background.
 :func:`refine_labels` runs both. Measured on 40 validation scenes (seed 2000) with the shipped
-weights: mIoU 88.4 → 94.3 % (plate) → 94.9 % (both); no scene lost more than 2.7 points
-(docs/model-card.md).
+weights: mIoU 88.4 → 95.6 % (94.3 % with the plate step alone and only the patch the pin stands
+on); no scene lost more than 2.7 points (docs/model-card.md).
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ from ..frame import frame_from_normal
 
 #: Pin points up to this far above the plane (toward the camera) count as standing on it.
 PIN_HEIGHT_MM = 150.0
+#: A further patch of the pin's plate plane holding this share of the plane's plate votes is plate.
+COPLANAR_SHARE = 0.05
 
 
 def refine_plate(
@@ -88,11 +92,16 @@ def refine_plate(
     votes = np.bincount(comp_pts, weights=(lab[cand] == 1), minlength=n + 1)
     size = np.bincount(comp_pts, minlength=n + 1)
     support = np.bincount(comp_pin, minlength=n + 1)
-    good = (votes >= min_vote * size) & (votes >= 0.1 * len(inl)) & (support >= min_pin)
+    voted = votes >= min_vote * size
+    carrying = voted & (votes >= 0.1 * len(inl)) & (support >= min_pin)
+    carrying[0] = False
+    if not carrying.any():
+        return lab
+    # once the pin's plate is found, its other patches on the same plane (cut off from it by a
+    # shadow or a bar lying across it) are plate too when the network says so for enough of them
+    good = carrying | (voted & (votes >= COPLANAR_SHARE * len(inl)))
     good[0] = False
     on = cand[good[comp_pts]]
-    if not len(on):
-        return lab
     out = lab.copy()
     out[on] = 1
     off = np.zeros(len(lab), bool)
