@@ -68,8 +68,10 @@ def _e2e_one(path) -> str:
                     f"{p['stages']['total']['median']:.0f} | {r['stages']['total']['median']:.0f} | {dw:+.0f} | "
                     f"{after(p):.1f} | {after(r):.1f} | {after(r) - after(p):+.1f} | {dc:+.0f} | {cell} |")
     flag = "" if so is None else f" --segment-origins {so}"
-    same = ("Both run the same network pass (same seed, same labels)." if so is not None else
-            f"`robust`'s network stage also holds its {ORIGIN_PASSES} passes with a moved origin and the fine crops they open.")
+    same = ("Both run the same network passes (same seed); `paper`'s `segment` stage also holds the label refinement "
+            "(docs/model-card.md, ≈10 ms), which `robust` does not ask for." if so is not None else
+            f"`robust`'s network stage also holds its {ORIGIN_PASSES} passes with a moved origin and the fine crops they open; "
+            "`paper`'s holds the label refinement (docs/model-card.md, ≈10 ms), which `robust` does not ask for.")
     return f"""## End-to-end time with the network, {origins}
 `bench/locate_stages.py --data {st['data']} --segmentation auto{flag}`: raw scenes in (the whole cloud, as the
 camera gives it), the shipped network, then each method; the two methods take turns call by call,
@@ -154,7 +156,7 @@ def main() -> None:
         frame_md = frame_file.read_text().strip() if frame_file.is_file() else "(run `pinpose bench` again to write frame_table.md)"
         auto_md = f"""## With the shipped network (`--segmentation auto`)
 The same test set, raw scenes in: the network (docs/model-card.md) labels every point; `paper` gets
-the points it calls pin or plate (data1), `robust` gets the whole cloud with the labels (the network
+the points it calls pin or plate (data1, after the label refinement), `robust` gets the whole cloud with the labels (the network
 marks the joint region and vetoes non-pins, the geometry does the rest; when that region yields no
 accepted pin, the whole cloud is searched by geometry). Each method's default `segment_origins`:
 `robust` asks the network for {ORIGIN_PASSES} more coarse passes with a moved origin (joints far from the image
