@@ -225,14 +225,15 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     if c_face is not None:
         fits.append(("face_rim", c_face))
     # 2. the side wall between the washer zone and the lip (its projection is the pin's circle)
-    bottom, top = max(0.35 * w_face, 9.0), w_face - LIP_ZONE_MM
+    washer_zone = max(0.35 * w_face, 9.0)
+    bottom, top = washer_zone, w_face - LIP_ZONE_MM
     if top - bottom < 5.0:
         # a short pin: no room above the washer zone and below the lip; start the wall just above
         # the highest flat layer under the face (a washer's top) instead, else above the lip anyway
         layer = pin.lower_layer_height(w, w_face)
         bottom = max(SIDE_WALL_FLOOR_MM, (layer + SIDE_WALL_FLOOR_MM) if layer is not None else 0.0)
         if top - bottom < 3.0:
-            bottom, top = max(0.35 * w_face, 9.0), w_face - 3.0
+            bottom, top = washer_zone, w_face - 3.0
     side = (w > bottom) & (w < top)
     c_side = None
     if side.sum() >= 30:

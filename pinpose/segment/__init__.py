@@ -6,7 +6,7 @@ one uint8 label per input point. Torch and Open3D are imported on first use only
 
 Modules: :mod:`.ops` (sampling / grouping / interpolation ops, Open3D-ML or PyTorch),
 :mod:`.model` (the network), :mod:`.data` (datasets, sampling, normalisation, augmentation),
-:mod:`.train`, :mod:`.infer`, :mod:`.refine` (plate labels made to follow the plate plane), :mod:`.metrics`.
+:mod:`.train`, :mod:`.infer`, :mod:`.refine` (labels made to follow the plate plane), :mod:`.metrics`.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int 
     ``weights``: a ``.safetensors`` (or training ``.pt``) file; default the shipped weights.
     ``origins``: more coarse passes with the view's origin moved over the scene (joints far from
     the image centre; see :func:`pinpose.segment.infer.segment`).
-    ``refine``: the plate labels follow the plate plane that carries the pin
-    (:func:`pinpose.segment.refine.refine_plate`).
+    ``refine``: the plate labels follow the plate plane that carries the pin, and small stray pin
+    clusters become background (:func:`pinpose.segment.refine.refine_labels`).
     The model is loaded once per weights file and cached. Raises
     :class:`pinpose.errors.PinposeError` for bad input or missing weights.
     """

@@ -348,7 +348,9 @@ def segment(
             t4 = time.perf_counter()
             pool_lab = refine_labels(pool, pool_lab, seed=seed)
             t["refine"] = time.perf_counter() - t4
+        t5 = time.perf_counter()
         out = pool_lab[inv]  # every input point takes its 2 mm voxel's label
+        t["carry_back"] += time.perf_counter() - t5
     if info is not None:
         info["timing_ms"] = {k: 1000 * v for k, v in t.items()}
         info["timing_ms"]["total"] = 1000 * (time.perf_counter() - t0)
