@@ -50,7 +50,7 @@ def main() -> None:
     ap.add_argument("--labels", default=None)
     ap.add_argument("--limit", type=int, default=0)
     ap.add_argument("--json-out", default=None)
-    ap.add_argument("--no-refine", action="store_true", help="the network's labels without the plate refinement")
+    ap.add_argument("--no-refine", action="store_true", help="the network's labels as they are (no refinement by the plate plane)")
     a = ap.parse_args()
 
     import torch

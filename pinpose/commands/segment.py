@@ -83,7 +83,7 @@ def evaluate_cmd(
     seed: int = typer.Option(0, "--seed", help="Sampling seed of the segmenter."),
     limit: int = typer.Option(0, "--limit", help="Only the first N scenes (0: all)."),
     fine: bool = typer.Option(True, "--fine/--coarse-only", help="Run the fine pass around each joint."),
-    refine: bool = typer.Option(True, "--refine/--no-refine", help="Make the plate labels follow the plate plane that carries the pin."),
+    refine: bool = typer.Option(True, "--refine/--no-refine", help="Refine the labels by the joint's geometry: plate labels follow the plate plane that carries the pin, small stray pin clusters become background."),
     json_out: Optional[Path] = typer.Option(None, "--json-out", help="Also write the metrics as JSON here."),
     save_labels: Optional[Path] = typer.Option(None, "--save-labels", help="Write each scene's predicted labels here (<scene>.npy)."),
     as_json: bool = typer.Option(False, "--json", help="Print the metrics as one JSON object on stdout."),
@@ -141,7 +141,7 @@ def segment_cmd(
     unit: Unit = typer.Option(Unit.mm, "--unit", help="Unit of the file's coordinates."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="Weights (default: the shipped ones)."),
     seed: int = typer.Option(0, "--seed", help="Sampling seed."),
-    refine: bool = typer.Option(True, "--refine/--no-refine", help="Make the plate labels follow the plate plane that carries the pin."),
+    refine: bool = typer.Option(True, "--refine/--no-refine", help="Refine the labels by the joint's geometry: plate labels follow the plate plane that carries the pin, small stray pin clusters become background."),
 ) -> None:
     """Label every finite point: 0 background, 1 lug plate, 2 pin."""
     import numpy as np  # noqa: PLC0415

@@ -22,7 +22,7 @@ or a lug behind the pin (which the pin's projection also meets) as a further joi
 Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background.
 :func:`refine_labels` runs both. Measured on 40 validation scenes (seed 2000) with the shipped
 weights: mIoU 88.4 → 95.6 % (94.3 % with the plate step alone and only the patch the pin stands
-on); no scene lost more than 2.7 points (docs/model-card.md).
+on); no scene lost more than 0.1 point against the network's own labels (docs/model-card.md).
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ def refine_plate(
         and this many projected pin points fall in it.
     keep_mm : off-plane plate labels within this distance of a pin point are kept (washers, rings).
     min_plate : fewer plate labels than this: nothing to refine.
+    iterations : RANSAC hypotheses.
 
     Returns
     -------
