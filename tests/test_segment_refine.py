@@ -76,3 +76,14 @@ def test_the_plate_beyond_a_shadow_is_plate_too():
     net[beyond] = np.where(np.arange(beyond.sum()) % 2 == 0, 1, 0)
     out = refine_plate(pts, net, seed=0)
     assert (out[beyond] == 1).mean() > 0.98
+
+
+def test_a_washer_between_the_pin_and_its_plate_does_not_hide_the_plate():
+    """Seen head-on, a washer hides the plate for a centimetre around the pin: the pin's points,
+    projected onto the plate, do not touch it, yet it is the plate the pin stands on."""
+    pts, truth, net, s = _network_like_labels()
+    c, n = np.asarray(s["center_mm"]), np.asarray(s["normal"])
+    radial = np.linalg.norm(np.cross(pts - c, n), axis=1)
+    hidden = (truth == 1) & (radial < 32.0 + 14.0)
+    pts, truth, net = pts[~hidden], truth[~hidden], net[~hidden]
+    assert _iou(truth, refine_plate(pts, net, seed=0), 1) > 0.97

@@ -8,7 +8,8 @@ pin. So (:func:`refine_plate`):
 1. RANSAC finds the plane of most of the points the network calls plate.
 2. The points within ``threshold_mm`` of that plane are cut into connected patches on a grid in
    the plane; the network's pin points standing on the plane (up to ``PIN_HEIGHT_MM`` toward the
-   camera), projected onto it, fill the bore and join its patch.
+   camera), projected onto it, stand on the patch nearest them within ``FOOT_GAP_MM`` (a washer
+   or the bore's clearance leaves a gap between the pin and its plate).
 3. A patch is the plate when at least ``min_vote`` of its points are plate to the network, it
    holds a tenth of the plane's plate votes, and the pin stands on it (``min_pin`` projected pin
    points); so is any other patch of that plane with ``min_vote`` of its points plate and
@@ -21,8 +22,8 @@ Only the first plane is used: a second plane of plate votes is as often the inne
 or a lug behind the pin (which the pin's projection also meets) as a further joint's plate.
 Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background.
 :func:`refine_labels` runs both. Measured on 40 validation scenes (seed 2000) with the shipped
-weights: mIoU 88.4 → 95.6 % (94.3 % with the plate step alone and only the patch the pin stands
-on); no scene lost more than 0.1 point against the network's own labels (docs/model-card.md).
+weights: mIoU 88.4 → 96.5 %; no scene lost more than 0.1 point against the network's own labels
+(docs/model-card.md).
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ from ..frame import frame_from_normal
 PIN_HEIGHT_MM = 150.0
 #: A further patch of the pin's plate plane holding this share of the plane's plate votes is plate.
 COPLANAR_SHARE = 0.05
+#: A pin stands on the patch nearest its projected points within this distance (a washer's width).
+FOOT_GAP_MM = 25.0
 
 
 def refine_plate(
@@ -84,15 +87,23 @@ def refine_plate(
     cand = np.flatnonzero(np.abs((points_mm - centre) @ normal) < threshold_mm)
     if not len(cand):
         return lab
+    from scipy.spatial import cKDTree  # noqa: PLC0415
+
     rot = frame_from_normal(normal).rotation[:, :2]
     height = -((pin_pts - centre) @ normal)  # toward the camera
     standing = pin_pts[(height > -5.0) & (height < PIN_HEIGHT_MM)]
-    uv = np.vstack([(points_mm[cand] - centre) @ rot, (standing - centre) @ rot])
-    comp, n = pinmod.grid_components(uv, cell_mm)
-    comp_pts, comp_pin = comp[: len(cand)], comp[len(cand):]
+    uv = (points_mm[cand] - centre) @ rot
+    comp_pts, n = pinmod.grid_components(uv, cell_mm)
     votes = np.bincount(comp_pts, weights=(lab[cand] == 1), minlength=n + 1)
     size = np.bincount(comp_pts, minlength=n + 1)
-    support = np.bincount(comp_pin, minlength=n + 1)
+    # the pin stands on the patch whose points lie nearest its foot, projected onto the plane
+    # (a washer or the bore's clearance leaves a gap between them)
+    support = np.zeros(n + 1)
+    if len(standing):
+        step = max(1, len(uv) // 20_000)  # a gap of centimetres needs no full density
+        dist, near = cKDTree(uv[::step]).query((standing - centre) @ rot, k=1, distance_upper_bound=FOOT_GAP_MM)
+        hit = np.isfinite(dist)
+        support = np.bincount(comp_pts[::step][near[hit]], minlength=n + 1)
     voted = votes >= min_vote * size
     carrying = voted & (votes >= 0.1 * len(inl)) & (support >= min_pin)
     carrying[0] = False
@@ -110,8 +121,6 @@ def refine_plate(
     off[on] = False
     off = np.flatnonzero(off)
     if len(off):
-        from scipy.spatial import cKDTree  # noqa: PLC0415
-
         dist, _ = cKDTree(pin_pts).query(points_mm[off], k=1, distance_upper_bound=keep_mm)
         out[off[~np.isfinite(dist)]] = 0
     return out
