@@ -1,4 +1,5 @@
 import numpy as np
+from scipy.spatial import cKDTree
 
 from pinpose.segment.refine import drop_stray_pins, refine_labels, refine_plate
 from pinpose.testing import analytic_scene
@@ -17,10 +18,14 @@ def _network_like_labels():
     rng = np.random.default_rng(0)
     n = -np.asarray(s["normal"])  # toward the camera
     c = np.asarray(s["center_mm"])
-    # the inner clevis plate 30 mm behind the outer one and a bar off to the side: background
+    # the inner clevis plate 30 mm behind the outer one, seen where it reaches past the outer
+    # plate's outline, and a bar off to the side: background
     u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u); v = np.cross(n, u)
-    a, b = rng.uniform(-150, 150, (2, 20000))
+    a, b = rng.uniform(-250, 250, (2, 60000))
     behind = c - n * (30.0 + 35.0) + a[:, None] * u + b[:, None] * v
+    plate_uv = np.column_stack([(pts[truth == 1] - c) @ u, (pts[truth == 1] - c) @ v])
+    hidden = np.isfinite(cKDTree(plate_uv).query(np.column_stack([a, b]), k=1, distance_upper_bound=5.0)[0])
+    behind = behind[~hidden][:20000]
     bar = c + np.array([260.0, 0.0, 40.0]) + rng.normal(0, 8, (5000, 3))
     pts = np.vstack([pts, behind, bar])
     truth = np.r_[truth, np.zeros(len(behind) + len(bar), np.uint8)]
@@ -87,3 +92,29 @@ def test_a_washer_between_the_pin_and_its_plate_does_not_hide_the_plate():
     hidden = (truth == 1) & (radial < 32.0 + 14.0)
     pts, truth, net = pts[~hidden], truth[~hidden], net[~hidden]
     assert _iou(truth, refine_plate(pts, net, seed=0), 1) > 0.97
+
+
+def test_the_plates_own_edge_stays_plate():
+    """The plate's edge (its thickness, seen obliquely) is off its plane but part of it; steel 65 mm
+    behind it that the network calls plate is not."""
+    pts, truth, net, s = _network_like_labels()
+    c, n = np.asarray(s["center_mm"]), -np.asarray(s["normal"])  # n: toward the camera
+    u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u); v = np.cross(n, u)
+    # the plate's outline: its outermost point in each of 360 directions around its centre
+    plate_pts = pts[truth == 1]
+    mid = plate_pts.mean(0)
+    a = np.arctan2((plate_pts - mid) @ v, (plate_pts - mid) @ u)
+    r = np.hypot((plate_pts - mid) @ v, (plate_pts - mid) @ u)
+    sector = ((a + np.pi) / (2 * np.pi) * 360).astype(int) % 360
+    outline = np.array([plate_pts[sector == k][np.argmax(r[sector == k])] for k in np.unique(sector)])
+    # and its edge: 2 to 25 mm behind the outline, 20 points per outline point
+    rng = np.random.default_rng(2)
+    deep = rng.uniform(2.0, 25.0, (len(outline), 20))
+    edge = (outline[:, None, :] - deep[..., None] * n).reshape(-1, 3)
+    pts2 = np.vstack([pts, edge])
+    truth2 = np.r_[truth, np.ones(len(edge), np.uint8)]
+    net2 = np.r_[net, np.ones(len(edge), np.uint8)]
+    out = refine_plate(pts2, net2, seed=0)
+    assert (out[-len(edge):] == 1).mean() > 0.95
+    # the steel behind, but for the band along the outline that looks like the plate's edge
+    assert (out[len(s["points"]): len(s["points"]) + 8000] == 0).mean() > 0.95

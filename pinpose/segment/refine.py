@@ -16,13 +16,15 @@ pin. So (:func:`refine_plate`):
    ``COPLANAR_SHARE`` of the plane's votes (the plate beyond a shadow or a bar lying across it).
    Their points become plate (pin labels on the plate itself too).
 4. Plate labels off that plate and farther than ``keep_mm`` from every pin point (washers and
-   rings stand on the plate around the pin, so they stay) become background.
+   rings stand on the plate around the pin, so they stay) become background, except on the
+   plate's own edges: up to ``EDGE_DEPTH_MM`` behind its face and within ``EDGE_GAP_MM`` of its
+   outline.
 
 Only the first plane is used: a second plane of plate votes is as often the inner clevis plate
 or a lug behind the pin (which the pin's projection also meets) as a further joint's plate.
 Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background.
 :func:`refine_labels` runs both. Measured on 40 validation scenes (seed 2000) with the shipped
-weights: mIoU 88.4 → 96.5 %; no scene lost more than 0.1 point against the network's own labels
+weights: mIoU 88.4 → 97.6 %; no scene lost more than 0.1 point against the network's own labels
 (docs/model-card.md).
 """
 
@@ -40,6 +42,10 @@ PIN_HEIGHT_MM = 150.0
 COPLANAR_SHARE = 0.05
 #: A pin stands on the patch nearest its projected points within this distance (a washer's width).
 FOOT_GAP_MM = 25.0
+#: Plate labels up to this far behind the plate's face and within ``EDGE_GAP_MM`` of its outline
+#: (in the plane) are the plate's own edges (lug plates are 20–40 mm thick) and stay plate.
+EDGE_DEPTH_MM = 40.0
+EDGE_GAP_MM = 3.0
 
 
 def refine_plate(
@@ -65,7 +71,8 @@ def refine_plate(
     cell_mm : grid cell of the patches in the plane.
     min_vote, min_pin : a patch is the plate when this share of its points is plate to the network
         and this many projected pin points fall in it.
-    keep_mm : off-plane plate labels within this distance of a pin point are kept (washers, rings).
+    keep_mm : off-plane plate labels within this distance of a pin point are kept (washers, rings),
+        and so are the plate's edges (``EDGE_DEPTH_MM``, ``EDGE_GAP_MM``).
     min_plate : fewer plate labels than this: nothing to refine.
     iterations : RANSAC hypotheses.
 
@@ -122,7 +129,19 @@ def refine_plate(
     off = np.flatnonzero(off)
     if len(off):
         dist, _ = cKDTree(pin_pts).query(points_mm[off], k=1, distance_upper_bound=keep_mm)
-        out[off[~np.isfinite(dist)]] = 0
+        drop = off[~np.isfinite(dist)]
+        if len(drop):
+            # the plate's own edges: just behind its face, along its outline
+            depth = (points_mm[drop] - centre) @ normal  # away from the camera
+            near = (depth > 0) & (depth < EDGE_DEPTH_MM)
+            if near.any():
+                step = max(1, len(on) // 50_000)
+                d_edge, _ = cKDTree(((points_mm[on] - centre) @ rot)[::step]).query(
+                    (points_mm[drop[near]] - centre) @ rot, k=1, distance_upper_bound=EDGE_GAP_MM)
+                keep = np.zeros(len(drop), bool)
+                keep[np.flatnonzero(near)[np.isfinite(d_edge)]] = True
+                drop = drop[~keep]
+        out[drop] = 0
     return out
 
 
