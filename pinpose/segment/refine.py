@@ -24,8 +24,8 @@ Only the first plane is used: a second plane of plate votes is as often the inne
 or a lug behind the pin (which the pin's projection also meets) as a further joint's plate.
 Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background.
 :func:`refine_labels` runs both. Measured on 40 validation scenes (seed 2000) with the shipped
-weights: mIoU 88.4 → 97.6 %; no scene lost more than 0.1 point against the network's own labels
-(docs/model-card.md).
+weights: mIoU 88.4 → 97.6 % (the test split, seed 9000: 88.3 → 94.3 %); no validation scene
+lost more than 0.1 point against the network's own labels (docs/model-card.md).
 """
 
 from __future__ import annotations
