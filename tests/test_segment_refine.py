@@ -118,3 +118,21 @@ def test_the_plates_own_edge_stays_plate():
     assert (out[-len(edge):] == 1).mean() > 0.95
     # the steel behind, but for the band along the outline that looks like the plate's edge
     assert (out[len(s["points"]): len(s["points"]) + 8000] == 0).mean() > 0.95
+
+
+def test_other_steel_called_plate_does_not_hide_the_pins_plate():
+    """The network calls a large wall plate, more of it than of the real plate: the pin does not
+    stand on the wall, so the plane it comes out of is taken next."""
+    pts, truth, net, s = _network_like_labels()
+    rng = np.random.default_rng(4)
+    c = np.asarray(s["center_mm"])
+    wall = c + np.array([400.0, 0.0, 300.0]) + np.column_stack(
+        [np.zeros(150000), rng.uniform(-250, 250, 150000), rng.uniform(-250, 250, 150000)])
+    pts2 = np.vstack([pts, wall])
+    truth2 = np.r_[truth, np.zeros(len(wall), np.uint8)]
+    net2 = np.r_[net, np.ones(len(wall), np.uint8)]
+    assert (net2 == 1).sum() > 2 * ((net2 == 1) & (truth2 == 1)).sum()  # the wall holds most votes
+    out = refine_plate(pts2, net2, seed=0)
+    assert _iou(truth2, out, 1) > 0.95
+    assert (out[-len(wall):] == 0).all()
+    assert np.array_equal(refine_plate(pts2, net2, seed=0, max_planes=1), net2)  # the wall alone: unchanged

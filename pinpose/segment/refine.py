@@ -20,8 +20,11 @@ pin. So (:func:`refine_plate`):
    plate's own edges: up to ``EDGE_DEPTH_MM`` behind its face and within ``EDGE_GAP_MM`` of its
    outline.
 
-Only the first plane is used: a second plane of plate votes is as often the inner clevis plate
-or a lug behind the pin (which the pin's projection also meets) as a further joint's plate.
+When the pin does not stand on the plane of most plate votes (other steel the network calls
+plate), the plane of most of the rest is tried, if the pin also comes out of it (its lowest points
+within ``EMERGE_MM``: a pin stands far above the inner clevis plate or a lug behind its own
+plate, which its projection also meets). One plate only: a further plane of plate votes is as
+often such a plate behind as a further joint's plate.
 Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background.
 :func:`refine_labels` runs both. Measured on 40 validation scenes (seed 2000) with the shipped
 weights: mIoU 88.4 → 97.6 % (the test split, seed 9000: 88.3 → 94.3 %); no validation scene
@@ -46,59 +49,38 @@ FOOT_GAP_MM = 25.0
 #: (in the plane) are the plate's own edges (lug plates are 20–40 mm thick) and stay plate.
 EDGE_DEPTH_MM = 40.0
 EDGE_GAP_MM = 3.0
+#: A plane tried after the first must have the pin come out of it: its lowest points this close.
+EMERGE_MM = 15.0
 
 
-def refine_plate(
-    points_mm: np.ndarray,
-    labels: np.ndarray,
-    seed: int = 0,
-    threshold_mm: float = 1.5,
-    cell_mm: float = 4.0,
-    min_vote: float = 0.2,
-    min_pin: int = 30,
-    keep_mm: float = 30.0,
-    min_plate: int = 500,
-    iterations: int = 100,
-) -> np.ndarray:
-    """Plate labels made to follow the plate plane that carries the pin.
+def _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_vote, min_pin, min_plate,
+               iterations, emerging=False):
+    """The plane of most ``plate`` points and its patches that are the pin's plate.
 
-    Parameters
-    ----------
-    points_mm : (N, 3) points (mm), e.g. a scene's 2 mm voxel pool.
-    labels : (N,) uint8 labels from the network (0 background, 1 plate, 2 pin).
-    seed : seeds the RANSAC.
-    threshold_mm : plane inlier distance.
-    cell_mm : grid cell of the patches in the plane.
-    min_vote, min_pin : a patch is the plate when this share of its points is plate to the network
-        and this many projected pin points fall in it.
-    keep_mm : off-plane plate labels within this distance of a pin point are kept (washers, rings),
-        and so are the plate's edges (``EDGE_DEPTH_MM``, ``EDGE_GAP_MM``).
-    min_plate : fewer plate labels than this: nothing to refine.
-    iterations : RANSAC hypotheses.
-
-    Returns
-    -------
-    (N,) uint8 labels; pin labels change only on the plate itself. Unchanged when no plate
-    carrying a pin is found.
+    Returns ``(on, normal, centre, rot, explained)``: indices of the plate's points (empty when
+    the pin does not stand on the plane), the plane, its in-plane axes and the ``plate`` points on
+    it; None when no plane holds ``min_plate`` points. ``emerging``: the pin must also come out of
+    the plane (its lowest points within ``EMERGE_MM``), not stand far above it as it does above a
+    plate behind its own.
     """
-    lab = np.asarray(labels, dtype=np.uint8)
-    plate = np.flatnonzero(lab == 1)
-    pin_pts = points_mm[lab == 2]
-    if len(plate) < min_plate or len(pin_pts) < min_pin:
-        return lab
-    inl = planemod.ransac_plane(points_mm[plate], threshold_mm, iterations, seed)
-    if len(inl) < min_plate:
-        return lab
-    normal, centre = planemod.refine_plane(points_mm[plate[inl]])
-    normal = planemod.orient_away_from_camera(normal, centre)
-    cand = np.flatnonzero(np.abs((points_mm - centre) @ normal) < threshold_mm)
-    if not len(cand):
-        return lab
     from scipy.spatial import cKDTree  # noqa: PLC0415
 
+    inl = planemod.ransac_plane(points_mm[plate], threshold_mm, iterations, seed)
+    if len(inl) < min_plate:
+        return None
+    normal, centre = planemod.refine_plane(points_mm[plate[inl]])
+    normal = planemod.orient_away_from_camera(normal, centre)
+    explained = plate[np.abs((points_mm[plate] - centre) @ normal) < threshold_mm]
+    cand = np.flatnonzero(np.abs((points_mm - centre) @ normal) < threshold_mm)
     rot = frame_from_normal(normal).rotation[:, :2]
+    none = (np.zeros(0, np.intp), normal, centre, rot, explained)
+    if not len(cand):
+        return none
     height = -((pin_pts - centre) @ normal)  # toward the camera
-    standing = pin_pts[(height > -5.0) & (height < PIN_HEIGHT_MM)]
+    standing = (height > -5.0) & (height < PIN_HEIGHT_MM)
+    if emerging and (standing.sum() < min_pin or np.percentile(height[standing], 5) > EMERGE_MM):
+        return none
+    standing = pin_pts[standing]
     uv = (points_mm[cand] - centre) @ rot
     comp_pts, n = pinmod.grid_components(uv, cell_mm)
     votes = np.bincount(comp_pts, weights=(lab[cand] == 1), minlength=n + 1)
@@ -115,12 +97,68 @@ def refine_plate(
     carrying = voted & (votes >= 0.1 * len(inl)) & (support >= min_pin)
     carrying[0] = False
     if not carrying.any():
-        return lab
+        return none
     # once the pin's plate is found, its other patches on the same plane (cut off from it by a
     # shadow or a bar lying across it) are plate too when the network says so for enough of them
     good = carrying | (voted & (votes >= COPLANAR_SHARE * len(inl)))
     good[0] = False
-    on = cand[good[comp_pts]]
+    return cand[good[comp_pts]], normal, centre, rot, explained
+
+
+def refine_plate(
+    points_mm: np.ndarray,
+    labels: np.ndarray,
+    seed: int = 0,
+    threshold_mm: float = 1.5,
+    cell_mm: float = 4.0,
+    min_vote: float = 0.2,
+    min_pin: int = 30,
+    keep_mm: float = 30.0,
+    min_plate: int = 500,
+    iterations: int = 100,
+    max_planes: int = 2,
+) -> np.ndarray:
+    """Plate labels made to follow the plate plane that carries the pin.
+
+    Parameters
+    ----------
+    points_mm : (N, 3) points (mm), e.g. a scene's 2 mm voxel pool.
+    labels : (N,) uint8 labels from the network (0 background, 1 plate, 2 pin).
+    seed : seeds the RANSAC.
+    threshold_mm : plane inlier distance.
+    cell_mm : grid cell of the patches in the plane.
+    min_vote, min_pin : a patch is the plate when this share of its points is plate to the network
+        and this many projected pin points fall in it.
+    keep_mm : off-plane plate labels within this distance of a pin point are kept (washers, rings),
+        and so are the plate's edges (``EDGE_DEPTH_MM``, ``EDGE_GAP_MM``).
+    min_plate : fewer plate labels than this: nothing to refine.
+    iterations : RANSAC hypotheses.
+    max_planes : planes of plate votes tried, most votes first, until the pin stands on one.
+
+    Returns
+    -------
+    (N,) uint8 labels; pin labels change only on the plate itself. Unchanged when no plate
+    carrying a pin is found.
+    """
+    lab = np.asarray(labels, dtype=np.uint8)
+    plate = np.flatnonzero(lab == 1)
+    pin_pts = points_mm[lab == 2]
+    if len(plate) < min_plate or len(pin_pts) < min_pin:
+        return lab
+    rest, found = plate, None
+    for attempt in range(max_planes):
+        if len(rest) < min_plate:
+            break
+        found = _pin_plate(points_mm, lab, rest, pin_pts, seed + attempt, threshold_mm, cell_mm, min_vote, min_pin,
+                           min_plate, iterations, emerging=attempt > 0)
+        if found is None or len(found[0]):
+            break
+        rest = np.setdiff1d(rest, found[4], assume_unique=True)  # not the pin's plate: the next plane
+    if found is None or not len(found[0]):
+        return lab
+    on, normal, centre, rot, _ = found
+    from scipy.spatial import cKDTree  # noqa: PLC0415
+
     out = lab.copy()
     out[on] = 1
     off = np.zeros(len(lab), bool)
