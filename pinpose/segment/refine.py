@@ -27,7 +27,7 @@ plate, which its projection also meets). One plate only: a further plane of plat
 often such a plate behind as a further joint's plate.
 Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background.
 :func:`refine_labels` runs both. Measured on 40 validation scenes (seed 2000) with the shipped
-weights: mIoU 88.4 → 97.6 % (the test split, seed 9000: 88.3 → 94.3 %); no validation scene
+weights: mIoU 88.4 → 97.6 % (the test split, seed 9000: 88.3 → 94.5 %); no validation scene
 lost more than 0.1 point against the network's own labels (docs/model-card.md).
 """
 
