@@ -588,8 +588,9 @@ def _dedupe(results: list[dict], radius_mm: float = 15.0) -> list[dict]:
 #: calibration split with the shipped network: 1 / 2 / 4 passes gave 122 / 123 / 126 of 132 pins).
 ORIGIN_PASSES = 4
 # ``segment_refine=False``: robust fits its own plane around each pin and reads the labels as
-# votes; with the plate refinement the development split lost 2 of 210 pins (a further joint's
-# plate labels were dropped as off the first plate) and one pose was accepted wrong.
+# votes; with the refined labels the development split gives 209 of 217 against 210 (the
+# calibration split 127 either way), and the first version of the refinement lost 2 there (a
+# further joint's plate labels dropped as off the first plate) and accepted one wrong pose.
 
 
 @register_method("robust", segment_origins=ORIGIN_PASSES, segment_refine=False)
