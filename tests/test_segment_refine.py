@@ -136,3 +136,15 @@ def test_other_steel_called_plate_does_not_hide_the_pins_plate():
     assert _iou(truth2, out, 1) > 0.95
     assert (out[-len(wall):] == 0).all()
     assert np.array_equal(refine_plate(pts2, net2, seed=0, max_planes=1), net2)  # the wall alone: unchanged
+
+
+def test_pin_labels_behind_the_plate_are_background():
+    """The pin seen stands out of its plate toward the camera; steel behind the plate that the
+    network calls pin is not the pin."""
+    pts, truth, net, s = _network_like_labels()
+    behind = np.arange(len(s["points"]), len(s["points"]) + 20000)[10000:10400]  # 30 mm behind the plate
+    net2 = net.copy()
+    net2[behind] = 2
+    out = refine_plate(pts, net2, seed=0)
+    assert (out[behind] == 0).all()
+    assert _iou(truth, out, 2) > 0.97

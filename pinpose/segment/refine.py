@@ -14,7 +14,9 @@ pin. So (:func:`refine_plate`):
    holds a tenth of the plane's plate votes, and the pin stands on it (``min_pin`` projected pin
    points); so is any other patch of that plane with ``min_vote`` of its points plate and
    ``COPLANAR_SHARE`` of the plane's votes (the plate beyond a shadow or a bar lying across it).
-   Their points become plate (pin labels on the plate itself too).
+   Their points become plate (pin labels on the plate itself too); pin labels more than
+   ``BEHIND_MM`` behind the plate's face become background (the pin seen stands out of its
+   plate toward the camera).
 4. Plate labels off that plate and farther than ``keep_mm`` from every pin point (washers and
    rings stand on the plate around the pin, so they stay) become background, except on the
    plate's own edges: up to ``EDGE_DEPTH_MM`` behind its face and within ``EDGE_GAP_MM`` of its
@@ -51,6 +53,8 @@ EDGE_DEPTH_MM = 40.0
 EDGE_GAP_MM = 3.0
 #: A plane tried after the first must have the pin come out of it: its lowest points this close.
 EMERGE_MM = 15.0
+#: Pin labels more than this far behind the plate's face (away from the camera) are other steel.
+BEHIND_MM = 3.0
 
 
 def _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_vote, min_pin, min_plate,
@@ -137,8 +141,8 @@ def refine_plate(
 
     Returns
     -------
-    (N,) uint8 labels; pin labels change only on the plate itself. Unchanged when no plate
-    carrying a pin is found.
+    (N,) uint8 labels; pin labels change only on the plate itself and behind it. Unchanged when
+    no plate carrying a pin is found.
     """
     lab = np.asarray(labels, dtype=np.uint8)
     plate = np.flatnonzero(lab == 1)
@@ -161,6 +165,10 @@ def refine_plate(
 
     out = lab.copy()
     out[on] = 1
+    # the pin seen is the part that stands out of its plate toward the camera: pin labels behind
+    # the plate's face are other steel
+    pins = np.flatnonzero(out == 2)
+    out[pins[(points_mm[pins] - centre) @ normal > BEHIND_MM]] = 0
     off = np.zeros(len(lab), bool)
     off[plate] = True
     off[on] = False
