@@ -69,9 +69,9 @@ def _e2e_one(path) -> str:
                     f"{after(p):.1f} | {after(r):.1f} | {after(r) - after(p):+.1f} | {dc:+.0f} | {cell} |")
     flag = "" if so is None else f" --segment-origins {so}"
     same = ("Both run the same network passes (same seed); `paper`'s `segment` stage also holds the label refinement "
-            "(docs/model-card.md, ≈10–15 ms), which `robust` does not ask for." if so is not None else
+            "(docs/model-card.md, ≈15–20 ms), which `robust` does not ask for." if so is not None else
             f"`robust`'s network stage also holds its {ORIGIN_PASSES} passes with a moved origin and the fine crops they open; "
-            "`paper`'s holds the label refinement (docs/model-card.md, ≈10–15 ms), which `robust` does not ask for.")
+            "`paper`'s holds the label refinement (docs/model-card.md, ≈15–20 ms), which `robust` does not ask for.")
     return f"""## End-to-end time with the network, {origins}
 `bench/locate_stages.py --data {st['data']} --segmentation auto{flag}`: raw scenes in (the whole cloud, as the
 camera gives it), the shipped network, then each method; the two methods take turns call by call,
