@@ -127,6 +127,22 @@ def auto_pin_range(height_mm: np.ndarray, margin_mm: float = 6.0) -> tuple[float
     return max(0.5, face - margin_mm), face + margin_mm
 
 
+def linked_components(points: np.ndarray, link_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Single-linkage clusters of 3-D points: points closer than ``link_mm`` share a cluster.
+
+    Returns ``(comp, sizes)``: each point's cluster (0..n-1) and each cluster's point count.
+    """
+    from scipy.sparse import coo_matrix  # noqa: PLC0415
+    from scipy.sparse.csgraph import connected_components  # noqa: PLC0415
+    from scipy.spatial import cKDTree  # noqa: PLC0415
+
+    n_pts = len(points)
+    pairs = cKDTree(points).query_pairs(link_mm, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n_pts, n_pts))
+    n, comp = connected_components(graph, directed=False)
+    return comp, np.bincount(comp, minlength=n)
+
+
 def grid_components(uv: np.ndarray, cell_mm: float, diagonal: bool = True, close: bool = False,
                     thin: bool = False) -> tuple[np.ndarray, int]:
     """Connected patches of 2-D points on a grid of ``cell_mm`` cells.

@@ -55,6 +55,9 @@ CROP_RADIUS_MM = 128.0
 #: Extra radius kept around each pin in the cache, so training crops can be offset.
 CACHE_MARGIN_MM = 40.0
 N_POINTS = 16384
+#: Pin clusters under this share of the largest are stray labels: no fine crop is opened on them
+#: (inference) and they become background (the label refinement).
+MIN_JOINT_FRACTION = 0.3
 CACHE_VERSION = 4
 
 

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from ..errors import PinposeError
+from ..pin import linked_components
 from . import data as D
 from .model import PointNet2Seg, load_weights
 from .refine import refine_labels
@@ -140,19 +141,11 @@ def find_joints(
     Clusters smaller than ``min_fraction`` of the largest are dropped (stray pin labels of the
     coarse pass: a fine crop there would be read as a pin, since training crops have one).
     """
-    from scipy.sparse.csgraph import connected_components  # noqa: PLC0415
-    from scipy.spatial import cKDTree  # noqa: PLC0415
-
     for cls in (2, 1):
         pts = points_mm[labels == cls]
         if len(pts) < min_points:
             continue
-        pairs = cKDTree(pts).query_pairs(link_mm, output_type="ndarray")
-        import scipy.sparse as sp  # noqa: PLC0415
-
-        g = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts)))
-        n, comp = connected_components(g, directed=False)
-        sizes = np.bincount(comp, minlength=n)
+        comp, sizes = linked_components(pts, link_mm)
         order = np.argsort(-sizes, kind="stable")
         big = max(min_points, min_fraction * sizes.max())
         centres = [pts[comp == c].mean(0) for c in order if sizes[c] >= big]
@@ -180,7 +173,8 @@ def off_centre_joints(model, pts, cview, cidx, centres, origins, shift, link_mm,
     for lab in predict_views(model, views, tta=tta):
         idx, lab = _unique_labels(index, lab)
         # pin clusters only (find_joints would fall back to plate clusters)
-        for c in find_joints(pts[idx], np.where(lab == 2, 2, 0).astype(np.uint8), link_mm=link_mm, min_fraction=0.3):
+        for c in find_joints(pts[idx], np.where(lab == 2, 2, 0).astype(np.uint8), link_mm=link_mm,
+                             min_fraction=D.MIN_JOINT_FRACTION):
             if all(np.linalg.norm(c - k) > 0.5 * D.CROP_RADIUS_MM for k in list(centres) + new):
                 new.append(c)
     return new
@@ -217,7 +211,7 @@ def segment(
     recentre: int = 1,
     tta: int = 1,
     fine_tta: int = 1,
-    min_joint_fraction: float = 0.3,
+    min_joint_fraction: float = D.MIN_JOINT_FRACTION,
     origins: int = 0,
     origin_shift: float = 0.5,
     origin_stride: int = 2,

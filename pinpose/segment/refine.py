@@ -36,10 +36,12 @@ lost more than 0.1 point against the network's own labels (docs/model-card.md).
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .. import pin as pinmod
 from .. import plane as planemod
 from ..frame import frame_from_normal
+from .data import MIN_JOINT_FRACTION
 
 #: Pin points up to this far above the plane (toward the camera) count as standing on it.
 PIN_HEIGHT_MM = 150.0
@@ -67,8 +69,6 @@ def _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_
     the plane (its lowest points within ``EMERGE_MM``), not stand far above it as it does above a
     plate behind its own.
     """
-    from scipy.spatial import cKDTree  # noqa: PLC0415
-
     inl = planemod.ransac_plane(points_mm[plate], threshold_mm, iterations, seed)
     if len(inl) < min_plate:
         return None
@@ -161,8 +161,6 @@ def refine_plate(
     if found is None or not len(found[0]):
         return lab
     on, normal, centre, rot, _ = found
-    from scipy.spatial import cKDTree  # noqa: PLC0415
-
     out = lab.copy()
     out[on] = 1
     # the pin seen is the part that stands out of its plate toward the camera: pin labels behind
@@ -192,25 +190,18 @@ def refine_plate(
 
 
 def drop_stray_pins(points_mm: np.ndarray, labels: np.ndarray, link_mm: float = 6.0,
-                    min_fraction: float = 0.3) -> np.ndarray:
+                    min_fraction: float = MIN_JOINT_FRACTION) -> np.ndarray:
     """Pin labels of small separate clusters made background.
 
     The pin-labelled points are linked into clusters (single linkage at ``link_mm``); a cluster
     under ``min_fraction`` of the largest is a stray patch on some other steel (the same rule that
     keeps the inference from opening a fine crop there), and becomes background.
     """
-    from scipy.sparse import coo_matrix  # noqa: PLC0415
-    from scipy.sparse.csgraph import connected_components  # noqa: PLC0415
-    from scipy.spatial import cKDTree  # noqa: PLC0415
-
     lab = np.asarray(labels, dtype=np.uint8)
     idx = np.flatnonzero(lab == 2)
     if len(idx) < 2:
         return lab
-    pairs = cKDTree(points_mm[idx]).query_pairs(link_mm, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(idx), len(idx)))
-    _, comp = connected_components(graph, directed=False)
-    sizes = np.bincount(comp)
+    comp, sizes = pinmod.linked_components(points_mm[idx], link_mm)
     small = sizes[comp] < min_fraction * sizes.max()
     if not small.any():
         return lab
