@@ -86,6 +86,16 @@ def scan_subset(points: np.ndarray, n: int = LOCAL_SCAN_POINTS) -> tuple[int, np
     return k, points[::k]
 
 
+def sampled_plane(points: np.ndarray, n: int, opts: LocateOptions, iterations: int) -> tuple[plane.Plane, np.ndarray]:
+    """RANSAC plane on every k-th point (about ``n``; :func:`scan_subset`), the inlier minimum
+    scaled by k and ``Plane.sampling`` set to k. Returns the plane and the subset it was fitted
+    on. Raises ``NO_PLANE`` as :func:`pinpose.plane.fit_plane` does."""
+    k, sub = scan_subset(points, n)
+    pl = plane.fit_plane(sub, opts.ransac_threshold_mm, iterations, opts.seed, max(3, opts.min_plane_inliers // k))
+    pl.sampling = k
+    return pl, sub
+
+
 def local_plane(points: np.ndarray, around: np.ndarray, radius_mm: float, opts: LocateOptions,
                 fallback: plane.Plane, exclude: np.ndarray | None = None) -> plane.Plane:
     """The plate plane fitted on the points within ``radius_mm`` (in 3-D) of ``around`` (less the
@@ -254,10 +264,10 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
             # they cannot both be right. A face wider than its shaft has been beaten out (mushroomed):
             # its rim is not concentric with the axis, the shaft below the lip is. Otherwise trust
             # the face's rim when most of it is seen.
-            wall = fits[-1][1]
-            mushroomed = (fits[0][0] == "face_rim" and wall["radius"] < fits[0][1]["radius"] - MUSHROOM_MM
-                          and wall["coverage"] >= MUSHROOM_WALL_SEEN)
-            k = len(fits) - 1 if mushroomed else 0 if fits[0][1]["coverage"] >= 0.5 else int(np.argmax(weights))
+            rim_fit, wall_fit = fits[0][1], fits[1][1]  # two fits: the face rim's first, then the side wall's
+            mushroomed = (wall_fit["radius"] < rim_fit["radius"] - MUSHROOM_MM
+                          and wall_fit["coverage"] >= MUSHROOM_WALL_SEEN)
+            k = 1 if mushroomed else 0 if rim_fit["coverage"] >= 0.5 else int(np.argmax(weights))
             centre_uv, source = cs[k], fits[k][0]
         else:
             centre_uv, source = (weights[:, None] * cs).sum(0) / weights.sum(), "+".join(n for n, _ in fits)
@@ -364,10 +374,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         on = points[plate_votes] if voted else points
         # on the network's plate points the dominant plane is the plate: fewer points find it as well
         # (on a whole cloud, 40k of a million lost the plate to other steel on 2 calibration scenes)
-        k, sub = scan_subset(on, FIRST_PLANE_POINTS if voted else LOCAL_SCAN_POINTS)
-        pl = plane.fit_plane(sub, opts.ransac_threshold_mm, opts.ransac_iterations, opts.seed,
-                             max(3, opts.min_plane_inliers // k))
-        pl.sampling = k
+        pl, sub = sampled_plane(on, FIRST_PLANE_POINTS if voted else LOCAL_SCAN_POINTS, opts, opts.ransac_iterations)
     if depth > 0 and plate_width_mm(sub[pl.inliers]) < MIN_PLATE_WIDTH_MM:
         return [], []  # a plate's edge, a flange or a strip: nothing that carries a pin
     with timer.stage("pin"):
@@ -442,14 +449,10 @@ def voted_plate(points: np.ndarray, votes: np.ndarray, opts: LocateOptions) -> p
     plate_pts = points[votes == 1]
     if len(plate_pts) < max(200, opts.min_plane_inliers):
         return None
-    k, sub = scan_subset(plate_pts, LOCAL_PLANE_POINTS)
     try:
-        pl = plane.fit_plane(sub, opts.ransac_threshold_mm, max(opts.ransac_iterations, 100), opts.seed,
-                             max(3, opts.min_plane_inliers // k))
+        return sampled_plane(plate_pts, LOCAL_PLANE_POINTS, opts, max(opts.ransac_iterations, 100))[0]
     except PinposeError:
         return None
-    pl.sampling = k
-    return pl
 
 
 def upper_pin_vote(points: np.ndarray, votes: np.ndarray, pl: plane.Plane) -> float:
