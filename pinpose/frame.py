@@ -63,3 +63,20 @@ def quaternion_xyzw(rotation: np.ndarray) -> list[float]:
     """Unit quaternion (x, y, z, w) of a rotation matrix, scalar part non-negative."""
     q = Rotation.from_matrix(np.asarray(rotation)).as_quat()
     return [float(v) for v in (q if q[3] >= 0 else -q)]
+
+
+def rim_in_view(center_mm: np.ndarray, axis: np.ndarray, radius_mm: float, bounds: np.ndarray | None,
+                n: int = 72) -> float | None:
+    """Share of the circle (``radius_mm`` about ``center_mm``, normal to ``axis``; camera frame)
+    whose points lie in front of the camera and within ``bounds`` (normalised image coordinates,
+    :func:`pinpose.robust.view_bounds`, or a camera's image). None without bounds or radius."""
+    if bounds is None or not np.isfinite(radius_mm) or radius_mm <= 0:
+        return None
+    uv = frame_from_normal(axis).rotation[:, :2]  # two unit vectors across the axis
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    p = np.asarray(center_mm, dtype=np.float64) + radius_mm * (np.c_[np.cos(th), np.sin(th)] @ uv.T)
+    z = p[:, 2]
+    front = z > 0
+    xy = p[front, :2] / z[front, None]
+    inside = np.all((xy >= bounds[0]) & (xy <= bounds[1]), axis=1)
+    return float(np.count_nonzero(inside) / n)

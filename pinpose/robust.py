@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import centre, confidence, frame, pin, plane
+from .frame import rim_in_view
 from .arrays import col_max, col_mean, col_min
 from .errors import PinposeError
 from .options import LocateOptions
@@ -325,23 +326,6 @@ def view_bounds(points: np.ndarray, n: int = VIEW_BOUNDS_POINTS) -> np.ndarray |
         return None
     x, y = sub[:, 0] / z, sub[:, 1] / z
     return np.array([[x.min(), y.min()], [x.max(), y.max()]])
-
-
-def rim_in_view(center_mm: np.ndarray, axis: np.ndarray, radius_mm: float, bounds: np.ndarray | None,
-                n: int = 72) -> float | None:
-    """Share of the circle (``radius_mm`` about ``center_mm``, normal to ``axis``; camera frame)
-    whose points lie in front of the camera and within ``bounds`` (normalised image coordinates,
-    :func:`view_bounds`). None without bounds or radius."""
-    if bounds is None or not np.isfinite(radius_mm) or radius_mm <= 0:
-        return None
-    uv = frame.frame_from_normal(axis).rotation[:, :2]  # two unit vectors across the axis
-    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
-    p = np.asarray(center_mm, dtype=np.float64) + radius_mm * (np.c_[np.cos(th), np.sin(th)] @ uv.T)
-    z = p[:, 2]
-    front = z > 0
-    xy = p[front, :2] / z[front, None]
-    inside = np.all((xy >= bounds[0]) & (xy <= bounds[1]), axis=1)
-    return float(np.count_nonzero(inside) / n)
 
 
 def plate_width_mm(inliers: np.ndarray) -> float:

@@ -18,6 +18,8 @@ from typing import Iterable, Optional, Sequence
 
 import numpy as np
 
+from ..frame import rim_in_view
+
 AXES_MM = ("X", "Y", "Z")
 AXES_DEG = ("Rx", "Ry", "Rz")
 TOLERANCES = ((1.5, 1.5), (0.5, 0.5))
@@ -72,8 +74,6 @@ def rim_in_frame(pin: dict, camera: dict, n: int = 72) -> Optional[float]:
         w, h = float(camera["width"]), float(camera["height"])
     except (KeyError, TypeError, ValueError):
         return None
-    from ..robust import rim_in_view
-
     # pixel centres run 0..w-1: a rim point within half a pixel of the outer ones is in the image
     bounds = np.array([[(-0.5 - cx) / fx, (-0.5 - cy) / fy], [(w - 0.5 - cx) / fx, (h - 0.5 - cy) / fy]])
     return rim_in_view(c, a, r, bounds, n)
