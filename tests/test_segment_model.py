@@ -53,6 +53,20 @@ def test_backends_give_same_logits():
     assert torch.allclose(a, b, atol=1e-5)
 
 
+@pytest.mark.parametrize("variant", ["ssg", "msg", "mrg"])
+def test_shared_geometry_gives_the_logits_of_separate_passes(variant):
+    # the moved-origin passes: one point set, several centres; sampling and grouping are
+    # translation-invariant, so computing them once for the batch changes no logit
+    torch.manual_seed(2)
+    m = build_model(variant=variant, **TINY).eval()
+    pts = torch.rand(1, 400, 3) * 4 - 2
+    x = torch.cat([pts, pts - 0.5, pts + torch.tensor([0.8, -0.3, 0.1])])
+    with torch.inference_mode():
+        shared = m(x, shared_geometry=True)
+        separate = torch.cat([m(x[i : i + 1]) for i in range(3)])
+    assert torch.allclose(shared, separate, atol=1e-4)
+
+
 def test_tiny_model_learns_fake_scenes(fake_dir):
     torch.manual_seed(0)
     ds = D.SegDataset(fake_dir, n_points=512, augment=D.Augment(), seed=0)
@@ -188,7 +202,7 @@ class _CentreModel(torch.nn.Module):
         super().__init__()
         self.config = ModelConfig(**{k: v for k, v in TINY.items() if k in ModelConfig.__dataclass_fields__})
 
-    def forward(self, x):
+    def forward(self, x, shared_geometry=False):
         near = (x[..., :3].norm(dim=-1) < 1.0).float()  # (B, N), normalised units of 100 mm
         return torch.stack([1 - near, torch.zeros_like(near), 2 * near], dim=1)
 

@@ -106,11 +106,13 @@ def torch_threads(n: int | None):
             torch.set_num_threads(old)
 
 
-def predict_views(model: PointNet2Seg, views: list[D.View], tta: int = 1) -> list[np.ndarray]:
+def predict_views(model: PointNet2Seg, views: list[D.View], tta: int = 1, shared_geometry: bool = False) -> list[np.ndarray]:
     """Class ids for a list of views (one batch); one label array per view.
 
     ``tta > 1`` averages the softmax over that many rotations about the view axis (the
-    training augmentation), at ``tta`` times the cost.
+    training augmentation), at ``tta`` times the cost. ``shared_geometry``: the views are the
+    same points in the same order with different centres (the moved-origin passes), so the
+    network samples and groups them once (:class:`~pinpose.segment.model.PointNet2Seg`).
     """
     if not views:
         return []
@@ -122,7 +124,8 @@ def predict_views(model: PointNet2Seg, views: list[D.View], tta: int = 1) -> lis
             a = 2 * np.pi * k / max(1, tta)
             r = torch.tensor([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]], dtype=torch.float32)
             r = torch.block_diag(r, r) if normals else r  # normals turn with the points
-            p = torch.softmax(model(x @ r.T if k else x), 1)
+            xin = x @ r.T if k else x
+            p = torch.softmax(model(xin, shared_geometry=True) if shared_geometry else model(xin), 1)
             prob = p if prob is None else prob + p
     return [lab for lab in prob.argmax(1).to(torch.uint8).numpy()]
 
@@ -170,7 +173,7 @@ def off_centre_joints(model, pts, cview, cidx, centres, origins, shift, link_mm,
         c = cview.center_mm + shift * (o - cview.center_mm)
         views.append(D.View(D.normalise(pts[index], c), index, c, cview.voxel_mm))
     new: list[np.ndarray] = []
-    for lab in predict_views(model, views, tta=tta):
+    for lab in predict_views(model, views, tta=tta, shared_geometry=True):
         idx, lab = _unique_labels(index, lab)
         # pin clusters only (find_joints would fall back to plate clusters)
         for c in find_joints(pts[idx], np.where(lab == 2, 2, 0).astype(np.uint8), link_mm=link_mm,

@@ -120,15 +120,32 @@ def gather_points(points: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return out.reshape(*idx.shape, points.shape[-1])
 
 
+def _first_for_all(op, shared: bool, *tensors_then_args):
+    """``op`` on the batch, or (``shared``) on its first element only, expanded to the batch."""
+    if not shared:
+        return op(*tensors_then_args)
+    b = tensors_then_args[0].shape[0]
+    args = [a[:1] if isinstance(a, torch.Tensor) else a for a in tensors_then_args]
+    out = op(*args)
+    if isinstance(out, tuple):
+        return tuple(o.expand(b, *o.shape[1:]) for o in out)
+    return out.expand(b, *out.shape[1:])
+
+
 def group(
     xyz: torch.Tensor,
     feats: torch.Tensor | None,
     centers: torch.Tensor,
     radius: float,
     nsample: int,
+    shared: bool = False,
 ) -> torch.Tensor:
-    """Ball-query groups as (B, 3 + C, M, K): relative xyz / radius, then features."""
-    idx = ops.ball_query(xyz, centers, radius, nsample)  # (B, M, K)
+    """Ball-query groups as (B, 3 + C, M, K): relative xyz / radius, then features.
+
+    ``shared``: the batch holds one point set under different translations, so the neighbour
+    indices of the first are every view's (the query runs once).
+    """
+    idx = _first_for_all(ops.ball_query, shared, xyz, centers, radius, nsample)  # (B, M, K)
     rel = (gather_points(xyz, idx) - centers[:, :, None, :]) / radius  # (B, M, K, 3)
     parts = [rel.permute(0, 3, 1, 2)]
     if feats is not None:
@@ -149,16 +166,16 @@ class SetAbstraction(nn.Module):
         self.mrg = _mlp2d([3, *mrg_mlp]) if mrg_mlp else None
         self.out_ch = mlp[-1] * len(self.radii) + (mrg_mlp[-1] if mrg_mlp else 0)
 
-    def forward(self, xyz, feats, raw_xyz=None, npoint=None):
-        idx = ops.furthest_point_sampling(xyz, min(npoint or self.npoint, xyz.shape[1]))
+    def forward(self, xyz, feats, raw_xyz=None, npoint=None, shared=False):
+        idx = _first_for_all(ops.furthest_point_sampling, shared, xyz, min(npoint or self.npoint, xyz.shape[1]))
         centers = gather_points(xyz, idx)
         outs = [
-            mlp(group(xyz, feats, centers, r, k)).amax(dim=3)
+            mlp(group(xyz, feats, centers, r, k, shared)).amax(dim=3)
             for mlp, r, k in zip(self.branches, self.radii, self.nsamples)
         ]
         if self.mrg is not None:
             # The same ball over the raw input points: the finest-resolution view of the region.
-            outs.append(self.mrg(group(raw_xyz, None, centers, self.radii[0], self.nsamples[0])).amax(dim=3))
+            outs.append(self.mrg(group(raw_xyz, None, centers, self.radii[0], self.nsamples[0], shared)).amax(dim=3))
         return centers, torch.cat(outs, 1)
 
 
@@ -170,8 +187,8 @@ class FeaturePropagation(nn.Module):
         self.mlp = _mlp1d([in_ch, *mlp])
         self.out_ch = mlp[-1]
 
-    def forward(self, xyz_dense, xyz_sparse, feats_dense, feats_sparse):
-        d2, idx = ops.three_nn(xyz_dense, xyz_sparse)
+    def forward(self, xyz_dense, xyz_sparse, feats_dense, feats_sparse, shared=False):
+        d2, idx = _first_for_all(ops.three_nn, shared, xyz_dense, xyz_sparse)
         w = 1.0 / (torch.sqrt(d2.clamp_min(0)) + 1e-8)
         w = w / w.sum(-1, keepdim=True)
         up = ops.three_interpolate(feats_sparse, idx, w)
@@ -209,7 +226,12 @@ class PointNet2Seg(nn.Module):
             nn.Conv1d(cfg.head, cfg.num_classes, 1),
         )
 
-    def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None, shared_geometry: bool = False) -> torch.Tensor:
+        """Logits (B, K, N). ``shared_geometry``: the batch is one point set (same points, same
+        order) under different translations, so sampling, ball queries and nearest neighbours
+        (all translation-invariant) are computed once, for the first view, and the views differ
+        only through their level-0 xyz features: about half the cost of a pass per further view."""
+        shared = bool(shared_geometry) and xyz.shape[0] > 1
         if features is None and xyz.shape[-1] > 3:  # (B, N, 3 + C): xyz then per-point features
             xyz, features = xyz[..., :3], xyz[..., 3:].transpose(1, 2).contiguous()
         xyz = xyz.contiguous()
@@ -221,14 +243,14 @@ class PointNet2Seg(nn.Module):
         ratios = self.config.npoint_ratios
         for i, sa in enumerate(self.sa):
             npoint = max(4, int(round(n_in * ratios[i]))) if ratios else None
-            x, f = sa(xyzs[-1], feats[-1], raw_xyz=xyz, npoint=npoint)
+            x, f = sa(xyzs[-1], feats[-1], raw_xyz=xyz, npoint=npoint, shared=shared)
             xyzs.append(x)
             feats.append(f)
         f = feats[-1]
         n = len(self.sa)
         for j, fp in enumerate(self.fp):
             dense = n - 1 - j
-            f = fp(xyzs[dense], xyzs[dense + 1], feats[dense], f)
+            f = fp(xyzs[dense], xyzs[dense + 1], feats[dense], f, shared)
         return self.head(f)
 
 
