@@ -148,3 +148,54 @@ def test_pin_labels_behind_the_plate_are_background():
     out = refine_plate(pts, net2, seed=0)
     assert (out[behind] == 0).all()
     assert _iou(truth, out, 2) > 0.97
+
+
+def _half_pin_called_plate():
+    """The network's labels of a pin seen on one side only: half the pin (face and side wall,
+    split through its axis) called plate."""
+    pts, truth, net, s = _network_like_labels()
+    c, n = np.asarray(s["center_mm"]), -np.asarray(s["normal"])  # n: toward the camera
+    u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u)
+    net = net.copy()
+    net[(truth == 2) & ((pts - c) @ u > 0)] = 1
+    return pts, truth, net, s
+
+
+def test_a_pin_called_plate_on_one_side_grows_back():
+    pts, truth, net, s = _half_pin_called_plate()
+    assert _iou(truth, net, 2) < 0.6
+    out = refine_labels(pts, net, seed=0)
+    assert _iou(truth, out, 2) > 0.95
+    assert ((out == 2) & (truth == 1)).sum() < 0.01 * (truth == 2).sum()  # the plate stays plate
+    assert np.array_equal(out, refine_labels(pts, net, seed=0))  # seeded
+    # without the growth the pin stays half plate
+    assert _iou(truth, refine_labels(pts, net, seed=0, grow=False), 2) < 0.65
+
+
+def test_a_washer_under_the_pin_stays_plate_when_the_pin_grows():
+    """A washer (5 mm thick) on the plate around the pin is plate, to the truth and the network;
+    the pin grows over its own footprint down to just above the washer's top."""
+    pts, truth, net, s = _half_pin_called_plate()
+    c, n = np.asarray(s["center_mm"]), -np.asarray(s["normal"])
+    u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u); v = np.cross(n, u)
+    foot = c - n * 35.0  # the pin stands 35 mm out of the plate
+    rng = np.random.default_rng(5)
+    r = np.sqrt(rng.uniform(31.0**2, 45.0**2, 6000))
+    a = rng.uniform(0, 2 * np.pi, 6000)
+    top = foot + n * 5.0 + (r * np.cos(a))[:, None] * u + (r * np.sin(a))[:, None] * v
+    pts2 = np.vstack([pts, top + rng.normal(0, 0.2, top.shape)])
+    truth2 = np.r_[truth, np.ones(len(top), np.uint8)]
+    net2 = np.r_[net, np.ones(len(top), np.uint8)]
+    out = refine_labels(pts2, net2, seed=0)
+    assert not (out[-len(top):] == 2).any()
+    assert _iou(truth2, out, 2) > 0.95
+
+
+def test_a_pin_the_network_called_plate_is_found_standing_on_its_plate():
+    pts, truth, net, s = _network_like_labels()
+    all_plate = np.where(net == 2, 1, net).astype(np.uint8)
+    out = refine_labels(pts, all_plate, seed=0)
+    assert _iou(truth, out, 2) > 0.9
+    # a plate with nothing standing on it gets no pin
+    flat = truth != 2
+    assert not (refine_labels(pts[flat], all_plate[flat], seed=0) == 2).any()

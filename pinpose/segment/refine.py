@@ -27,10 +27,19 @@ plate), the plane of most of the rest is tried, if the pin also comes out of it 
 within ``EMERGE_MM``: a pin stands far above the inner clevis plate or a lug behind its own
 plate, which its projection also meets). One plate only: a further plane of plate votes is as
 often such a plate behind as a further joint's plate.
+The pin's own labels (:func:`grow_pin`, ``refine_plate(grow=True)``): the network often calls
+part of the pin plate (one side of a partial or greased face, the shaft low down). A pin is a post
+on its plate, so for each pin cluster the plate labels in its footprint seen along the plate
+normal, above any washer or ring and linked to it, become pin, in a few rounds (the footprint of a
+pin labelled on one side grows with it). When the network labels (almost) no pin,
+:func:`seed_pin` looks for one among the plate labels: a compact post with a flat top standing on
+the plane of most plate votes.
+
 Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background.
-:func:`refine_labels` runs both. Measured on 40 validation scenes (seed 2000) with the shipped
-weights: mIoU 88.4 → 97.6 % (the test split, seed 9000: 88.3 → 94.5 %); no validation scene
-lost more than 0.1 point against the network's own labels (docs/model-card.md).
+:func:`refine_labels` runs them all. Measured with ``pinpose evaluate-seg`` (every point scored),
+shipped weights, network → refined: validation (seed 2000) 89.3 → 97.1 %, aimed anywhere (seed
+2100) 87.5 → 97.5 %, the test split (seed 9000) 88.3 → 94.5 % before the pin's own step
+(docs/model-card.md has the steps).
 """
 
 from __future__ import annotations
@@ -57,6 +66,26 @@ EDGE_GAP_MM = 3.0
 EMERGE_MM = 15.0
 #: Pin labels more than this far behind the plate's face (away from the camera) are other steel.
 BEHIND_MM = 3.0
+#: Plate labels standing this far out of the plate's face are above any washer or ring (3–8 mm):
+#: on the pin, when linked to it (:func:`grow_pin`).
+PIN_RISE_MM = 2.5
+#: The pin's footprint in the plane: its points' 98th-percentile reach from their median, plus this.
+FOOTPRINT_MARGIN_MM = 5.0
+#: Plate labels this far above a washer's or ring's top are on the pin (:func:`grow_pin`).
+LAYER_CLEARANCE_MM = 1.5
+#: Pin points closer than this are one pin (:func:`grow_pin`).
+PIN_LINK_MM = 10.0
+#: :func:`seed_pin`: plate labels this far out of the plate (above any washer) may be a pin ...
+SEED_FLOOR_MM = 10.0
+#: ... when they form one cluster at most this wide ...
+SEED_EXTENT_MM = 130.0
+#: ... and at least this tall, with this share of its points within ``SEED_FACE_MM`` of one
+#: height (the end face).
+SEED_RISE_MM = 8.0
+SEED_FACE_MM = 2.0
+SEED_FACE_SHARE = 0.3
+#: Rounds of :func:`grow_pin` (each round's footprint is that of the pin grown so far).
+GROW_ROUNDS = 3
 
 
 def _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_vote, min_pin, min_plate,
@@ -121,6 +150,7 @@ def refine_plate(
     min_plate: int = 500,
     iterations: int = 100,
     max_planes: int = 2,
+    grow: bool = False,
 ) -> np.ndarray:
     """Plate labels made to follow the plate plane that carries the pin.
 
@@ -138,11 +168,13 @@ def refine_plate(
     min_plate : fewer plate labels than this: nothing to refine.
     iterations : RANSAC hypotheses.
     max_planes : planes of plate votes tried, most votes first, until the pin stands on one.
+    grow : also make plate labels on the pin pin (:func:`grow_pin`, on the plate found), before
+        the plate labels off the plate are judged by their distance to the pin.
 
     Returns
     -------
-    (N,) uint8 labels; pin labels change only on the plate itself and behind it. Unchanged when
-    no plate carrying a pin is found.
+    (N,) uint8 labels; pin labels change only on the plate itself and behind it (and, with
+    ``grow``, plate labels on the pin). Unchanged when no plate carrying a pin is found.
     """
     lab = np.asarray(labels, dtype=np.uint8)
     plate = np.flatnonzero(lab == 1)
@@ -167,6 +199,9 @@ def refine_plate(
     # the plate's face are other steel
     pins = np.flatnonzero(out == 2)
     out[pins[(points_mm[pins] - centre) @ normal > BEHIND_MM]] = 0
+    if grow:
+        out = grow_pin(points_mm, out, normal, centre, min_pin=min_pin)
+        pin_pts = points_mm[out == 2]
     off = np.zeros(len(lab), bool)
     off[plate] = True
     off[on] = False
@@ -187,6 +222,118 @@ def refine_plate(
                 drop = drop[~keep]
         out[drop] = 0
     return out
+
+
+def grow_pin(points_mm: np.ndarray, labels: np.ndarray, normal: np.ndarray, centre: np.ndarray,
+             link_mm: float = 6.0, min_pin: int = 30) -> np.ndarray:
+    """Plate labels on the pin itself made pin.
+
+    For each cluster of pin points standing on the plate (single linkage at ``PIN_LINK_MM``), the
+    points the network calls plate that lie in the pin's footprint (within the cluster's
+    98th-percentile reach from its median, seen along the plate normal, plus
+    ``FOOTPRINT_MARGIN_MM``), stand above any washer or ring (the highest flat layer under the end
+    face, :func:`pinpose.pin.lower_layer_height`, plus ``LAYER_CLEARANCE_MM``; ``PIN_RISE_MM``
+    when none is found) and are linked to the cluster (``link_mm``) become pin.
+
+    Parameters
+    ----------
+    points_mm : (N, 3) points (mm).
+    labels : (N,) uint8 labels (after :func:`refine_plate`).
+    normal, centre : the plate's plane (normal away from the camera).
+    link_mm : single-linkage distance that joins a plate-labelled point to the pin.
+    min_pin : pin clusters with fewer standing points are left alone.
+
+    Returns
+    -------
+    (N,) uint8 labels; only plate labels change, to pin.
+    """
+    lab = np.asarray(labels, dtype=np.uint8)
+    height = -((points_mm - centre) @ normal)  # toward the camera
+    pins = np.flatnonzero((lab == 2) & (height > -5.0) & (height < PIN_HEIGHT_MM))
+    plate = np.flatnonzero((lab == 1) & (height > 0.5) & (height < PIN_HEIGHT_MM))
+    if len(pins) < min_pin or not len(plate):
+        return lab
+    rot = frame_from_normal(normal).rotation[:, :2]
+    uv_plate = (points_mm[plate] - centre) @ rot
+    comp, sizes = pinmod.linked_components(points_mm[pins], PIN_LINK_MM)
+    out = lab.copy()
+    # the pins (not stray pin labels on other steel: the clusters drop_stray_pins drops)
+    for k in np.flatnonzero(sizes >= max(min_pin, MIN_JOINT_FRACTION * sizes.max())):
+        own = pins[comp == k]
+        for _ in range(GROW_ROUNDS):  # a pin labelled on one side only: its footprint grows too
+            more = _grow_once(points_mm, height, own, plate, uv_plate, rot, centre, link_mm)
+            more = more[out[more] == 1]
+            if not len(more):
+                break
+            out[more] = 2
+            own = np.concatenate([own, more])
+    return out
+
+
+def seed_pin(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, threshold_mm: float = 1.5,
+             min_plate: int = 500, iterations: int = 100, link_mm: float = 6.0, min_points: int = 30) -> np.ndarray:
+    """Pin labels for a pin the network called plate: when it labels (almost) no pin, the plate
+    points standing ``PIN_RISE_MM`` .. ``PIN_HEIGHT_MM`` out of the plane of most plate votes, as
+    one compact cluster (``SEED_EXTENT_MM`` across at most, ``SEED_RISE_MM`` tall at least), become
+    pin; :func:`refine_plate` and :func:`grow_pin` then treat them as the network's own."""
+    lab = np.asarray(labels, dtype=np.uint8)
+    plate = np.flatnonzero(lab == 1)
+    if len(plate) < min_plate:
+        return lab
+    inl = planemod.ransac_plane(points_mm[plate], threshold_mm, iterations, seed)
+    if len(inl) < min_plate:
+        return lab
+    normal, centre = planemod.refine_plane(points_mm[plate[inl]])
+    normal = planemod.orient_away_from_camera(normal, centre)
+    height = -((points_mm[plate] - centre) @ normal)
+    up = plate[(height > SEED_FLOOR_MM) & (height < PIN_HEIGHT_MM)]
+    if len(up) < min_points:
+        return lab
+    comp, sizes = pinmod.linked_components(points_mm[up], link_mm)
+    rot = frame_from_normal(normal).rotation[:, :2]
+    on = plate[np.abs(height) < threshold_mm]
+    on_uv = cKDTree(((points_mm[on] - centre) @ rot)[:: max(1, len(on) // 20_000)])
+    best = None
+    for k in np.argsort(sizes)[::-1][:5]:
+        if sizes[k] < min_points:
+            break
+        own = up[comp == k]
+        uv = (points_mm[own] - centre) @ rot
+        h = -((points_mm[own] - centre) @ normal)
+        # a pin: a post a few centimetres across on the plate (the plate around it), its end face
+        # flat and parallel to the plate (most of its points at one height)
+        counts, edges = np.histogram(h, np.arange(h.min(), h.max() + 1.0, 1.0))
+        mode = edges[np.argmax(counts)] + 0.5
+        if (np.ptp(uv, axis=0).max() <= SEED_EXTENT_MM and np.ptp(h) >= SEED_RISE_MM
+                and (np.abs(h - mode) < SEED_FACE_MM).mean() >= SEED_FACE_SHARE
+                and np.isfinite(on_uv.query(uv, k=1, distance_upper_bound=FOOT_GAP_MM)[0]).mean() > 0.5):
+            best = own
+            break
+    if best is None:
+        return lab
+    out = lab.copy()
+    out[best] = 2
+    return out
+
+
+def _grow_once(points_mm, height, own, plate, uv_plate, rot, centre, link_mm) -> np.ndarray:
+    """The ``plate`` points that :func:`grow_pin` makes pin for the pin points ``own``, one round."""
+    uv = (points_mm[own] - centre) @ rot
+    mid = np.median(uv, axis=0)
+    reach = np.percentile(np.linalg.norm(uv - mid, axis=1), 98) + FOOTPRINT_MARGIN_MM
+    inside = plate[np.linalg.norm(uv_plate - mid, axis=1) <= reach]
+    if not len(inside):
+        return inside
+    face = float(np.percentile(height[own], 95))
+    layer = pinmod.lower_layer_height(height[inside], face)
+    floor = layer + LAYER_CLEARANCE_MM if layer is not None else PIN_RISE_MM
+    cand = inside[height[inside] > floor]
+    if not len(cand):
+        return cand
+    both = np.concatenate([own, cand])
+    comp, sizes = pinmod.linked_components(points_mm[both], link_mm)
+    linked = np.bincount(comp[: len(own)], minlength=len(sizes)) > 0
+    return cand[linked[comp[len(own):]]]
 
 
 def drop_stray_pins(points_mm: np.ndarray, labels: np.ndarray, link_mm: float = 6.0,
@@ -210,6 +357,10 @@ def drop_stray_pins(points_mm: np.ndarray, labels: np.ndarray, link_mm: float = 
     return out
 
 
-def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0) -> np.ndarray:
-    """:func:`refine_plate`, then :func:`drop_stray_pins` (what ``segment(refine=True)`` runs)."""
-    return drop_stray_pins(points_mm, refine_plate(points_mm, labels, seed=seed))
+def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, grow: bool = True) -> np.ndarray:
+    """:func:`refine_plate`, :func:`grow_pin` on the plate found, then :func:`drop_stray_pins`
+    (what ``segment(refine=True)`` runs)."""
+    lab = np.asarray(labels, dtype=np.uint8)
+    if grow and np.count_nonzero(lab == 2) < 30:
+        lab = seed_pin(points_mm, lab, seed=seed)
+    return drop_stray_pins(points_mm, refine_plate(points_mm, lab, seed=seed, grow=grow))
