@@ -11,7 +11,7 @@ from pathlib import Path
 from pinpose.bench.metrics import is_success
 from pinpose.bench.report import tables
 from pinpose.bench.runner import read_predictions
-from pinpose.robust import ORIGIN_PASSES
+from pinpose.segment.infer import DEFAULT_ORIGINS
 
 
 def stages_md(path) -> str:
@@ -49,7 +49,7 @@ def e2e_md(paths) -> str:
 def _e2e_one(path) -> str:
     st = json.loads(Path(path).read_text())
     so = st.get("segment_origins")
-    origins = (f"each method's default `segment_origins` (`robust` {ORIGIN_PASSES}, `paper` 0)" if so is None
+    origins = (f"each method's default `segment_origins` ({DEFAULT_ORIGINS} for both)" if so is None
                else f"`--segment-origins {so}` for both methods")
     rows = ["| scene | points | network (`segment`): `paper` / `robust` | `paper` total | `robust` total | difference | after the network: `paper` | `robust` | difference | CPU difference | `robust` search (refusals) |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -68,10 +68,9 @@ def _e2e_one(path) -> str:
                     f"{p['stages']['total']['median']:.0f} | {r['stages']['total']['median']:.0f} | {dw:+.0f} | "
                     f"{after(p):.1f} | {after(r):.1f} | {after(r) - after(p):+.1f} | {dc:+.0f} | {cell} |")
     flag = "" if so is None else f" --segment-origins {so}"
-    same = ("Both run the same network passes (same seed); `paper`'s `segment` stage also holds the label refinement "
-            "(docs/model-card.md, ≈15–20 ms), which `robust` does not ask for." if so is not None else
-            f"`robust`'s network stage also holds its {ORIGIN_PASSES} passes with a moved origin and the fine crops they open; "
-            "`paper`'s holds the label refinement (docs/model-card.md, ≈15–20 ms), which `robust` does not ask for.")
+    same = ("Both run the same network passes (same seed, the passes with a moved origin and the fine crops they open "
+            "included); `paper`'s `segment` stage also holds the label refinement (docs/model-card.md, ≈30 ms), which "
+            "`robust` does not ask for.")
     return f"""## End-to-end time with the network, {origins}
 `bench/locate_stages.py --data {st['data']} --segmentation auto{flag}`: raw scenes in (the whole cloud, as the
 camera gives it), the shipped network, then each method; the two methods take turns call by call,
@@ -158,9 +157,8 @@ def main() -> None:
 The same test set, raw scenes in: the network (docs/model-card.md) labels every point; `paper` gets
 the points it calls pin or plate (data1, after the label refinement), `robust` gets the whole cloud with the labels (the network
 marks the joint region and vetoes non-pins, the geometry does the rest; when that region yields no
-accepted pin, the whole cloud is searched by geometry). Each method's default `segment_origins`:
-`robust` asks the network for {ORIGIN_PASSES} more coarse passes with a moved origin (joints far from the image
-centre), `paper` for none, so `robust`'s `segment` stage below holds them. Wall time
+accepted pin, the whole cloud is searched by geometry). Both get the segmentation's default
+{DEFAULT_ORIGINS} more coarse passes with a moved origin (joints far from the image centre). Wall time
 {arun['wall_s']:.0f} s, {arun['config']['workers']} worker(s).
 
 {accepted_lines(arecs)}

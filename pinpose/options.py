@@ -41,7 +41,8 @@ class LocateOptions(BaseModel):
         With ``segmentation="auto"``: this many more coarse passes of the network with the view's
         origin moved over the scene, to find joints far from the image centre (the network learnt
         its scenes with the target joint at the centre). None (default): the method's choice,
-        4 for ``robust`` (it checks every candidate by geometry), 0 for the others; 0: off.
+        which is the segmentation's default (4) for every method shipped; 0: off (faster by the
+        passes, about 65 ms, and the fine crops of the joints they add).
         On the calibration split 4 found 125 of 132 pins instead of 118 (0 wrong) for about
         0.16 s more per scene (median; docs/results.md).
     """

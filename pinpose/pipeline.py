@@ -26,18 +26,18 @@ MethodFn = Callable[[np.ndarray, LocateOptions, "Timer"], list[dict]]
 METHODS: dict[str, MethodFn] = {}
 
 
-#: Per method, the network's ``origins`` when ``LocateOptions.segment_origins`` is None (default 0).
-SEGMENT_ORIGINS: dict[str, int] = {}
+#: Per method, the network's ``origins`` when ``LocateOptions.segment_origins`` is None (None: the
+#: segmentation's default, :data:`pinpose.segment.infer.DEFAULT_ORIGINS`).
+SEGMENT_ORIGINS: dict[str, int | None] = {}
 #: Per method, whether the network's plate labels are refined by the plate plane (default yes).
 SEGMENT_REFINE: dict[str, bool] = {}
 
 
-def register_method(name: str, segment_origins: int = 0, segment_refine: bool = True) -> Callable[[MethodFn], MethodFn]:
+def register_method(name: str, segment_origins: int | None = None, segment_refine: bool = True) -> Callable[[MethodFn], MethodFn]:
     """Decorator: make ``fn`` available as ``locate(..., method=name)``.
 
     ``segment_origins``: the network passes with a moved origin this method asks for by default
-    (see :func:`pinpose.segment.infer.segment`); a method that checks every candidate by geometry
-    gains from the extra joints, one that takes the labels as they come does not.
+    (see :func:`pinpose.segment.infer.segment`); None: the segmentation's default.
     ``segment_refine``: the plate labels follow the plate plane that carries the pin
     (:mod:`pinpose.segment.refine`); a method that fits its own plane around each pin and reads
     the labels only as votes may ask for the network's labels as they are.
@@ -45,7 +45,7 @@ def register_method(name: str, segment_origins: int = 0, segment_refine: bool = 
 
     def deco(fn: MethodFn) -> MethodFn:
         METHODS[name] = fn
-        SEGMENT_ORIGINS[name] = int(segment_origins)
+        SEGMENT_ORIGINS[name] = None if segment_origins is None else int(segment_origins)
         SEGMENT_REFINE[name] = bool(segment_refine)
         return fn
 
@@ -122,7 +122,7 @@ def segment_scene(points: np.ndarray, opts: LocateOptions) -> np.ndarray:
         from .segment import segment_points
     except ImportError as exc:  # pragma: no cover - only without the segmentation package
         raise PinposeError("NOT_AVAILABLE", f"segmentation is not available in this install ({exc})") from None
-    origins = opts.segment_origins if opts.segment_origins is not None else SEGMENT_ORIGINS.get(opts.method, 0)
+    origins = opts.segment_origins if opts.segment_origins is not None else SEGMENT_ORIGINS.get(opts.method)
     refine = SEGMENT_REFINE.get(opts.method, True)
     return segment_points(points, weights=opts.weights, seed=opts.seed, origins=origins, refine=refine)
 

@@ -571,16 +571,15 @@ def _dedupe(results: list[dict], radius_mm: float = 15.0) -> list[dict]:
     return keep
 
 
-#: The network's extra passes with a moved origin that ``robust`` asks for (its ``segment_origins``;
-#: calibration split with the shipped network: 1 / 2 / 4 passes gave 122 / 123 / 126 of 132 pins).
-ORIGIN_PASSES = 4
+# The network's passes with a moved origin: the segmentation's default (4; calibration split with
+# the shipped network: 0 / 2 / 4 passes gave 122 / 125 / 127 of 132 pins).
 # ``segment_refine=False``: robust fits its own plane around each pin and reads the labels as
 # votes; with the refined labels the development split gives 209 of 217 against 210 (the
 # calibration split 127 either way), and the first version of the refinement lost 2 there (a
 # further joint's plate labels dropped as off the first plate) and accepted one wrong pose.
 
 
-@register_method("robust", segment_origins=ORIGIN_PASSES, segment_refine=False)
+@register_method("robust", segment_refine=False)
 def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels: np.ndarray | None = None) -> list[dict]:
     """Every pin in the cloud: local plate plane, rim-circle centre, end-face normal, confidence.
 

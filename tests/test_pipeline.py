@@ -105,19 +105,20 @@ def test_bad_point_arrays():
 
 
 def test_each_method_asks_the_network_for_its_origins(monkeypatch):
-    """segment_origins=None: the method's choice (robust 4, paper 0); a number overrides it."""
+    """segment_origins=None: the method's choice (None, the segmentation's default, for every
+    method shipped); a number overrides it."""
     import pinpose.segment
     from pinpose import pipeline
     from pinpose.options import make_options
 
     seen = []
     monkeypatch.setattr(pinpose.segment, "segment_points",
-                        lambda pts, weights=None, seed=0, origins=0, refine=True: seen.append((origins, refine)) or np.zeros(len(pts), np.uint8))
+                        lambda pts, weights=None, seed=0, origins=None, refine=True: seen.append((origins, refine)) or np.zeros(len(pts), np.uint8))
     pts = np.zeros((10, 3))
     import pinpose.robust  # noqa: F401  (registers robust)
 
     # robust reads the labels as votes around its own planes: it asks for them unrefined
-    for kw, want in [({"method": "robust"}, (4, False)), ({"method": "paper"}, (0, True)),
+    for kw, want in [({"method": "robust"}, (None, False)), ({"method": "paper"}, (None, True)),
                      ({"method": "robust", "segment_origins": 0}, (0, False)), ({"method": "paper", "segment_origins": 2}, (2, True))]:
         pipeline.segment_scene(pts, make_options(**kw))
         assert seen[-1] == want

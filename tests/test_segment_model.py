@@ -226,8 +226,10 @@ def test_off_centre_origins_add_joints_far_from_the_first():
     lab = segment(pts, model=m, n_points=4096, origins=3, info=info)
     assert lab.shape == (len(pts),) and len(info["joints_mm"]) == 1 + len(new)
     assert np.array_equal(lab, segment(pts, model=m, n_points=4096, origins=3))  # deterministic
-    segment(pts, model=m, n_points=4096, info=(plain := {}))
+    segment(pts, model=m, n_points=4096, origins=0, info=(plain := {}))
     assert len(plain["joints_mm"]) == 1
+    segment(pts, model=m, n_points=4096, info=(default := {}))  # DEFAULT_ORIGINS (4) passes
+    assert len(default["joints_mm"]) > 1
 
 
 def test_voxel_downsample_keeps_the_first_point_of_each_voxel():

@@ -28,7 +28,7 @@ def locate_cmd(
     ransac_iterations: int = typer.Option(50, "--ransac-iterations", help="RANSAC iterations."),
     seed: int = typer.Option(0, "--seed", help="Seed of every random step."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="Segmentation weights (default: the shipped model)."),
-    segment_origins: Optional[int] = typer.Option(None, "--segment-origins", help="More network passes with the origin moved over the scene, to find joints far from the image centre (default: the method's, 4 for robust, 0 for the others; 0: off, faster by about 0.16 s)."),
+    segment_origins: Optional[int] = typer.Option(None, "--segment-origins", help="More network passes with the origin moved over the scene, to find joints far from the image centre (default 4 for every method; 0: off, faster by about 65 ms plus the fine crops of the joints they add)."),
     orientation: str = typer.Option("plate", "--orientation", help="robust: pose orientation from the plate normal or the end-face normal (plate|end-face)."),
     model_dims: Optional[str] = typer.Option(None, "--model-dims", help="fpfh-ransac, fpfh-icp, ppf: the model pin's DIAMETER:PROTRUSION, mm (default 60:35)."),
     base_from_camera: Optional[Path] = typer.Option(None, "--base-from-camera", help='JSON {"matrix": 4x4} camera -> robot base, mm.'),

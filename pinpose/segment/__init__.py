@@ -16,13 +16,14 @@ import numpy as np
 BACKGROUND, PLATE, PIN = 0, 1, 2
 
 
-def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int = 0, origins: int = 0,
+def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int = 0, origins: int | None = None,
                    refine: bool = True) -> np.ndarray:
     """Labels (uint8, 0 background, 1 plate, 2 pin) for every point of an (N, 3) mm cloud.
 
     ``weights``: a ``.safetensors`` (or training ``.pt``) file; default the shipped weights.
     ``origins``: more coarse passes with the view's origin moved over the scene (joints far from
-    the image centre; see :func:`pinpose.segment.infer.segment`).
+    the image centre; see :func:`pinpose.segment.infer.segment`); None: the default, 4
+    (:data:`pinpose.segment.infer.DEFAULT_ORIGINS`); 0: off.
     ``refine``: the plate labels follow the plate plane that carries the pin, and small stray pin
     clusters become background (:func:`pinpose.segment.refine.refine_labels`).
     The model is loaded once per weights file and cached. Raises

@@ -41,6 +41,14 @@ from .refine import refine_labels
 
 #: Shipped weights, inside the package.
 DEFAULT_WEIGHTS = "pinpose-seg.safetensors"
+#: Coarse passes with a moved origin that every segmentation runs unless told otherwise
+#: (``segment(origins=)``): the network learnt its scenes with the target joint at the view's
+#: centre and misses some joints away from it. With the shipped weights and the refinement, mIoU
+#: 0 → 4 passes: seed 2300 (100 scenes) 94.3 → 97.1 %, seed 2400 96.9 → 97.6 %, validation 97.4 →
+#: 97.9 %; the ``paper`` method end to end on seed 2300 52 → 55 % (= the true labels'); ``robust``
+#: on the calibration split 122 → 127 of 132 pins (docs/model-card.md). Cost ≈ 65 ms, plus the
+#: fine crops of the joints they add.
+DEFAULT_ORIGINS = 4
 
 _CACHE: dict[str, tuple[PointNet2Seg, dict]] = {}
 _LOCK = threading.Lock()
@@ -215,7 +223,7 @@ def segment(
     tta: int = 1,
     fine_tta: int = 1,
     min_joint_fraction: float = D.MIN_JOINT_FRACTION,
-    origins: int = 0,
+    origins: int | None = None,
     origin_shift: float = 0.5,
     origin_stride: int = 2,
     refine: bool = True,
@@ -238,7 +246,7 @@ def segment(
     tta : coarse pass averaged over this many rotations about the view axis.
     fine_tta : the same for each fine crop.
     min_joint_fraction : drop pin clusters smaller than this fraction of the largest.
-    origins : this many more coarse passes over the same points with the view's origin moved
+    origins : (default :data:`DEFAULT_ORIGINS`) this many more coarse passes over the same points with the view's origin moved
         ``origin_shift`` of the way from the scene's mean toward points spread over the scene
         (farthest-first): the network learnt its scenes with joint 0 at the view's centre and can
         miss joints far from it. Those passes only add joint centres (pin clusters farther than
@@ -252,6 +260,7 @@ def segment(
     info : if a dict, filled with timings (ms) and the joint centres found.
     """
     pts = np.asarray(points_mm, dtype=np.float64)
+    origins = DEFAULT_ORIGINS if origins is None else int(origins)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise PinposeError("BAD_ARGUMENT", f"points must be (N, 3), got {pts.shape}")
     if len(pts) == 0:

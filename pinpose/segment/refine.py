@@ -47,6 +47,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .. import centre as centremod
 from .. import pin as pinmod
 from .. import plane as planemod
 from ..frame import frame_from_normal
@@ -84,6 +85,10 @@ SEED_EXTENT_MM = 130.0
 SEED_RISE_MM = 8.0
 SEED_FACE_MM = 2.0
 SEED_FACE_SHARE = 0.3
+#: :func:`drop_unround_pins`: a pin cluster's face this wide or wider must show a circle for this
+#: share of its outline.
+ROUND_EXTENT_MM = 50.0
+ROUND_SHARE = 0.5
 #: Rounds of :func:`grow_pin` (each round's footprint is that of the pin grown so far).
 GROW_ROUNDS = 3
 
@@ -357,10 +362,48 @@ def drop_stray_pins(points_mm: np.ndarray, labels: np.ndarray, link_mm: float = 
     return out
 
 
-def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, grow: bool = True) -> np.ndarray:
+def drop_unround_pins(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, link_mm: float = 6.0,
+                      min_points: int = 100) -> np.ndarray:
+    """Pin labels on steel whose face is not a disc made background.
+
+    Each pin-labelled cluster (single linkage at ``link_mm``, ``min_points`` or more) has its face
+    found as the plane of most of its points (RANSAC, 1.5 mm); seen along that plane's normal, the
+    face's outline (its outermost point in each of 72 directions) must lie on a circle. A face
+    ``ROUND_EXTENT_MM`` or more across whose outline is not, for at least ``ROUND_SHARE`` of it
+    (within 1.5 mm of one circle, 8–70 mm in radius), is a box, a bar or a member's end that the
+    network read as a pin; a smaller cluster has too few points to judge and stays.
+    """
+    lab = np.asarray(labels, dtype=np.uint8)
+    idx = np.flatnonzero(lab == 2)
+    if len(idx) < min_points:
+        return lab
+    comp, sizes = pinmod.linked_components(points_mm[idx], link_mm)
+    out = lab
+    for k in np.flatnonzero(sizes >= min_points):
+        own = idx[comp == k]
+        p = points_mm[own]
+        inl = planemod.ransac_plane(p, 1.5, 100, seed)
+        if len(inl) < 3:
+            continue
+        normal, centre = planemod.refine_plane(p[inl])
+        uv = (p[inl] - centre) @ frame_from_normal(normal).rotation[:, :2]
+        if np.ptp(uv, axis=0).max() < ROUND_EXTENT_MM:
+            continue
+        rim = centremod.rim_samples(uv, uv.mean(0), bins=72)
+        fit = centremod.fit_circle(rim, threshold_mm=1.5, radius_range_mm=(8.0, 70.0), seed=seed)
+        if fit is None or fit["inliers"].mean() < ROUND_SHARE:
+            if out is lab:
+                out = lab.copy()
+            out[own] = 0
+    return out
+
+
+def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, grow: bool = True,
+                  round_pins: bool = True) -> np.ndarray:
     """:func:`refine_plate`, :func:`grow_pin` on the plate found, then :func:`drop_stray_pins`
     (what ``segment(refine=True)`` runs)."""
     lab = np.asarray(labels, dtype=np.uint8)
     if grow and np.count_nonzero(lab == 2) < 30:
         lab = seed_pin(points_mm, lab, seed=seed)
-    return drop_stray_pins(points_mm, refine_plate(points_mm, lab, seed=seed, grow=grow))
+    lab = drop_stray_pins(points_mm, refine_plate(points_mm, lab, seed=seed, grow=grow))
+    return drop_unround_pins(points_mm, lab, seed=seed) if round_pins else lab
