@@ -199,3 +199,20 @@ def test_a_pin_the_network_called_plate_is_found_standing_on_its_plate():
     # a plate with nothing standing on it gets no pin
     flat = truth != 2
     assert not (refine_labels(pts[flat], all_plate[flat], seed=0) == 2).any()
+
+
+def test_a_box_the_network_calls_pin_is_background():
+    """A fine crop opened on other steel reads a box there as a pin: its face, 80 mm across, is a
+    square, not a disc, so its pin labels go; the pin's stay."""
+    pts, truth, net, s = _network_like_labels()
+    rng = np.random.default_rng(6)
+    c = np.asarray(s["center_mm"])
+    face = c + np.array([160.0, 0.0, 30.0]) + np.column_stack(
+        [rng.uniform(-40, 40, 8000), rng.uniform(-40, 40, 8000), rng.normal(0, 0.2, 8000)])
+    pts2 = np.vstack([pts, face])
+    truth2 = np.r_[truth, np.zeros(len(face), np.uint8)]
+    net2 = np.r_[net, np.full(len(face), 2, np.uint8)]
+    out = refine_labels(pts2, net2, seed=0)
+    assert (out[-len(face):] == 0).all()
+    assert _iou(truth2, out, 2) > 0.97
+    assert (refine_labels(pts2, net2, seed=0, round_pins=False)[-len(face):] == 2).all()

@@ -27,6 +27,7 @@ plate), the plane of most of the rest is tried, if the pin also comes out of it 
 within ``EMERGE_MM``: a pin stands far above the inner clevis plate or a lug behind its own
 plate, which its projection also meets). One plate only: a further plane of plate votes is as
 often such a plate behind as a further joint's plate.
+
 The pin's own labels (:func:`grow_pin`, ``refine_plate(grow=True)``): the network often calls
 part of the pin plate (one side of a partial or greased face, the shaft low down). A pin is a post
 on its plate, so for each pin cluster the plate labels in its footprint seen along the plate
@@ -35,10 +36,12 @@ pin labelled on one side grows with it). When the network labels (almost) no pin
 :func:`seed_pin` looks for one among the plate labels: a compact post with a flat top standing on
 the plane of most plate votes.
 
-Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background.
-:func:`refine_labels` runs them all. Measured with ``pinpose evaluate-seg`` (every point scored),
-shipped weights, network → refined: validation (seed 2000) 89.3 → 97.1 %, aimed anywhere (seed
-2100) 87.5 → 97.5 %, the test split (seed 9000) 88.3 → 94.5 % before the pin's own step
+Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background;
+and :func:`drop_unround_pins`: a pin cluster 5 cm or more across whose face is not a disc (a box,
+a bar, a member's end: what a fine crop opened on other steel reads as a pin) becomes background.
+:func:`refine_labels` runs them all. Measured with ``pinpose evaluate-seg`` (every point scored,
+the default 4 moved-origin passes), shipped weights, network → refined: validation (seed 2000)
+88.4 → 97.9 %, aimed anywhere (seed 2100) 85.6 → 97.9 %, the test split (seed 9000) 96.2 %
 (docs/model-card.md has the steps).
 """
 
@@ -67,8 +70,8 @@ EDGE_GAP_MM = 3.0
 EMERGE_MM = 15.0
 #: Pin labels more than this far behind the plate's face (away from the camera) are other steel.
 BEHIND_MM = 3.0
-#: Plate labels standing this far out of the plate's face are above any washer or ring (3–8 mm):
-#: on the pin, when linked to it (:func:`grow_pin`).
+#: :func:`grow_pin`: plate labels standing this far out of the plate's face may be on the pin when
+#: no washer's or ring's top is found under it (just above the plate's own points, 1.5 mm).
 PIN_RISE_MM = 2.5
 #: The pin's footprint in the plane: its points' 98th-percentile reach from their median, plus this.
 FOOTPRINT_MARGIN_MM = 5.0
@@ -277,10 +280,17 @@ def grow_pin(points_mm: np.ndarray, labels: np.ndarray, normal: np.ndarray, cent
 
 def seed_pin(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, threshold_mm: float = 1.5,
              min_plate: int = 500, iterations: int = 100, link_mm: float = 6.0, min_points: int = 30) -> np.ndarray:
-    """Pin labels for a pin the network called plate: when it labels (almost) no pin, the plate
-    points standing ``PIN_RISE_MM`` .. ``PIN_HEIGHT_MM`` out of the plane of most plate votes, as
-    one compact cluster (``SEED_EXTENT_MM`` across at most, ``SEED_RISE_MM`` tall at least), become
-    pin; :func:`refine_plate` and :func:`grow_pin` then treat them as the network's own."""
+    """Pin labels for a pin the network called plate.
+
+    When the network labels (almost) no pin, the plate points standing ``SEED_FLOOR_MM`` ..
+    ``PIN_HEIGHT_MM`` out of the plane of most plate votes (above any washer) are clustered
+    (single linkage at ``link_mm``); the biggest cluster (of the five biggest) that is a post on
+    the plate becomes pin: at most ``SEED_EXTENT_MM`` across, ``SEED_RISE_MM`` tall or more, a
+    ``SEED_FACE_SHARE`` of its points within ``SEED_FACE_MM`` of one height (a flat end face
+    parallel to the plate), and over the plate (most of it within ``FOOT_GAP_MM`` of the plane's
+    plate points, seen along the normal). :func:`refine_plate` and :func:`grow_pin` then treat it
+    as the network's own pin. Unchanged when there is no such cluster.
+    """
     lab = np.asarray(labels, dtype=np.uint8)
     plate = np.flatnonzero(lab == 1)
     if len(plate) < min_plate:
@@ -400,8 +410,13 @@ def drop_unround_pins(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, 
 
 def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, grow: bool = True,
                   round_pins: bool = True) -> np.ndarray:
-    """:func:`refine_plate`, :func:`grow_pin` on the plate found, then :func:`drop_stray_pins`
-    (what ``segment(refine=True)`` runs)."""
+    """What ``segment(refine=True)`` runs.
+
+    :func:`seed_pin` when the network labels fewer than 30 pin points, :func:`refine_plate` with
+    :func:`grow_pin` on the plate found, :func:`drop_stray_pins`, then :func:`drop_unround_pins`.
+    ``grow=False`` leaves the pin labels as they are (no seed, no growth); ``round_pins=False``
+    keeps pin clusters whatever their face.
+    """
     lab = np.asarray(labels, dtype=np.uint8)
     if grow and np.count_nonzero(lab == 2) < 30:
         lab = seed_pin(points_mm, lab, seed=seed)
