@@ -63,6 +63,13 @@ def slice_band(height_mm: np.ndarray, a: float, b: float, thickness_mm: float) -
 # ---------------------------------------------------------------------------------------------
 # the robust method: end-face height from the histogram, instances in the plate frame
 # ---------------------------------------------------------------------------------------------
+def smoothed_histogram(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Counts of ``values`` in the bins ``edges``, smoothed by a [1/4, 1/2, 1/4] kernel (a peak split
+    across two bins is still one peak)."""
+    counts, _ = np.histogram(values, edges)
+    return np.convolve(counts, [0.25, 0.5, 0.25], mode="same")
+
+
 def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fraction: float = 0.3,
                          grease_mm: float = 6.0) -> float | None:
     """Height of the end face above the plate, from the histogram of the pin's heights.
@@ -77,8 +84,7 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
         return None
     n_bins = int(np.ceil((h.max() - h.min()) / bin_mm)) + 4  # two empty bins each side: every peak is interior
     edges = h.min() - 2 * bin_mm + bin_mm * np.arange(n_bins + 1)
-    counts, _ = np.histogram(h, edges)
-    smooth = np.convolve(counts, [0.25, 0.5, 0.25], mode="same")
+    smooth = smoothed_histogram(h, edges)
     peaks = [i for i in range(1, len(smooth) - 1) if smooth[i] >= smooth[i - 1] and smooth[i] > smooth[i + 1]]
     if not peaks:
         return None
@@ -110,8 +116,7 @@ def lower_layer_height(height_mm: np.ndarray, face_mm: float, bin_mm: float = 0.
     edges = np.arange(0.5, face_mm - min_gap_mm + bin_mm, bin_mm)
     if len(edges) < 4:
         return None
-    counts, _ = np.histogram(h, edges)
-    smooth = np.convolve(counts, [0.25, 0.5, 0.25], mode="same")
+    smooth = smoothed_histogram(h, edges)
     floor = max(float(np.median(smooth)), 1.0)
     peaks = np.flatnonzero(smooth >= peak_ratio * floor)
     if not len(peaks):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Callable, Optional
 
 import numpy as np
@@ -26,11 +27,21 @@ MethodFn = Callable[[np.ndarray, LocateOptions, "Timer"], list[dict]]
 METHODS: dict[str, MethodFn] = {}
 
 
-#: Per method, the network's ``origins`` when ``LocateOptions.segment_origins`` is None (None: the
-#: segmentation's default, :data:`pinpose.segment.infer.DEFAULT_ORIGINS`).
-SEGMENT_ORIGINS: dict[str, int | None] = {}
-#: Per method, whether the network's plate labels are refined by the plate plane (default yes).
-SEGMENT_REFINE: dict[str, bool] = {}
+@dataclass(frozen=True)
+class SegmentRequest:
+    """What a method asks of the network (``segmentation="auto"``).
+
+    ``origins``: its moved-origin passes when ``LocateOptions.segment_origins`` is None (None: the
+    segmentation's default, :data:`pinpose.segment.infer.DEFAULT_ORIGINS`); ``refine``: whether
+    the labels are refined by the joint's geometry (:mod:`pinpose.segment.refine`).
+    """
+
+    origins: int | None = None
+    refine: bool = True
+
+
+#: Per method, what it asks of the network (a method not registered here gets the defaults).
+SEGMENT_REQUESTS: dict[str, SegmentRequest] = {}
 
 
 def register_method(name: str, segment_origins: int | None = None, segment_refine: bool = True) -> Callable[[MethodFn], MethodFn]:
@@ -45,8 +56,8 @@ def register_method(name: str, segment_origins: int | None = None, segment_refin
 
     def deco(fn: MethodFn) -> MethodFn:
         METHODS[name] = fn
-        SEGMENT_ORIGINS[name] = None if segment_origins is None else int(segment_origins)
-        SEGMENT_REFINE[name] = bool(segment_refine)
+        SEGMENT_REQUESTS[name] = SegmentRequest(None if segment_origins is None else int(segment_origins),
+                                                bool(segment_refine))
         return fn
 
     return deco
@@ -122,9 +133,9 @@ def segment_scene(points: np.ndarray, opts: LocateOptions) -> np.ndarray:
         from .segment import segment_points
     except ImportError as exc:  # pragma: no cover - only without the segmentation package
         raise PinposeError("NOT_AVAILABLE", f"segmentation is not available in this install ({exc})") from None
-    origins = opts.segment_origins if opts.segment_origins is not None else SEGMENT_ORIGINS.get(opts.method)
-    refine = SEGMENT_REFINE.get(opts.method, True)
-    return segment_points(points, weights=opts.weights, seed=opts.seed, origins=origins, refine=refine)
+    req = SEGMENT_REQUESTS.get(opts.method, SegmentRequest())
+    origins = opts.segment_origins if opts.segment_origins is not None else req.origins
+    return segment_points(points, weights=opts.weights, seed=opts.seed, origins=origins, refine=req.refine)
 
 
 def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None, **options) -> LocateResult:

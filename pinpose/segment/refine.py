@@ -47,6 +47,8 @@ the default 4 moved-origin passes), shipped weights, network → refined: valida
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -96,13 +98,21 @@ ROUND_SHARE = 0.5
 GROW_ROUNDS = 3
 
 
+class _PlateFit(NamedTuple):
+    """A plane of plate votes and the patches of it that are the pin's plate (see :func:`_pin_plate`)."""
+
+    on: np.ndarray  # indices of the plate's points; empty when the pin does not stand on the plane
+    normal: np.ndarray  # away from the camera
+    centre: np.ndarray
+    rot: np.ndarray  # (3, 2) in-plane axes
+    explained: np.ndarray  # the plate votes on the plane
+
+
 def _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_vote, min_pin, min_plate,
-               iterations, emerging=False):
+               iterations, emerging=False) -> _PlateFit | None:
     """The plane of most ``plate`` points and its patches that are the pin's plate.
 
-    Returns ``(on, normal, centre, rot, explained)``: indices of the plate's points (empty when
-    the pin does not stand on the plane), the plane, its in-plane axes and the ``plate`` points on
-    it; None when no plane holds ``min_plate`` points. ``emerging``: the pin must also come out of
+    Returns a :class:`_PlateFit`, or None when no plane holds ``min_plate`` points. ``emerging``: the pin must also come out of
     the plane (its lowest points within ``EMERGE_MM``), not stand far above it as it does above a
     plate behind its own.
     """
@@ -114,7 +124,7 @@ def _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_
     explained = plate[np.abs((points_mm[plate] - centre) @ normal) < threshold_mm]
     cand = np.flatnonzero(np.abs((points_mm - centre) @ normal) < threshold_mm)
     rot = frame_from_normal(normal).rotation[:, :2]
-    none = (np.zeros(0, np.intp), normal, centre, rot, explained)
+    none = _PlateFit(np.zeros(0, np.intp), normal, centre, rot, explained)
     if not len(cand):
         return none
     height = -((pin_pts - centre) @ normal)  # toward the camera
@@ -143,7 +153,7 @@ def _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_
     # shadow or a bar lying across it) are plate too when the network says so for enough of them
     good = carrying | (voted & (votes >= COPLANAR_SHARE * len(inl)))
     good[0] = False
-    return cand[good[comp_pts]], normal, centre, rot, explained
+    return _PlateFit(cand[good[comp_pts]], normal, centre, rot, explained)
 
 
 def refine_plate(
@@ -195,12 +205,12 @@ def refine_plate(
             break
         found = _pin_plate(points_mm, lab, rest, pin_pts, seed + attempt, threshold_mm, cell_mm, min_vote, min_pin,
                            min_plate, iterations, emerging=attempt > 0)
-        if found is None or len(found[0]):
+        if found is None or len(found.on):
             break
-        rest = np.setdiff1d(rest, found[4], assume_unique=True)  # not the pin's plate: the next plane
-    if found is None or not len(found[0]):
+        rest = np.setdiff1d(rest, found.explained, assume_unique=True)  # not the pin's plate: the next plane
+    if found is None or not len(found.on):
         return lab
-    on, normal, centre, rot, _ = found
+    on, normal, centre, rot = found.on, found.normal, found.centre, found.rot
     out = lab.copy()
     out[on] = 1
     # the pin seen is the part that stands out of its plate toward the camera: pin labels behind
