@@ -216,3 +216,17 @@ def test_a_box_the_network_calls_pin_is_background():
     assert (out[-len(face):] == 0).all()
     assert _iou(truth2, out, 2) > 0.97
     assert (refine_labels(pts2, net2, seed=0, round_pins=False)[-len(face):] == 2).all()
+
+
+def test_when_the_only_pin_labels_are_on_a_box_the_pin_is_found_among_the_plate_labels():
+    pts, truth, net, s = _network_like_labels()
+    rng = np.random.default_rng(7)
+    c = np.asarray(s["center_mm"])
+    face = c + np.array([160.0, 0.0, 30.0]) + np.column_stack(
+        [rng.uniform(-40, 40, 8000), rng.uniform(-40, 40, 8000), rng.normal(0, 0.2, 8000)])
+    pts2 = np.vstack([pts, face])
+    truth2 = np.r_[truth, np.zeros(len(face), np.uint8)]
+    net2 = np.r_[np.where(net == 2, 1, net), np.full(len(face), 2, np.uint8)].astype(np.uint8)  # the pin: plate
+    out = refine_labels(pts2, net2, seed=0)
+    assert (out[-len(face):] == 0).all()
+    assert _iou(truth2, out, 2) > 0.9

@@ -81,6 +81,9 @@ FOOTPRINT_MARGIN_MM = 5.0
 LAYER_CLEARANCE_MM = 1.5
 #: Pin points closer than this are one pin (:func:`grow_pin`).
 PIN_LINK_MM = 10.0
+#: :func:`refine_labels` looks for a pin among the plate labels (:func:`seed_pin`) when fewer pin
+#: labels than this are left.
+SEED_BELOW = 30
 #: :func:`seed_pin`: plate labels this far out of the plate (above any washer) may be a pin ...
 SEED_FLOOR_MM = 10.0
 #: ... when they form one cluster at most this wide ...
@@ -422,13 +425,28 @@ def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, grow
                   round_pins: bool = True) -> np.ndarray:
     """What ``segment(refine=True)`` runs.
 
-    :func:`seed_pin` when the network labels fewer than 30 pin points, :func:`refine_plate` with
-    :func:`grow_pin` on the plate found, :func:`drop_stray_pins`, then :func:`drop_unround_pins`.
+    :func:`seed_pin` when the network labels fewer than ``SEED_BELOW`` pin points,
+    :func:`refine_plate` with :func:`grow_pin` on the plate found, :func:`drop_stray_pins`, then
+    :func:`drop_unround_pins`; when that last step leaves no pin (every pin cluster the network saw
+    was other steel), once more from :func:`seed_pin`.
     ``grow=False`` leaves the pin labels as they are (no seed, no growth); ``round_pins=False``
     keeps pin clusters whatever their face.
     """
-    lab = np.asarray(labels, dtype=np.uint8)
-    if grow and np.count_nonzero(lab == 2) < 30:
-        lab = seed_pin(points_mm, lab, seed=seed)
-    lab = drop_stray_pins(points_mm, refine_plate(points_mm, lab, seed=seed, grow=grow))
-    return drop_unround_pins(points_mm, lab, seed=seed) if round_pins else lab
+    start = np.asarray(labels, dtype=np.uint8)
+    for attempt in range(2):
+        lab = start
+        if grow and np.count_nonzero(lab == 2) < SEED_BELOW:
+            lab = seed_pin(points_mm, lab, seed=seed)
+        lab = drop_stray_pins(points_mm, refine_plate(points_mm, lab, seed=seed, grow=grow))
+        if not round_pins:
+            break
+        kept = drop_unround_pins(points_mm, lab, seed=seed)
+        phantom = (lab == 2) & (kept != 2)
+        lab = kept
+        if attempt or not grow or not phantom.any() or np.count_nonzero(lab == 2) >= SEED_BELOW:
+            break
+        # every pin cluster the network saw was other steel: start again without them, and look
+        # for the pin among the plate labels
+        start = start.copy()
+        start[phantom & (start == 2)] = 0
+    return lab
