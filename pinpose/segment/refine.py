@@ -24,8 +24,8 @@ pin. So (:func:`refine_plate`):
 
 When the pin does not stand on the plane of most plate votes (other steel the network calls
 plate), the plane of most of the rest is tried, if the pin also comes out of it (its lowest points
-within ``EMERGE_MM``: a pin stands far above the inner clevis plate or a lug behind its own
-plate, which its projection also meets). One plate only: a further plane of plate votes is as
+within ``EMERGE_MM``, or its end face within ``FACE_MAX_MM``: a pin stands far above the inner
+clevis plate or a lug behind its own plate, which its projection also meets). One plate only: a further plane of plate votes is as
 often such a plate behind as a further joint's plate.
 
 The pin's own labels (:func:`grow_pin`, ``refine_plate(grow=True)``): the network often calls
@@ -68,8 +68,14 @@ FOOT_GAP_MM = 25.0
 #: (in the plane) are the plate's own edges (lug plates are 20–40 mm thick) and stay plate.
 EDGE_DEPTH_MM = 40.0
 EDGE_GAP_MM = 3.0
-#: A plane tried after the first must have the pin come out of it: its lowest points this close.
+#: A plane tried after the first must have the pin come out of it: its lowest points this close, or
+#: its end face this close (a pin seen head-on shows little of its side wall). The inner clevis
+#: plate behind the pin's own lies the protrusion, a plate's thickness and a gap below the face
+#: (36–105 mm for the standard family), so a short pin in a thin plate could take it; the foot test
+#: (the pin's projection within ``FOOT_GAP_MM`` of the patch: the outer plate hides the inner one
+#: around the bore) still applies.
 EMERGE_MM = 15.0
+FACE_MAX_MM = 45.0
 #: Pin labels more than this far behind the plate's face (away from the camera) are other steel.
 BEHIND_MM = 3.0
 #: :func:`grow_pin`: plate labels standing this far out of the plate's face may be on the pin when
@@ -132,7 +138,8 @@ def _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_
         return none
     height = -((pin_pts - centre) @ normal)  # toward the camera
     standing = (height > -5.0) & (height < PIN_HEIGHT_MM)
-    if emerging and (standing.sum() < min_pin or np.percentile(height[standing], 5) > EMERGE_MM):
+    if emerging and (standing.sum() < min_pin or (np.percentile(height[standing], 5) > EMERGE_MM
+                                                  and np.percentile(height[standing], 95) > FACE_MAX_MM)):
         return none
     standing = pin_pts[standing]
     uv = (points_mm[cand] - centre) @ rot
