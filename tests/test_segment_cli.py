@@ -83,8 +83,12 @@ def test_evaluate_seg(ds, weights, tmp_path):
     s = json.loads(r.stdout.strip().splitlines()[-1])
     assert s["scenes"] == 5 and 0 <= s["miou"] <= 1 and len(s["iou"]) == 3
     assert {"clean", "clutter"} <= set(s["by_condition"])
-    r = runner.invoke(app, ["evaluate-seg", "--data", str(ds), "--weights", str(weights), "--limit", "1"])
+    assert s["segment_origins"] == 4 and s["refine"] is True  # the defaults, as run
+    r = runner.invoke(app, ["evaluate-seg", "--data", str(ds), "--weights", str(weights), "--limit", "1",
+                            "--segment-origins", "0"])
     assert r.exit_code == 0 and "mIoU" in r.stdout
+    r = runner.invoke(app, ["evaluate-seg", "--data", str(ds), "--weights", str(weights), "--segment-origins", "-1"])
+    assert r.exit_code == 2
 
 
 def test_segment_command(weights, tmp_path):
@@ -97,6 +101,10 @@ def test_segment_command(weights, tmp_path):
     assert r.exit_code == 0, r.output
     lab = np.load(out)
     assert lab.dtype == np.uint8 and len(lab) == np.isfinite(pts).all(1).sum()
+    r = runner.invoke(app, ["segment", str(tmp_path / "c.ply"), "--unit", "m", "--weights", str(weights), "--out",
+                            str(tmp_path / "o0.npy"), "--segment-origins", "0", "--no-refine"])
+    assert r.exit_code == 0, r.output
+    assert len(np.load(tmp_path / "o0.npy")) == len(lab)
     r = runner.invoke(app, ["segment", str(tmp_path / "missing.ply"), "--weights", str(weights), "--out", str(out)])
     assert r.exit_code == 2
     r = runner.invoke(app, ["segment", str(tmp_path / "c.ply"), "--unit", "m", "--weights", str(tmp_path / "no.safetensors"), "--out", str(out)])

@@ -94,7 +94,7 @@ def evaluate_cmd(
     from rich.progress import Progress  # noqa: PLC0415
 
     from ..segment import data as D  # noqa: PLC0415
-    from ..segment.infer import get_model, segment  # noqa: PLC0415
+    from ..segment.infer import DEFAULT_ORIGINS, get_model, segment  # noqa: PLC0415
     from ..io import atomic_write  # noqa: PLC0415
     from ..segment.metrics import SegMeter, format_table  # noqa: PLC0415
 
@@ -121,7 +121,7 @@ def evaluate_cmd(
     summary = meter.summary()
     summary["weights"] = str(weights) if weights else "shipped"
     summary["refine"] = bool(refine)
-    summary["segment_origins"] = origins
+    summary["segment_origins"] = DEFAULT_ORIGINS if origins is None else origins
     summary["data"] = str(data)
     summary["median_ms_per_scene"] = float(np.median(times)) if times else None
     if json_out:
