@@ -574,9 +574,9 @@ def _dedupe(results: list[dict], radius_mm: float = 15.0) -> list[dict]:
 # The network's passes with a moved origin: the segmentation's default (4; calibration split with
 # the shipped network: 0 / 2 / 4 passes gave 122 / 125 / 127 of 132 pins).
 # ``segment_refine=False``: robust fits its own plane around each pin and reads the labels as
-# votes; with the refined labels the development split gives 209 of 217 against 210 (the
-# calibration split 127 either way), and the first version of the refinement lost 2 there (a
-# further joint's plate labels dropped as off the first plate) and accepted one wrong pose.
+# votes; with stop 16's refined labels the calibration split gives 126 of 132 pins against 127 and
+# the development split 206 of 217 against 210, one of them a wrong pose (stop 15's refinement:
+# 127 and 209).
 
 
 @register_method("robust", segment_refine=False)

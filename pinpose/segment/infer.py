@@ -5,7 +5,9 @@
 2. Coarse pass: one forward pass over the whole scene (the coarse view) finds the joints:
    the pin-labelled points are clustered (single linkage at 2.5 coarse voxels) and each
    cluster with enough points is a joint, its centre the cluster's centroid (plate clusters are
-   used when no pin is found).
+   used when no pin is found). Then, by default, :data:`DEFAULT_ORIGINS` more coarse passes with
+   the view's origin moved over the scene add the joints they see far from those
+   (:func:`off_centre_joints`; one sampling and grouping for all of them).
 3. Fine pass: for each joint a crop of radius 128 mm at 2 mm resolution, all crops in one
    batch; then each crop is re-centred on the pin its fine pass found and run once more
    (training crops sit within a few cm of the end face; the coarse cluster's centroid may not).
@@ -15,7 +17,8 @@
    from the fine crop whose centre is nearest when it lies within ``use_radius_mm`` of one,
    else from the coarse pass.
 5. Refinement (:mod:`pinpose.segment.refine`): the pool's plate labels follow the plate plane
-   that carries the pin, and small stray pin clusters become background; then every input
+   that carries the pin, the pin's labels its footprint on that plate, and small stray pin
+   clusters and pin clusters whose face is not a disc become background; then every input
    point takes its pool voxel's label.
 
 The same sampling and normalisation code serves training (:mod:`pinpose.segment.data`).
