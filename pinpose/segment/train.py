@@ -504,6 +504,9 @@ def main(argv: list[str] | None = None) -> None:
     if res["world"] > 1:
         import torch.distributed as dist  # noqa: PLC0415
 
+        # leave together: a rank that tears its connections down while another is still writing
+        # its report can abort in gloo's teardown (seen once in CI: SIGABRT on rank 1 at exit)
+        dist.barrier()
         dist.destroy_process_group()
 
 
