@@ -117,19 +117,29 @@ class _PlateFit(NamedTuple):
     explained: np.ndarray  # the plate votes on the plane
 
 
+def _plane_of(points_mm, idx, threshold_mm, iterations, seed, min_inliers):
+    """``(inliers, normal, centre)`` of the RANSAC plane of ``points_mm[idx]`` (inliers as positions in
+    ``idx``; refined on them, normal away from the camera), or None when it holds fewer than
+    ``min_inliers`` points."""
+    inl = planemod.ransac_plane(points_mm[idx], threshold_mm, iterations, seed)
+    if len(inl) < min_inliers:
+        return None
+    normal, centre = planemod.refine_plane(points_mm[idx[inl]])
+    return inl, planemod.orient_away_from_camera(normal, centre), centre
+
+
 def _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_vote, min_pin, min_plate,
                iterations, emerging=False) -> _PlateFit | None:
     """The plane of most ``plate`` points and its patches that are the pin's plate.
 
-    Returns a :class:`_PlateFit`, or None when no plane holds ``min_plate`` points. ``emerging``: the pin must also come out of
-    the plane (its lowest points within ``EMERGE_MM``), not stand far above it as it does above a
-    plate behind its own.
+    Returns a :class:`_PlateFit`, or None when no plane holds ``min_plate`` points. ``emerging``:
+    the pin must also come out of the plane (its lowest points within ``EMERGE_MM``, or its end
+    face within ``FACE_MAX_MM``), not stand far above it as it does above a plate behind its own.
     """
-    inl = planemod.ransac_plane(points_mm[plate], threshold_mm, iterations, seed)
-    if len(inl) < min_plate:
+    fit = _plane_of(points_mm, plate, threshold_mm, iterations, seed, min_plate)
+    if fit is None:
         return None
-    normal, centre = planemod.refine_plane(points_mm[plate[inl]])
-    normal = planemod.orient_away_from_camera(normal, centre)
+    inl, normal, centre = fit
     explained = plate[np.abs((points_mm[plate] - centre) @ normal) < threshold_mm]
     cand = np.flatnonzero(np.abs((points_mm - centre) @ normal) < threshold_mm)
     rot = frame_from_normal(normal).rotation[:, :2]
@@ -315,11 +325,10 @@ def seed_pin(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, threshold
     plate = np.flatnonzero(lab == 1)
     if len(plate) < min_plate:
         return lab
-    inl = planemod.ransac_plane(points_mm[plate], threshold_mm, iterations, seed)
-    if len(inl) < min_plate:
+    fit = _plane_of(points_mm, plate, threshold_mm, iterations, seed, min_plate)
+    if fit is None:
         return lab
-    normal, centre = planemod.refine_plane(points_mm[plate[inl]])
-    normal = planemod.orient_away_from_camera(normal, centre)
+    _, normal, centre = fit
     height = -((points_mm[plate] - centre) @ normal)
     up = plate[(height > SEED_FLOOR_MM) & (height < PIN_HEIGHT_MM)]
     if len(up) < min_points:
