@@ -10,17 +10,23 @@ def _iou(truth, pred, cls):
     return (t & p).sum() / max((t | p).sum(), 1)
 
 
+def _plate_frame(s):
+    """The analytic joint's end-face centre, its normal toward the camera and two unit vectors in
+    the plate's plane."""
+    c, n = np.asarray(s["center_mm"]), -np.asarray(s["normal"])
+    u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u)
+    return c, n, u, np.cross(n, u)
+
+
 def _network_like_labels():
     """An analytic joint whose network labels go wrong the way the coarse pass does: the plate
     far from the pin called background, and steel behind and beside the joint called plate."""
     s = analytic_scene(seed=3, plate_mm=300.0, tilt_deg=(15.0, -10.0, 0.0), noise_mm=0.2)
     pts, truth = s["points"], s["labels"].astype(np.uint8)
     rng = np.random.default_rng(0)
-    n = -np.asarray(s["normal"])  # toward the camera
-    c = np.asarray(s["center_mm"])
+    c, n, u, v = _plate_frame(s)  # n: toward the camera
     # the inner clevis plate 30 mm behind the outer one, seen where it reaches past the outer
     # plate's outline, and a bar off to the side: background
-    u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u); v = np.cross(n, u)
     a, b = rng.uniform(-250, 250, (2, 60000))
     behind = c - n * (30.0 + 35.0) + a[:, None] * u + b[:, None] * v
     plate_uv = np.column_stack([(pts[truth == 1] - c) @ u, (pts[truth == 1] - c) @ v])
@@ -72,8 +78,7 @@ def test_the_plate_beyond_a_shadow_is_plate_too():
     """A strip with no returns (a shadow, a bar lying across) cuts the plate in two; the far part,
     which the pin does not stand on, is half plate to the network and all plate after."""
     pts, truth, net, s = _network_like_labels()
-    c, n = np.asarray(s["center_mm"]), -np.asarray(s["normal"])
-    u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u)
+    c, n, u, _ = _plate_frame(s)
     along = (pts - c) @ u
     keep = ~((along > 95.0) & (along < 110.0))  # the shadow
     pts, truth, net = pts[keep], truth[keep], net[keep].copy()
@@ -98,8 +103,7 @@ def test_the_plates_own_edge_stays_plate():
     """The plate's edge (its thickness, seen obliquely) is off its plane but part of it; steel 65 mm
     behind it that the network calls plate is not."""
     pts, truth, net, s = _network_like_labels()
-    c, n = np.asarray(s["center_mm"]), -np.asarray(s["normal"])  # n: toward the camera
-    u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u); v = np.cross(n, u)
+    c, n, u, v = _plate_frame(s)  # n: toward the camera
     # the plate's outline: its outermost point in each of 360 directions around its centre
     plate_pts = pts[truth == 1]
     mid = plate_pts.mean(0)
@@ -154,8 +158,7 @@ def _half_pin_called_plate():
     """The network's labels of a pin seen on one side only: half the pin (face and side wall,
     split through its axis) called plate."""
     pts, truth, net, s = _network_like_labels()
-    c, n = np.asarray(s["center_mm"]), -np.asarray(s["normal"])  # n: toward the camera
-    u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u)
+    c, n, u, _ = _plate_frame(s)  # n: toward the camera
     net = net.copy()
     net[(truth == 2) & ((pts - c) @ u > 0)] = 1
     return pts, truth, net, s
@@ -176,8 +179,7 @@ def test_a_washer_under_the_pin_stays_plate_when_the_pin_grows():
     """A washer (5 mm thick) on the plate around the pin is plate, to the truth and the network;
     the pin grows over its own footprint down to just above the washer's top."""
     pts, truth, net, s = _half_pin_called_plate()
-    c, n = np.asarray(s["center_mm"]), -np.asarray(s["normal"])
-    u = np.cross(n, [1.0, 0.0, 0.0]); u /= np.linalg.norm(u); v = np.cross(n, u)
+    c, n, u, v = _plate_frame(s)
     foot = c - n * 35.0  # the pin stands 35 mm out of the plate
     rng = np.random.default_rng(5)
     r = np.sqrt(rng.uniform(31.0**2, 45.0**2, 6000))
@@ -201,17 +203,21 @@ def test_a_pin_the_network_called_plate_is_found_standing_on_its_plate():
     assert not (refine_labels(pts[flat], all_plate[flat], seed=0) == 2).any()
 
 
+def _with_a_box_called_pin(seed):
+    """The joint of :func:`_network_like_labels` and beside it a box's face, 80 mm square, that the
+    network calls pin (a fine crop opened on other steel): points, truth, labels, the face."""
+    pts, truth, net, s = _network_like_labels()
+    rng = np.random.default_rng(seed)
+    face = np.asarray(s["center_mm"]) + np.array([160.0, 0.0, 30.0]) + np.column_stack(
+        [rng.uniform(-40, 40, 8000), rng.uniform(-40, 40, 8000), rng.normal(0, 0.2, 8000)])
+    return (np.vstack([pts, face]), np.r_[truth, np.zeros(len(face), np.uint8)],
+            np.r_[net, np.full(len(face), 2, np.uint8)], face)
+
+
 def test_a_box_the_network_calls_pin_is_background():
     """A fine crop opened on other steel reads a box there as a pin: its face, 80 mm across, is a
     square, not a disc, so its pin labels go; the pin's stay."""
-    pts, truth, net, s = _network_like_labels()
-    rng = np.random.default_rng(6)
-    c = np.asarray(s["center_mm"])
-    face = c + np.array([160.0, 0.0, 30.0]) + np.column_stack(
-        [rng.uniform(-40, 40, 8000), rng.uniform(-40, 40, 8000), rng.normal(0, 0.2, 8000)])
-    pts2 = np.vstack([pts, face])
-    truth2 = np.r_[truth, np.zeros(len(face), np.uint8)]
-    net2 = np.r_[net, np.full(len(face), 2, np.uint8)]
+    pts2, truth2, net2, face = _with_a_box_called_pin(seed=6)
     out = refine_labels(pts2, net2, seed=0)
     assert (out[-len(face):] == 0).all()
     assert _iou(truth2, out, 2) > 0.97
@@ -219,14 +225,8 @@ def test_a_box_the_network_calls_pin_is_background():
 
 
 def test_when_the_only_pin_labels_are_on_a_box_the_pin_is_found_among_the_plate_labels():
-    pts, truth, net, s = _network_like_labels()
-    rng = np.random.default_rng(7)
-    c = np.asarray(s["center_mm"])
-    face = c + np.array([160.0, 0.0, 30.0]) + np.column_stack(
-        [rng.uniform(-40, 40, 8000), rng.uniform(-40, 40, 8000), rng.normal(0, 0.2, 8000)])
-    pts2 = np.vstack([pts, face])
-    truth2 = np.r_[truth, np.zeros(len(face), np.uint8)]
-    net2 = np.r_[np.where(net == 2, 1, net), np.full(len(face), 2, np.uint8)].astype(np.uint8)  # the pin: plate
+    pts2, truth2, net2, face = _with_a_box_called_pin(seed=7)
+    net2 = np.where((net2 == 2) & (truth2 == 2), 1, net2).astype(np.uint8)  # the pin: plate
     out = refine_labels(pts2, net2, seed=0)
     assert (out[-len(face):] == 0).all()
     assert _iou(truth2, out, 2) > 0.9
