@@ -51,6 +51,12 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     # outside it (a member's flange cut out around a few network pin votes scored 0.76 on the
     # calibration split; correct poses there score at most 0.013)
     ("face_beyond_rim", ">", 0.3, "END_FACE_UNBOUNDED"),
+    # the same on one side only: a flat that goes on past part of the "rim" (a keeper bar's rounded
+    # end, its top around a bolt) fills the ring's sectors there. Two such were accepted on a fresh
+    # development split (seed 8600) at 0.92 and 1.34, their whole ring at 0.22 and 0.25; the 731
+    # correct poses of the calibration, tuning and development splits (seeds 8000, 7000, 8500, 8600,
+    # 8700) scored at most 0.07
+    ("face_beyond_rim_sector", ">", 0.5, "END_FACE_UNBOUNDED"),
 )
 
 

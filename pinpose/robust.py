@@ -46,6 +46,8 @@ BEYOND_RIM_MM = 4.0
 #: … and this wide (mm), on about this many of the candidate's neighbours.
 BEYOND_RING_MM = 10.0
 BEYOND_SAMPLE = 8000
+#: ``face_beyond_rim_sector`` is the largest ratio over this many equal sectors of that ring.
+BEYOND_SECTORS = 8
 #: The view's extent (:func:`view_bounds`) is taken over about this many scan points.
 VIEW_BOUNDS_POINTS = 40_000
 #: A pin's local plate plane is fitted on at most this many of its neighbours (every k-th in scan order).
@@ -165,7 +167,8 @@ def _side_wall_plausible(side: dict, face: dict | None) -> bool:
 
 
 def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.ndarray, rot: np.ndarray,
-                    centre_uv: np.ndarray, radius: float, w_face: float, half_mm: float, n_face: int) -> float | None:
+                    centre_uv: np.ndarray, radius: float, w_face: float, half_mm: float, n_face: int,
+                    sectors: int = 1) -> float | np.ndarray | None:
     """Density of points at the end face's height in a ring just outside the fitted rim, relative
     to the face's own density (about 0 for a pin's end face, whose edge is its rim; about 1 when the
     "rim" is only the edge of a crop from a larger flat surface).
@@ -177,16 +180,30 @@ def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.nda
     centre_uv, radius : the fitted rim circle in that frame (mm).
     w_face, half_mm : the end face's height above the plate and the half-thickness of its layer (mm).
     n_face : the number of end-face points (inside the rim).
+    sectors : 1 for the whole ring (a float); more for the ratio in each of that many equal
+        sectors of it (an array, the first sector starting at the frame's u axis): a flat that goes
+        on past one side only (a bar's rounded end) fills its sectors there.
     """
     if context is None or not np.isfinite(radius) or radius <= 0 or n_face <= 0:
         return None
     step = max(1, len(context) // BEYOND_SAMPLE)  # a density ratio: a regular subset will do
     d = context[::step] - origin
     layer = np.abs(-(d @ axis) - w_face) < half_mm  # the height first: few points are at the face's
-    r = np.hypot(*(d[layer] @ rot[:, :2] - centre_uv).T)
+    q = d[layer] @ rot[:, :2] - centre_uv
+    r = np.hypot(*q.T)
     r0, r1 = radius + BEYOND_RIM_MM, radius + BEYOND_RIM_MM + BEYOND_RING_MM
-    n_ring = step * int(np.count_nonzero((r > r0) & (r < r1)))
-    return float((n_ring / (np.pi * (r1 * r1 - r0 * r0))) / (n_face / (np.pi * radius * radius)))
+    ring = (r > r0) & (r < r1)
+    face_density = n_face / (np.pi * radius * radius)
+    if sectors <= 1:
+        n_ring = step * int(np.count_nonzero(ring))
+        return float((n_ring / (np.pi * (r1 * r1 - r0 * r0))) / face_density)
+    k = (np.arctan2(q[ring, 1], q[ring, 0]) % (2 * np.pi) * (sectors / (2 * np.pi))).astype(np.intp)
+    n_sector = step * np.bincount(np.minimum(k, sectors - 1), minlength=sectors)
+    return (n_sector / (np.pi * (r1 * r1 - r0 * r0) / sectors)) / face_density
+
+
+def _max_or_none(x: np.ndarray | None) -> float | None:
+    return None if x is None else float(np.max(x))
 
 
 def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int,
@@ -297,6 +314,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "end_face_points": n_face,
         "end_face_fill": fill,
         "face_beyond_rim": face_beyond_rim(context, pl.point, axis, rot, centre_uv, radius, w_face, half, n_face),
+        "face_beyond_rim_sector": _max_or_none(face_beyond_rim(context, pl.point, axis, rot, centre_uv, radius,
+                                                               w_face, half, n_face, sectors=BEYOND_SECTORS)),
         "centre_source": source,
         "diameter_mm": float(2 * radius),
         "diameter_source": "side_wall" if "side_wall" in source else "end_face",

@@ -184,6 +184,33 @@ def test_a_disc_cut_from_a_larger_flat_is_not_an_end_face():
     assert confidence.score({**good, "face_beyond_rim": 0.8}) == (0.0, "END_FACE_UNBOUNDED")
 
 
+def test_a_flat_going_on_past_one_side_of_the_rim_is_not_an_end_face():
+    """face_beyond_rim by sector: a bar's rounded end (the flat goes on past one side) passes the
+    whole ring's limit but fills the ring's sectors on that side."""
+    from pinpose import confidence
+    from pinpose.robust import face_beyond_rim, pin_coordinates
+
+    rng = np.random.default_rng(6)
+    axis, origin = np.array([0.0, 0.0, 1.0]), np.zeros(3)
+    _, _, rot = pin_coordinates(origin[None], origin, axis)
+    density = 4000 / (np.pi * 25.0**2)
+    uv = rng.uniform([-25, -25], [80, 25], (int(density * 105 * 50), 2))  # a 50 mm bar, its end round
+    uv = uv[(uv[:, 0] >= 0) | (np.hypot(*uv.T) <= 25.0)]
+    bar_end = origin + uv @ rot[:, :2].T - axis * 20.0 + rng.normal(0, 0.1, (len(uv), 3))
+    n_face = int(np.count_nonzero(np.hypot(*uv.T) <= 25.0))
+    args = (origin, axis, rot, np.zeros(2), 25.0, 20.0, 1.2, n_face)
+    whole = face_beyond_rim(bar_end, *args)
+    sectors = face_beyond_rim(bar_end, *args, sectors=8)
+    assert 0.15 < whole < 0.3  # the whole ring's limit lets it pass ...
+    assert sectors.shape == (8,) and sectors.max() > 0.8  # ... its sectors toward the bar do not
+    assert sectors[[3, 4]].max() < 0.05  # the round end: nothing past the rim there
+    assert np.isclose(sectors.mean(), whole)  # equal sectors: their mean is the whole ring's ratio
+    good = {"plane_inliers": 5000, "end_face_points": 2000, "rim_fraction": 0.9, "end_face_height_mm": 20.0,
+            "centre_source": "face_rim", "end_face_fill": 1.02, "circle_rms_mm": 0.2, "face_beyond_rim": whole}
+    assert confidence.score(good) == (1.0, None)
+    assert confidence.score({**good, "face_beyond_rim_sector": float(sectors.max())}) == (0.0, "END_FACE_UNBOUNDED")
+
+
 def test_in_box_matches_the_reference_test():
     from pinpose.robust import in_box
 
