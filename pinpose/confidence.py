@@ -58,6 +58,19 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     # 8700) scored at most 0.07
     ("face_beyond_rim_sector", ">", 0.5, "END_FACE_UNBOUNDED"),
 )
+#: The hard limits on how much of the rim was seen, waived for a rim corroborated by the side wall
+#: (:func:`corroborated`).
+RIM_LIMITS = frozenset({"rim_fraction", "face_rim_fraction"})
+#: Two independent cues that agree stand in for a well-seen rim: the end face's rim and the side
+#: wall below it, each seen over at least ``CORROBORATING_SHARE`` of its circle, with centres
+#: within ``CORROBORATED_MM``. On the calibration and development splits every pin refused for
+#: its rim (``RIM_NOT_SEEN``, ``END_FACE_OUT_OF_FRAME``) whose two cues agreed so was located within
+#: 0.35 mm (face rim 26-39 %, wall 33-44 %, 0.44-0.92 mm apart), and no candidate away from a pin had both.
+CORROBORATED_MM = 1.0
+CORROBORATING_SHARE = 0.25
+#: Figures a corroborated rim does not need: how much of one circle was seen, and the face's
+#: centroid (the centroid of a face seen in part is not its centre).
+CORROBORATED_SKIPS = frozenset({"rim_fraction", "centroid_offset_mm"})
 
 
 #: What each reason code tells the cell (the human summary of ``pinpose locate`` prints it).
@@ -83,9 +96,21 @@ def ramp(value: float, good: float, bad: float) -> float:
     return float(min(1.0, max(0.0, t)))
 
 
+def corroborated(quality: dict) -> bool:
+    """True when the end face's rim and the side wall were both fitted, each over at least
+    :data:`CORROBORATING_SHARE` of its circle, and their centres agree within :data:`CORROBORATED_MM`."""
+    return (quality.get("centre_source") == "face_rim+side_wall"
+            and quality.get("rim_wall_disagreement_mm", math.inf) <= CORROBORATED_MM
+            and quality.get("face_rim_fraction", 0.0) >= CORROBORATING_SHARE
+            and quality.get("side_wall_fraction", 0.0) >= CORROBORATING_SHARE)
+
+
 def score(quality: dict) -> tuple[float, str | None]:
     """Confidence of one pin and the reason code when it is rejected (``None`` when accepted)."""
+    both = corroborated(quality)
     for key, op, limit, code in HARD_LIMITS:
+        if both and key in RIM_LIMITS:
+            continue
         v = quality.get(key)
         if v is not None and ((op == "<" and v < limit) or (op == ">" and v > limit)):
             seen = quality.get("rim_in_view")
@@ -98,6 +123,8 @@ def score(quality: dict) -> tuple[float, str | None]:
     for key, good, bad in RAMPS:
         if key == "rim_wall_disagreement_mm" and quality.get("face_rim_fraction", 0.0) >= 0.5:
             continue  # a well-seen rim overrules the wall (a mushroomed lip, flying pixels): no doubt left
+        if both and key in CORROBORATED_SKIPS:
+            continue
         if key in quality:
             conf *= ramp(quality[key], good, bad)
     conf = float(conf)

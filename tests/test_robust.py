@@ -211,6 +211,30 @@ def test_a_flat_going_on_past_one_side_of_the_rim_is_not_an_end_face():
     assert confidence.score({**good, "face_beyond_rim_sector": float(sectors.max())}) == (0.0, "END_FACE_UNBOUNDED")
 
 
+def test_a_rim_seen_in_part_is_accepted_when_the_side_wall_agrees():
+    """A face rim seen over a third of its circle is refused alone, accepted when the side wall
+    (a second, independent circle) puts the centre within a millimetre of it."""
+    from pinpose import confidence
+
+    partial = {"plane_inliers": 5000, "end_face_points": 3000, "end_face_height_mm": 30.0, "end_face_fill": 0.8,
+               "circle_rms_mm": 0.1, "centroid_offset_mm": 15.0, "face_beyond_rim": 0.0,
+               "face_rim_fraction": 0.36, "rim_fraction": 0.36, "side_wall_fraction": 0.0,
+               "centre_source": "face_rim", "rim_wall_disagreement_mm": 0.0, "rim_in_view": 1.0}
+    assert confidence.score(partial) == (0.0, "RIM_NOT_SEEN")
+    assert confidence.score({**partial, "rim_in_view": 0.4}) == (0.0, "END_FACE_OUT_OF_FRAME")
+    both = {**partial, "centre_source": "face_rim+side_wall", "side_wall_fraction": 0.4,
+            "rim_fraction": 0.4, "rim_wall_disagreement_mm": 0.6}
+    assert confidence.corroborated(both)
+    assert confidence.score(both) == (1.0, None)
+    assert confidence.score({**both, "rim_in_view": 0.4}) == (1.0, None)
+    # cues that disagree, or a wall seen too little, corroborate nothing
+    assert confidence.score({**both, "rim_wall_disagreement_mm": 1.5}) == (0.0, "RIM_NOT_SEEN")
+    assert confidence.score({**both, "side_wall_fraction": 0.2}) == (0.0, "RIM_NOT_SEEN")
+    assert confidence.score({**both, "face_rim_fraction": 0.1}) == (0.0, "RIM_NOT_SEEN")
+    # the other limits still hold
+    assert confidence.score({**both, "end_face_fill": 0.1}) == (0.0, "END_FACE_IS_A_RING")
+
+
 def test_in_box_matches_the_reference_test():
     from pinpose.robust import in_box
 
