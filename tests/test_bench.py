@@ -143,3 +143,15 @@ def test_accepted_poses_at_no_pin_are_counted():
                    NS(status="ok", center_mm=[-200, 80, 600]), NS(status="rejected", center_mm=[100, 100, 500])])
     assert unmatched_accepted(res, truth) == 1
     assert unmatched_accepted(NS(pins=[]), truth) == 0
+
+
+def test_a_process_that_dies_costs_only_its_own_item():
+    """A job that aborts its process (as OpenCV's PPF matcher does on some clouds) breaks the pool;
+    every other item is still computed, the one that kills a process on its own too gets on_crash."""
+    import _crashy
+    from pinpose.bench.runner import map_in_processes
+
+    items = [1, 2, "boom", 3, 4, 5, 6]
+    got = list(map_in_processes(_crashy.job, items, 2, on_crash=lambda it: "crashed"))
+    assert sorted(map(str, (it for it, _ in got))) == sorted(map(str, items))  # each item once
+    assert dict(got) == {1: 2, 2: 4, "boom": "crashed", 3: 6, 4: 8, 5: 10, 6: 12}

@@ -11,6 +11,11 @@ hash table whose insert walks the whole bucket chain, and the flat plate and end
 numbers of pairs in the same buckets, so training grows far faster than the square of the
 points (measured here: 500 points ≈ 1 s, 860 ≈ 18 s, 1300 ≈ 130 s). Pins of every size then
 train in about a second, which a benchmark with a different pin in every scene needs.
+
+OpenCV's ``PPF3DDetector.match`` aborts the process ("double free or corruption") on some clouds
+(measured: test scene 170 of seed 9000, with opencv-contrib 4.14 and 5.1 alike); ``pinpose bench
+--workers 2`` or more runs each scene in a worker process and records such a crash as the
+method's ``CRASHED`` failure on that scene instead of losing the run.
 """
 
 from __future__ import annotations

@@ -14,9 +14,11 @@ import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import Any, Callable, Iterator, Optional, Sequence
 
 import numpy as np
 
@@ -25,6 +27,9 @@ from ..errors import PinposeError
 #: A truth pin with fewer returns than this on the pin itself (true labels) is out of view: recorded as
 #: ``not_visible`` and left out of every metric (other joints of a scene are often outside the image).
 MIN_VISIBLE_PIN_POINTS = 30
+#: Code of a method's records when its process died on the scene (a native crash: OpenCV's PPF
+#: matcher aborts with "double free or corruption" on some clouds). Counted as a failure.
+CRASHED = "CRASHED"
 #: Methods of ``pinpose bench`` when ``--methods`` is not given.
 DEFAULT_METHODS = ("paper", "fpfh-ransac", "fpfh-icp", "ppf")
 
@@ -264,6 +269,88 @@ def _worker_init(threads: int) -> None:
         pass
 
 
+def map_in_processes(fn: Callable[[Any], Any], items: Sequence[Any], workers: int,
+                     on_crash: Optional[Callable[[Any], Any]] = None,
+                     initializer: Optional[Callable] = None, initargs: tuple = ()) -> Iterator[tuple[Any, Any]]:
+    """``(item, fn(item))`` for every item, computed in ``workers`` spawned processes, in completion order.
+
+    A process that dies (a native abort or segfault in a library) breaks the whole pool; the items
+    that may have been running then (the first ``workers + 1`` unfinished, in submission order: the
+    pool feeds its workers in that order) are run again, each alone in a fresh process, and an item
+    that kills that one too yields ``(item, on_crash(item))`` (or raises ``BrokenProcessPool`` when
+    ``on_crash`` is None). The other items go on in a new pool. ``fn`` and the items must pickle;
+    ``initializer(*initargs)`` runs first in every process.
+    """
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    pending = list(items)
+    while pending:
+        futs: dict = {}
+        try:
+            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=initializer, initargs=initargs) as pool:
+                futs = {pool.submit(fn, it): k for k, it in enumerate(pending)}
+                for f in as_completed(futs):
+                    yield pending[futs[f]], f.result()
+                    futs[f] = None
+        except BrokenProcessPool:
+            pass
+        # what finished before the break stands; the rest is run again
+        left = []
+        for f, k in futs.items():
+            if k is None:
+                continue
+            if f.done() and not f.cancelled() and f.exception() is None:
+                yield pending[k], f.result()
+            else:
+                left.append(k)
+        left.sort()
+        if not left:
+            return
+        suspects, pending = [pending[k] for k in left[:workers + 1]], [pending[k] for k in left[workers + 1:]]
+        for it in suspects:
+            try:
+                res = run_alone(fn, it, initializer, initargs)
+            except BrokenProcessPool:
+                if on_crash is None:
+                    raise
+                res = on_crash(it)
+            yield it, res
+
+
+def run_alone(fn: Callable[[Any], Any], item: Any, initializer: Optional[Callable] = None,
+              initargs: tuple = ()) -> Any:
+    """``fn(item)`` in a fresh spawned process of its own; ``BrokenProcessPool`` when that process dies."""
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"), initializer=initializer,
+                             initargs=initargs) as pool:
+        return pool.submit(fn, item).result()
+
+
+def crash_records(folder: str, method: str) -> list[dict]:
+    """``CRASHED`` error records of ``method`` for every truth pin in view of the scene in ``folder``
+    (``not_visible`` ones as :func:`run_scene` writes them)."""
+    folder = Path(folder)
+    msg = f"{method} killed its process on this scene (a native crash); its other scenes are scored"
+    try:
+        scene = load_scene(folder)
+    except PinposeError:
+        return [_error_record(folder.name, -1, method, CRASHED, msg, [])]
+    out = []
+    for tp in scene["truth"]["pins"]:
+        pid = int(tp.get("id", 0))
+        conds = pin_conditions(scene["truth"], tp)
+        n_pin = visible_pin_points(scene, pid)
+        if n_pin is not None and n_pin < MIN_VISIBLE_PIN_POINTS:
+            rec = _error_record(folder.name, pid, method, None, f"{n_pin} returns on the pin: out of view", conds)
+            rec["status"] = "not_visible"
+        else:
+            rec = _error_record(folder.name, pid, method, CRASHED, msg, conds)
+        out.append(rec)
+    return out
+
+
 def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[int, int, str], None]] = None) -> dict:
     """Run ``cfg`` and write ``predictions-<method>.jsonl`` and ``run.json`` into ``out``.
 
@@ -280,15 +367,15 @@ def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[in
     cfg.scenes = [s.name for s in scenes]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    partial = {m: open(out / f"predictions-{m}.jsonl.partial", "w") for m in methods}
+    partial_files = {m: open(out / f"predictions-{m}.jsonl.partial", "w") for m in methods}
     records: dict[str, list[dict]] = {m: [] for m in methods}
     t0 = time.perf_counter()
 
     def take(recs: list[dict], name: str, done: int) -> None:
         for r in recs:
             records[r["method"]].append(r)
-            partial[r["method"]].write(json.dumps(r) + "\n")
-            partial[r["method"]].flush()
+            partial_files[r["method"]].write(json.dumps(r) + "\n")
+            partial_files[r["method"]].flush()
         if progress:
             progress(done, len(scenes), name)
 
@@ -297,16 +384,25 @@ def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[in
             for i, s in enumerate(scenes):
                 take(run_scene(str(s), methods, cfg.segmentation, cfg.seed, cfg.weights), s.name, i + 1)
         else:
-            import multiprocessing as mp
-
             threads = max(1, (os.cpu_count() or 1) // cfg.workers)
-            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
-                                     initargs=(threads,)) as pool:
-                futs = {pool.submit(run_scene, str(s), methods, cfg.segmentation, cfg.seed, cfg.weights): s for s in scenes}
-                for i, f in enumerate(as_completed(futs)):
-                    take(f.result(), futs[f].name, i + 1)
+            job = partial(run_scene, methods=methods, segmentation=cfg.segmentation, seed=cfg.seed, weights=cfg.weights)
+
+            def crashed(folder: str) -> list[dict]:
+                # the scene killed its process twice: each method alone, so a crashing method loses only its records
+                recs = []
+                for m in methods:
+                    try:
+                        recs += run_alone(partial(run_scene, methods=(m,), segmentation=cfg.segmentation,
+                                                  seed=cfg.seed, weights=cfg.weights), folder, _worker_init, (threads,))
+                    except BrokenProcessPool:
+                        recs += crash_records(folder, m)
+                return recs
+
+            for i, (s, recs) in enumerate(map_in_processes(job, [str(s) for s in scenes], cfg.workers, on_crash=crashed,
+                                                            initializer=_worker_init, initargs=(threads,))):
+                take(recs, Path(s).name, i + 1)
     finally:
-        for fh in partial.values():
+        for fh in partial_files.values():
             fh.close()
     wall = time.perf_counter() - t0
     for m in methods:

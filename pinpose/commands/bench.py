@@ -18,7 +18,7 @@ def bench_cmd(
     data: Optional[Path] = typer.Option(None, "--data", help="Dataset folder (docs/CONTRACTS.md layout, e.g. from pinpose synth)."),
     methods: str = typer.Option("paper,fpfh-ransac,fpfh-icp,ppf", "--methods", help="Comma-separated registered methods."),
     out: Path = typer.Option(..., "--out", help="Results folder (predictions-<method>.jsonl, report.md, PNGs)."),
-    workers: int = typer.Option(1, "--workers", help="Parallel processes (one scene each)."),
+    workers: int = typer.Option(1, "--workers", help="Parallel processes (one scene each). From 2 on, a method that crashes its process (a native abort) loses only its records of that scene (code CRASHED); 1 runs in this process."),
     segmentation: str = typer.Option("none", "--segmentation", help="none: each pin's true pin + plate points (oracle); auto: the network."),
     ablation: Optional[str] = typer.Option(None, "--ablation", help="ransac-threshold | repeatability | slice-thickness | rotation (scenes from pinpose.synth)."),
     limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N scenes."),
