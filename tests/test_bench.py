@@ -155,3 +155,23 @@ def test_a_process_that_dies_costs_only_its_own_item():
     got = list(map_in_processes(_crashy.job, items, 2, on_crash=lambda it: "crashed"))
     assert sorted(map(str, (it for it, _ in got))) == sorted(map(str, items))  # each item once
     assert dict(got) == {1: 2, 2: 4, "boom": "crashed", 3: 6, 4: 8, 5: 10, 6: 12}
+
+
+def test_with_the_oracle_a_far_off_answer_is_a_wrong_pose_not_a_missed_pin(dataset, tmp_path):
+    """With segmentation none a method sees one pin's points only, so whatever it returns is that
+    pin's answer: 60 mm off is scored as a wrong (returned) pose, not as MISSED."""
+    from pinpose.bench.runner import BenchConfig, run_bench
+    from pinpose.pipeline import METHODS, SEGMENT_REQUESTS, register_method
+
+    @register_method("test-far-off")
+    def far_off(points, opts, timer):
+        c = points.mean(axis=0) + np.array([60.0, 0.0, 0.0])
+        return [{"center_mm": c, "rotation": np.eye(3), "quality": {}}]
+
+    try:
+        recs = run_bench(BenchConfig(data=str(dataset), methods=("test-far-off",), limit=1), tmp_path)["test-far-off"]
+    finally:
+        METHODS.pop("test-far-off"), SEGMENT_REQUESTS.pop("test-far-off")
+    (r,) = recs
+    assert r["status"] == "ok" and r["code"] is None
+    assert r["errors"]["centre"] > 30 and not is_success(r, 1.5, 1.5)

@@ -191,8 +191,10 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
                 continue
             p = min(res.pins, key=lambda q: float(np.linalg.norm(np.subtract(q.center_mm, tp["center_mm"]))))
             gate = match_gate_mm(tp)
-            if float(np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"]))) > gate:
+            if segmentation != "none" and float(np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"]))) > gate:
                 # the poses returned belong to other pins: this one was missed, not located wrongly
+                # (with the oracle the method saw this pin's points only: its answer is this pin's,
+                # however far off, and is scored as a wrong pose)
                 out.append(_error_record(folder.name, pid, m, "MISSED", f"no returned pin within {gate:.0f} mm",
                                          conds, load_ms, len(pts)))
                 continue
