@@ -127,8 +127,10 @@ def splits_md(entries: list[str] | None) -> str:
             "|---|---|---|---|---|---|---|---|")
     return f"""### `robust` on the other splits (same command, same network)
 The confidence's thresholds were set on the calibration split (seed 8000) and the geometry's later
-changes checked on it, the tuning split (seed 7000) and a development split (seed 8500, made to
-look at failures without the test set); none of them trains the network.
+changes checked on it, the tuning split (seed 7000) and development splits (seed 8500, made to
+look at failures without the test set; seeds 8600 and 8700, the second aimed anywhere in the
+image, new at stop 17, whose two confidence changes were found and checked on all five); none of
+them trains the network.
 
 {head}
 {chr(10).join(rows)}
@@ -248,6 +250,8 @@ jobs: the whole benchmark ({len(run['scenes'])} scenes × {len(methods)} methods
   and huge MSE. `ppf` behaves the same way, with more gross mismatches on the large flat plate.
 - The registration baselines get *better* with the view angle (the seen side of the pin pins down
   the in-plane position), the opposite of the paper method.
+- A method that kills its own process on a scene (`CRASHED` among the reported failures: OpenCV's
+  PPF matcher aborts on some clouds) fails that scene's pins; the run goes on without it.
 - Where the paper says the baselines fail: on `hammered` pins (the pin no longer matches the
   nominal model) both refined baselines lose a large part of their clean-scene success while the
   paper method does not; on clean, complete pins `fpfh-icp` succeeds as often as the paper method.
