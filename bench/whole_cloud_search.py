@@ -11,9 +11,10 @@ gate; accepted poses far from every truth pin are phantoms. It prints outcome tr
 and the median time of each search.
 
 Run: ``.venv/bin/python bench/whole_cloud_search.py --data /work/data/dev8600 --out ex8600.jsonl``
-(resumable: scenes already in ``--out`` are skipped). Stop 17, seed 8600 (200 scenes, 218 pins): 5 missed
-pins became correct poses and 1 a wrong accepted pose 27 mm off its pin, no phantom; the whole-cloud
-search took a median 257 ms per scene beside the default's 891 ms.
+(resumable: scenes already in ``--out`` are skipped). Stop 17: seed 8600 (218 pins): 5 missed pins
+became correct poses and 1 a wrong accepted pose 27 mm off its pin, no phantom; seed 8500 (217): 1
+more correct, 1 phantom; calibration, seed 8000 (132): none more correct (one miss became a
+refusal). The whole-cloud search took a median 250-257 ms per scene beside the default's 786-891 ms.
 """
 
 from __future__ import annotations
