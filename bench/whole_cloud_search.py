@@ -30,7 +30,7 @@ import numpy as np
 from rich.progress import track
 
 from pinpose.bench.metrics import is_success, pose_errors
-from pinpose.bench.runner import MIN_VISIBLE_PIN_POINTS, list_scenes, load_scene, match_gate_mm, visible_pin_points
+from pinpose.bench.runner import list_scenes, load_scene, match_gate_mm, out_of_view, visible_pin_points
 from pinpose.errors import PinposeError
 from pinpose.pipeline import locate
 
@@ -81,8 +81,7 @@ def run_scene(folder: Path, seed: int) -> dict:
            "phantoms_auto": phantoms(auto, truth), "phantoms_merged": phantoms(both, truth)}
     for tp in truth["pins"]:
         pid = int(tp.get("id", 0))
-        n = visible_pin_points(sc, pid)
-        if n is not None and n < MIN_VISIBLE_PIN_POINTS:
+        if out_of_view(visible_pin_points(sc, pid)):
             continue
         rec["pins"].append({"id": pid, "auto": outcome(auto, tp), "merged": outcome(both, tp)})
     return rec

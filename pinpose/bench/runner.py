@@ -161,11 +161,8 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
         pid = int(tp.get("id", 0))
         conds = pin_conditions(truth, tp)
         n_pin = visible_pin_points(scene, pid)
-        if n_pin is not None and n_pin < MIN_VISIBLE_PIN_POINTS:
-            for m in methods:
-                rec = _error_record(folder.name, pid, m, None, f"{n_pin} returns on the pin: out of view", conds, load_ms)
-                rec["status"] = "not_visible"
-                out.append(rec)
+        if out_of_view(n_pin):
+            out += [_not_visible_record(folder.name, pid, m, n_pin, conds, load_ms) for m in methods]
             continue
         if segmentation == "none":
             pts = pin_points(scene, pid)
@@ -235,6 +232,18 @@ def unmatched_accepted(result, truth_pins: Sequence[dict]) -> int:
 def _small(q: dict) -> dict:
     """The scalar entries of a quality dict (lists of slab counts etc. left out of the JSONL)."""
     return {k: v for k, v in q.items() if isinstance(v, (int, float, str, bool)) or v is None}
+
+
+def out_of_view(n_pin: Optional[int]) -> bool:
+    """True for a truth pin with fewer than :data:`MIN_VISIBLE_PIN_POINTS` returns on it (``n_pin``
+    from :func:`visible_pin_points`; None, no labels: taken as in view)."""
+    return n_pin is not None and n_pin < MIN_VISIBLE_PIN_POINTS
+
+
+def _not_visible_record(scene, pid, method, n_pin, conds, load_ms=0.0) -> dict:
+    rec = _error_record(scene, pid, method, None, f"{n_pin} returns on the pin: out of view", conds, load_ms)
+    rec["status"] = "not_visible"
+    return rec
 
 
 def _error_record(scene, pid, method, code, message, conds, load_ms=0.0, n_points=0) -> dict:
@@ -344,12 +353,8 @@ def crash_records(folder: str, method: str) -> list[dict]:
         pid = int(tp.get("id", 0))
         conds = pin_conditions(scene["truth"], tp)
         n_pin = visible_pin_points(scene, pid)
-        if n_pin is not None and n_pin < MIN_VISIBLE_PIN_POINTS:
-            rec = _error_record(folder.name, pid, method, None, f"{n_pin} returns on the pin: out of view", conds)
-            rec["status"] = "not_visible"
-        else:
-            rec = _error_record(folder.name, pid, method, CRASHED, msg, conds)
-        out.append(rec)
+        out.append(_not_visible_record(folder.name, pid, method, n_pin, conds) if out_of_view(n_pin)
+                   else _error_record(folder.name, pid, method, CRASHED, msg, conds))
     return out
 
 
@@ -387,20 +392,19 @@ def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[in
                 take(run_scene(str(s), methods, cfg.segmentation, cfg.seed, cfg.weights), s.name, i + 1)
         else:
             threads = max(1, (os.cpu_count() or 1) // cfg.workers)
-            job = partial(run_scene, methods=methods, segmentation=cfg.segmentation, seed=cfg.seed, weights=cfg.weights)
+            scene_job = partial(run_scene, segmentation=cfg.segmentation, seed=cfg.seed, weights=cfg.weights)
 
             def crashed(folder: str) -> list[dict]:
                 # the scene killed its process twice: each method alone, so a crashing method loses only its records
                 recs = []
                 for m in methods:
                     try:
-                        recs += run_alone(partial(run_scene, methods=(m,), segmentation=cfg.segmentation,
-                                                  seed=cfg.seed, weights=cfg.weights), folder, _worker_init, (threads,))
+                        recs += run_alone(partial(scene_job, methods=(m,)), folder, _worker_init, (threads,))
                     except BrokenProcessPool:
                         recs += crash_records(folder, m)
                 return recs
 
-            for i, (s, recs) in enumerate(map_in_processes(job, [str(s) for s in scenes], cfg.workers, on_crash=crashed,
+            for i, (s, recs) in enumerate(map_in_processes(partial(scene_job, methods=methods), [str(s) for s in scenes], cfg.workers, on_crash=crashed,
                                                             initializer=_worker_init, initargs=(threads,))):
                 take(recs, Path(s).name, i + 1)
     finally:
