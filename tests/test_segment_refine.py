@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -230,3 +232,23 @@ def test_when_the_only_pin_labels_are_on_a_box_the_pin_is_found_among_the_plate_
     out = refine_labels(pts2, net2, seed=0)
     assert (out[-len(face):] == 0).all()
     assert _iou(truth2, out, 2) > 0.9
+
+
+def test_a_pin_face_with_a_sector_missing_stays_pin():
+    """A real pin's face with a wedge missing (the 2 mm pool of development scene 26, seed 2500,
+    projected onto its face plane): seen from its centroid, which the missing wedge pulls off the
+    axis, only 49 % of its outline lies on a circle; seen from that circle's centre, 90 %. Its pin
+    labels stay; a box's square face of the same size still goes."""
+    from pinpose import centre
+    from pinpose.segment.refine import ROUND_SHARE, _round_outline, drop_unround_pins
+
+    uv = np.load(Path(__file__).parent / "data" / "partial_face_uv.npy").astype(np.float64)
+    first = centre.fit_circle(centre.rim_samples(uv, uv.mean(0), bins=72), threshold_mm=1.5, radius_range_mm=(8.0, 70.0))
+    assert first["inliers"].mean() < ROUND_SHARE
+    assert _round_outline(uv)
+    face = np.column_stack([uv, np.full(len(uv), 600.0)])  # a face seen head-on, 600 mm away
+    assert (drop_unround_pins(face, np.full(len(face), 2, np.uint8)) == 2).all()
+    g = np.mgrid[-26:26:2.0, -26:26:2.0].reshape(2, -1).T  # a 52 mm square on the same 2 mm grid
+    box = np.column_stack([g, np.full(len(g), 600.0)])
+    assert not _round_outline(g)
+    assert (drop_unround_pins(box, np.full(len(box), 2, np.uint8)) == 0).all()

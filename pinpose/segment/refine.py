@@ -103,6 +103,11 @@ SEED_FACE_SHARE = 0.3
 #: share of its outline.
 ROUND_EXTENT_MM = 50.0
 ROUND_SHARE = 0.5
+#: ... or, seen from the centre of the circle that outline gives, this share: a face with a sector
+#: missing has its centroid off the axis, and from there the outline falls off the rim on the far
+#: side (a real pin at 0.49 on seed 2500, 0.90 seen from its fitted centre; the phantom clusters of
+#: seeds 2300 and 2500 at most 0.48 and 0.67).
+ROUND_SHARE_CENTRED = 0.8
 #: Rounds of :func:`grow_pin` (each round's footprint is that of the pin grown so far).
 GROW_ROUNDS = 3
 
@@ -408,9 +413,10 @@ def drop_unround_pins(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, 
     Each pin-labelled cluster (single linkage at ``link_mm``, ``min_points`` or more) has its face
     found as the plane of most of its points (RANSAC, 1.5 mm); seen along that plane's normal, the
     face's outline (its outermost point in each of 72 directions) must lie on a circle. A face
-    ``ROUND_EXTENT_MM`` or more across whose outline is not, for at least ``ROUND_SHARE`` of it
-    (within 1.5 mm of one circle, 8–70 mm in radius), is a box, a bar or a member's end that the
-    network read as a pin; a smaller cluster has too few points to judge and stays.
+    ``ROUND_EXTENT_MM`` or more across whose outline is not (:func:`_round_outline`: for
+    ``ROUND_SHARE`` of it seen from the face's centroid, or ``ROUND_SHARE_CENTRED`` seen from the
+    circle's centre, within 1.5 mm of one circle, 8–70 mm in radius) is a box, a bar or a member's
+    end that the network read as a pin; a smaller cluster has too few points to judge and stays.
     """
     lab = np.asarray(labels, dtype=np.uint8)
     idx = np.flatnonzero(lab == 2)
@@ -428,13 +434,27 @@ def drop_unround_pins(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, 
         uv = (p[inl] - centre) @ frame_from_normal(normal).rotation[:, :2]
         if np.ptp(uv, axis=0).max() < ROUND_EXTENT_MM:
             continue
-        rim = centremod.rim_samples(uv, uv.mean(0), bins=72)
-        fit = centremod.fit_circle(rim, threshold_mm=1.5, radius_range_mm=(8.0, 70.0), seed=seed)
-        if fit is None or fit["inliers"].mean() < ROUND_SHARE:
+        if not _round_outline(uv, seed):
             if out is lab:
                 out = lab.copy()
             out[own] = 0
     return out
+
+
+def _round_outline(uv: np.ndarray, seed: int = 0) -> bool:
+    """Whether a face's outline (the outermost point in each of 72 directions) lies on one circle
+    (:func:`pinpose.centre.fit_circle`, 1.5 mm, 8–70 mm in radius): for ``ROUND_SHARE`` of it seen
+    from the face's centroid, or for ``ROUND_SHARE_CENTRED`` seen from that circle's centre."""
+    centre = uv.mean(0)
+    for need in (ROUND_SHARE, ROUND_SHARE_CENTRED):
+        fit = centremod.fit_circle(centremod.rim_samples(uv, centre, bins=72), threshold_mm=1.5,
+                                   radius_range_mm=(8.0, 70.0), seed=seed)
+        if fit is None:
+            return False
+        if fit["inliers"].mean() >= need:
+            return True
+        centre = fit["centre"]
+    return False
 
 
 def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, grow: bool = True,
