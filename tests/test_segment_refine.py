@@ -252,3 +252,20 @@ def test_a_pin_face_with_a_sector_missing_stays_pin():
     box = np.column_stack([g, np.full(len(g), 600.0)])
     assert not _round_outline(g)
     assert (drop_unround_pins(box, np.full(len(box), 2, np.uint8)) == 0).all()
+
+
+def test_a_pin_seen_from_the_side_is_judged_by_its_face_not_its_wall():
+    """A pin cluster whose biggest plane is a flat of its side wall (at right angles to its plate):
+    without the plate's normal that flat, a rectangle, is judged and the pin goes; with it the face
+    (the layer nearest the camera along the normal) is, a disc, and the pin stays."""
+    from pinpose.segment.refine import drop_unround_pins
+
+    g = np.mgrid[-30:30:2.0, -30:30:2.0].reshape(2, -1).T + 0.5
+    disc = g[np.hypot(*g.T) < 30.0]
+    face = np.column_stack([disc, np.full(len(disc), 600.0)])  # the face, 600 mm away, normal along z
+    w = np.mgrid[-30:30:1.0, 0:50:1.0].reshape(2, -1).T  # a 60 x 50 mm flat of the wall, behind the face
+    wall = np.column_stack([w[:, 0], np.full(len(w), -30.0), 600.0 + 1.0 + w[:, 1]])
+    pts = np.vstack([face, wall])
+    lab = np.full(len(pts), 2, np.uint8)
+    assert (drop_unround_pins(pts, lab) == 0).all()
+    assert (drop_unround_pins(pts, lab, axis=np.array([0.0, 0.0, 1.0])) == 2).all()

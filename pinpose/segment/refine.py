@@ -55,6 +55,7 @@ from scipy.spatial import cKDTree
 from .. import centre as centremod
 from .. import pin as pinmod
 from .. import plane as planemod
+from ..arrays import col_mean
 from ..frame import frame_from_normal
 from .data import MIN_JOINT_FRACTION
 
@@ -108,6 +109,10 @@ ROUND_SHARE = 0.5
 #: side (a real pin at 0.49 on seed 2500, 0.90 seen from its fitted centre; the phantom clusters of
 #: seeds 2300 and 2500 at most 0.48 and 0.67).
 ROUND_SHARE_CENTRED = 0.8
+#: :func:`drop_unround_pins`: a cluster's plane this far off its plate's is not its face; the face is
+#: then its layer this thick nearest the camera, along the plate normal.
+FACE_OFF_AXIS_DEG = 30.0
+FACE_LAYER_MM = 6.0
 #: Rounds of :func:`grow_pin` (each round's footprint is that of the pin grown so far).
 GROW_ROUNDS = 3
 
@@ -194,6 +199,7 @@ def refine_plate(
     iterations: int = 100,
     max_planes: int = 2,
     grow: bool = False,
+    plate_out: dict | None = None,
 ) -> np.ndarray:
     """Plate labels made to follow the plate plane that carries the pin.
 
@@ -213,6 +219,7 @@ def refine_plate(
     max_planes : planes of plate votes tried, most votes first, until the pin stands on one.
     grow : also make plate labels on the pin pin (:func:`grow_pin`, on the plate found), before
         the plate labels off the plate are judged by their distance to the pin.
+    plate_out : if a dict, given the plate found: ``normal`` (away from the camera) and ``centre``.
 
     Returns
     -------
@@ -236,6 +243,8 @@ def refine_plate(
     if found is None or not len(found.on):
         return lab
     on, normal, centre, rot = found.on, found.normal, found.centre, found.rot
+    if plate_out is not None:
+        plate_out.update(normal=normal, centre=centre)
     out = lab.copy()
     out[on] = 1
     # the pin seen is the part that stands out of its plate toward the camera: pin labels behind
@@ -407,7 +416,7 @@ def drop_stray_pins(points_mm: np.ndarray, labels: np.ndarray, link_mm: float = 
 
 
 def drop_unround_pins(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, link_mm: float = 6.0,
-                      min_points: int = 100) -> np.ndarray:
+                      min_points: int = 100, axis: np.ndarray | None = None) -> np.ndarray:
     """Pin labels on steel whose face is not a disc made background.
 
     Each pin-labelled cluster (single linkage at ``link_mm``, ``min_points`` or more) has its face
@@ -417,6 +426,13 @@ def drop_unround_pins(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, 
     ``ROUND_SHARE`` of it seen from the face's centroid, or ``ROUND_SHARE_CENTRED`` seen from the
     circle's centre, within 1.5 mm of one circle, 8–70 mm in radius) is a box, a bar or a member's
     end that the network read as a pin; a smaller cluster has too few points to judge and stays.
+
+    ``axis``: the normal of the plate the pins stand on, when known (:func:`refine_plate`). A pin's
+    face is parallel to its plate; where the plane of most of a cluster's points is not (more than
+    ``FACE_OFF_AXIS_DEG``: the side wall of a pin seen from the side) and its outline is not round,
+    the cluster's layer nearest the camera along ``axis`` (``FACE_LAYER_MM``), seen along ``axis``,
+    is judged too: the cluster stays when that face is ``ROUND_EXTENT_MM`` or more across and
+    round. (It only ever keeps a cluster the plane alone would drop.)
     """
     lab = np.asarray(labels, dtype=np.uint8)
     idx = np.flatnonzero(lab == 2)
@@ -432,12 +448,18 @@ def drop_unround_pins(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, 
             continue
         normal, centre = planemod.refine_plane(p[inl])
         uv = (p[inl] - centre) @ frame_from_normal(normal).rotation[:, :2]
-        if np.ptp(uv, axis=0).max() < ROUND_EXTENT_MM:
+        if np.ptp(uv, axis=0).max() < ROUND_EXTENT_MM or _round_outline(uv, seed):
             continue
-        if not _round_outline(uv, seed):
-            if out is lab:
-                out = lab.copy()
-            out[own] = 0
+        if axis is not None and abs(float(normal @ axis)) < np.cos(np.radians(FACE_OFF_AXIS_DEG)):
+            # that plane is not the face: judge the layer nearest the camera along the plate normal
+            depth = (p - col_mean(p)) @ axis  # away from the camera
+            face = p[depth < np.percentile(depth, 2) + FACE_LAYER_MM]
+            uv = (face - col_mean(face)) @ frame_from_normal(axis).rotation[:, :2]
+            if np.ptp(uv, axis=0).max() >= ROUND_EXTENT_MM and _round_outline(uv, seed):
+                continue
+        if out is lab:
+            out = lab.copy()
+        out[own] = 0
     return out
 
 
@@ -473,10 +495,11 @@ def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, grow
         lab = start
         if grow and np.count_nonzero(lab == 2) < SEED_BELOW:
             lab = seed_pin(points_mm, lab, seed=seed)
-        lab = drop_stray_pins(points_mm, refine_plate(points_mm, lab, seed=seed, grow=grow))
+        plate: dict = {}
+        lab = drop_stray_pins(points_mm, refine_plate(points_mm, lab, seed=seed, grow=grow, plate_out=plate))
         if not round_pins:
             break
-        kept = drop_unround_pins(points_mm, lab, seed=seed)
+        kept = drop_unround_pins(points_mm, lab, seed=seed, axis=plate.get("normal"))
         phantom = (lab == 2) & (kept != 2)
         lab = kept
         if attempt or not grow or not phantom.any() or np.count_nonzero(lab == 2) >= SEED_BELOW:
