@@ -38,7 +38,10 @@ the plane of most plate votes.
 
 Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest become background;
 and :func:`drop_unround_pins`: a pin cluster 5 cm or more across whose face is not a disc (a box,
-a bar, a member's end: what a fine crop opened on other steel reads as a pin) becomes background.
+a bar, a member's end: what a fine crop opened on other steel reads as a pin) becomes background;
+the face's outline is seen from its centroid and then from the fitted circle's centre (a face with
+a wedge missing), and, where the cluster's biggest plane is not parallel to the plate (a pin seen
+from the side), its layer nearest the camera along the plate normal is judged as the face too.
 :func:`refine_labels` runs them all. Measured with ``pinpose evaluate-seg`` (every point scored,
 the default 4 moved-origin passes), shipped weights, network → refined: validation (seed 2000)
 88.4 → 97.9 %, aimed anywhere (seed 2100) 85.6 → 97.9 %, the test split (seed 9000) 96.2 %
