@@ -45,6 +45,13 @@ class LocateOptions(BaseModel):
         passes, about 65 ms, and the fine crops of the joints they add).
         On the calibration split 4 found 125 of 132 pins instead of 118 (0 wrong) for about
         0.16 s more per scene (median; docs/results.md).
+    further_joints : bool
+        ``robust`` with ``segmentation="auto"``: also search the whole cloud by geometry where the
+        network found pins, and keep a pin found there when a fine pass of the network centred on
+        it calls its end face pin (``pinpose.segment.infer.pin_share_at``; a further joint the
+        network's passes labelled background). Off by default: it costs about 0.2 s per scene
+        (median; more when it finds candidates). On the development splits (seeds 8500, 8600):
+        6 more pins correct of 435, none wrong, no pose where there is no pin.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -62,6 +69,7 @@ class LocateOptions(BaseModel):
     model_dims_mm: Optional[tuple[float, float]] = None
     orientation: Literal["plate", "end-face"] = "plate"
     segment_origins: Optional[int] = Field(None, ge=0, le=16)
+    further_joints: bool = False
 
     @field_validator("slice_thickness_mm", "ransac_threshold_mm")
     @classmethod

@@ -73,6 +73,11 @@ MIN_PIN_VOTE = 0.3
 #: geometry alone (``PLATE_FALLBACK``), then, still without, the whole cloud (``GEOMETRY_FALLBACK``).
 PLATE_FALLBACK = True
 GEOMETRY_FALLBACK = True
+#: ``further_joints``: a pin found by geometry away from the network's pins is kept when a fine
+#: pass centred on it calls this share of its end face pin (seeds 8500 / 8600: the 6 real pins
+#: found so 0.84-1.0, a pose 27 mm off its pin 0.32, a pose at no pin 0.0), over this many points.
+FURTHER_MIN_PIN_SHARE = 0.5
+FURTHER_MIN_FACE_POINTS = 20
 #: With the network: a group too wide for one pin is searched for its pin-labelled clusters of at
 #: least this many points, each taken with the group's points within this margin (mm).
 MIN_SPLIT_PIN_POINTS = 200
@@ -581,6 +586,28 @@ def _score(found: list[dict], opts: LocateOptions, timer: Timer, search: str, bo
     return results
 
 
+def confirmed_by_network(points: np.ndarray, found: list[dict], known: list[dict], opts: LocateOptions,
+                         timer: Timer, radius_mm: float = 15.0) -> list[dict]:
+    """Of the accepted pins ``found`` by geometry alone, those farther than ``radius_mm`` from
+    every pin ``known`` that the network, looking at a crop centred on each
+    (:func:`pinpose.segment.infer.pin_share_at`), calls pin: ``FURTHER_MIN_PIN_SHARE`` of the end
+    face's points or more (``quality["network_pin_share"]``). The others are dropped."""
+    from .segment.infer import pin_share_at  # noqa: PLC0415 (torch: only with the network)
+
+    out = []
+    for r in found:
+        if r["status"] != "ok" or any(np.linalg.norm(np.subtract(r["center_mm"], k["center_mm"])) <= radius_mm
+                                      for k in known):
+            continue
+        with timer.stage("confirm"):
+            share, n = pin_share_at(points, r["center_mm"], r["rotation"][:, 2], 0.5 * r["quality"]["diameter_mm"],
+                                    opts.weights, opts.seed)
+        r["quality"]["network_pin_share"] = share
+        if share >= FURTHER_MIN_PIN_SHARE and n >= FURTHER_MIN_FACE_POINTS:
+            out.append(r)
+    return out
+
+
 def _dedupe(results: list[dict], radius_mm: float = 15.0) -> list[dict]:
     """One result per pin: of results within ``radius_mm`` of each other keep the most confident."""
     keep: list[dict] = []
@@ -633,14 +660,20 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
                     more, errs = [], [exc]
                 results = _dedupe(results + _score(more, opts, timer, "network_plate", bounds))
                 errors += errs
-        if GEOMETRY_FALLBACK and not any(r["status"] == "ok" for r in results):
+        fallback = GEOMETRY_FALLBACK and not any(r["status"] == "ok" for r in results)
+        if fallback or opts.further_joints:
             # the network missed the joint (or only gave doubtful pins): search the whole cloud by
-            # geometry alone; the confidence still decides what is reported as a pose
+            # geometry alone; the confidence still decides what is reported as a pose. Where it
+            # found pins, a pin found elsewhere by geometry must also be one to the network
+            # (further_joints: a further joint every pass labelled background)
             try:
                 more, errs = find_pins(points, opts, timer)
             except PinposeError as exc:
                 more, errs = [], [exc]
-            results += _score(more, opts, timer, "whole_cloud", bounds)
+            more = _score(more, opts, timer, "whole_cloud", bounds)
+            if not fallback:
+                more = confirmed_by_network(points, more, results, opts, timer)
+            results += more
             errors += errs
             results = _dedupe(results)
     if not results:

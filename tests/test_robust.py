@@ -424,3 +424,55 @@ def test_a_short_mushroomed_pin_is_measured_on_its_shaft():
         assert "side_wall" in p.quality["centre_source"]
         assert abs(p.quality["diameter_mm"] - 64.0) < 0.2  # the shaft's, not the lip's
         assert np.linalg.norm(np.subtract(p.center_mm, s["center_mm"])) < 0.3
+
+
+def _two_joints(scene):
+    """The scene's joint and a copy of it 400 mm along its plate; labels: the first joint as the
+    network saw it (true labels), the second background (a further joint every pass missed)."""
+    n = np.asarray(scene["normal"], float)
+    u = np.cross(n, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    pts = scene["points"]
+    far = pts + 400.0 * u
+    return (np.vstack([pts, far]), np.r_[scene["labels"], np.zeros(len(far), np.uint8)],
+            np.asarray(scene["center_mm"]) + 400.0 * u)
+
+
+@pytest.mark.parametrize("share, kept", [(0.9, True), (0.2, False)])
+def test_further_joints_are_searched_and_kept_when_the_network_confirms_them(scene, monkeypatch, share, kept):
+    from pinpose import robust
+    from pinpose.options import make_options
+    from pinpose.pipeline import Timer
+    from pinpose.segment import infer
+
+    pts, labels, second = _two_joints(scene)
+    asked = []
+
+    def fake_share(points, center_mm, normal, radius_mm, weights=None, seed=0, pool=None):
+        asked.append(np.asarray(center_mm))
+        return share, 300
+
+    monkeypatch.setattr(infer, "pin_share_at", fake_share)
+    default = robust.locate_robust(pts, make_options(method="robust"), Timer(), labels=labels)
+    assert [f["status"] for f in default] == ["ok"] and not asked  # the network's joint only; nothing asked
+    found = robust.locate_robust(pts, make_options(method="robust", further_joints=True), Timer(), labels=labels)
+    ok = [f for f in found if f["status"] == "ok"]
+    assert len(asked) == 1 and np.linalg.norm(asked[0] - second) < 0.5  # only the pin the network had not found
+    assert len(ok) == (2 if kept else 1)
+    assert np.linalg.norm(ok[0]["center_mm"] - scene["center_mm"]) < 0.3  # the one nearest the optical axis first
+    if kept:
+        assert np.linalg.norm(ok[1]["center_mm"] - second) < 0.3
+        assert ok[1]["quality"]["search"] == "whole_cloud" and ok[1]["quality"]["network_pin_share"] == share
+
+
+def test_the_network_centred_on_a_pin_calls_its_face_pin():
+    from pinpose.segment.infer import pin_share_at
+
+    s = analytic_scene(seed=3)
+    n, c = np.asarray(s["normal"], float), np.asarray(s["center_mm"], float)
+    share, count = pin_share_at(s["points"], c, n, 0.5 * s["diameter_mm"])
+    assert share > 0.8 and count > 100
+    u = np.cross(n, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    on_plate = c + 110.0 * u + s["protrusion_mm"] * n  # a disc of the plate beside the pin
+    assert pin_share_at(s["points"], on_plate, n, 0.5 * s["diameter_mm"])[0] < 0.2

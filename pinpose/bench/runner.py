@@ -45,6 +45,7 @@ class BenchConfig:
     workers: int = 1
     limit: Optional[int] = None
     weights: Optional[str] = None
+    further_joints: bool = False
     scenes: list[str] = field(default_factory=list)
 
 
@@ -130,10 +131,14 @@ NEEDS_PIN_RANGE = frozenset({"paper"})
 NEEDS_MODEL = frozenset({"fpfh-ransac", "fpfh-icp", "ppf"})
 
 
-def method_options(method: str, pin: dict, segmentation: str, seed: int, weights: Optional[str]) -> dict:
+def method_options(method: str, pin: dict, segmentation: str, seed: int, weights: Optional[str],
+                   further_joints: bool = False) -> dict:
     """What the bench tells a method about a pin: the paper its range, the baselines their model,
-    pinpose's robust method nothing (it finds the end face itself)."""
+    pinpose's robust method nothing (it finds the end face itself; ``further_joints`` is passed
+    to it)."""
     opts = dict(segmentation=segmentation, seed=seed, weights=weights)
+    if further_joints and method == "robust":
+        opts["further_joints"] = True
     if method in NEEDS_PIN_RANGE:
         opts["pin_range_mm"] = tuple(pin["pin_range_mm"])
     if method in NEEDS_MODEL:
@@ -142,7 +147,7 @@ def method_options(method: str, pin: dict, segmentation: str, seed: int, weights
 
 
 def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
-              weights: Optional[str] = None) -> list[dict]:
+              weights: Optional[str] = None, further_joints: bool = False) -> list[dict]:
     """Every method on every pin of one scene; one record per (pin, method)."""
     from ..pipeline import locate
     from .metrics import pose_errors
@@ -169,7 +174,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
         else:
             pts = scene["points"]
         for m in methods:
-            opts = method_options(m, tp, segmentation, seed, weights)
+            opts = method_options(m, tp, segmentation, seed, weights, further_joints)
             key = (m, segmentation == "none" and pid)  # a whole-scene, range-free run serves every pin
             try:
                 if key not in cache or "pin_range_mm" in opts or "model_dims_mm" in opts:
@@ -389,10 +394,11 @@ def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[in
     try:
         if cfg.workers == 1:
             for i, s in enumerate(scenes):
-                take(run_scene(str(s), methods, cfg.segmentation, cfg.seed, cfg.weights), s.name, i + 1)
+                take(run_scene(str(s), methods, cfg.segmentation, cfg.seed, cfg.weights, cfg.further_joints), s.name, i + 1)
         else:
             threads = max(1, (os.cpu_count() or 1) // cfg.workers)
-            scene_job = partial(run_scene, segmentation=cfg.segmentation, seed=cfg.seed, weights=cfg.weights)
+            scene_job = partial(run_scene, segmentation=cfg.segmentation, seed=cfg.seed, weights=cfg.weights,
+                                further_joints=cfg.further_joints)
 
             def crashed(folder: str) -> list[dict]:
                 # the scene killed its process twice: each method alone, so a crashing method loses only its records

@@ -366,3 +366,45 @@ def segment(
         info["joints_mm"] = [np.asarray(v.center_mm).tolist() for v in views]
         info["coarse_voxel_mm"] = cvox
     return out
+
+
+def pin_share_at(points_mm: np.ndarray, center_mm, normal, radius_mm: float, weights: str | os.PathLike | None = None,
+                 seed: int = 0, pool: np.ndarray | None = None) -> tuple[float, int]:
+    """What the network says of a pin found by geometry alone: one fine pass on a crop centred on
+    its end face (the view the network knows best: training crops are centred within a few cm
+    of a pin), and the share of the crop's points on that face that it calls pin.
+
+    Parameters
+    ----------
+    points_mm : (N, 3) the scene, mm.
+    center_mm, normal : the end face's centre and its normal (away from the camera, the tool's
+        approach direction).
+    radius_mm : the pin's radius; the face's points are those within 0.8 of it of the axis and
+        from 3 mm in front of the face to 10 mm behind it (the chamfer and lip).
+    pool : the scene's 2 mm voxel pool (:func:`pinpose.segment.data.scene_pools`), if computed;
+        else the crop is voxelized alone (the same spacing; far cheaper than pooling the scene).
+
+    Returns
+    -------
+    (share, points): the share called pin (0 when the crop holds none of the face) and how many
+    face points were judged.
+    """
+    model, _ = get_model(weights)
+    model.eval()
+    pts = np.asarray(points_mm, dtype=np.float64)
+    c = np.asarray(center_mm, dtype=np.float64)
+    with torch_threads(default_threads()):
+        view = D.fine_view(pts, c, D.N_POINTS, np.random.default_rng(seed), candidates=pool)
+        if view is None:
+            return 0.0, 0
+        (lab,) = predict_views(model, [view])
+    idx, lab = _unique_labels(view.index, lab)
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    q = pts[idx] - c
+    along = q @ n
+    radial = np.linalg.norm(q - along[:, None] * n, axis=1)
+    face = (radial < 0.8 * radius_mm) & (along > -3.0) & (along < 10.0)
+    if not face.any():
+        return 0.0, 0
+    return float(np.mean(lab[face] == 2)), int(face.sum())
