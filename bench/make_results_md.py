@@ -130,7 +130,11 @@ The confidence's thresholds were set on the calibration split (seed 8000) and th
 changes checked on it, the tuning split (seed 7000) and development splits (seed 8500, made to
 look at failures without the test set; seeds 8600 and 8700, the second aimed anywhere in the
 image, new at stop 17, whose two confidence changes were found and checked on all five); none of
-them trains the network.
+them trains the network. Rows marked `--further-joints` ran `pinpose bench ... --further-joints`
+(stop 18; opt-in: where the network found pins the whole cloud is searched by geometry too, and a
+pin found elsewhere is kept when one network pass centred on it calls its end face pin; it was
+chosen on the seed-8500/8600 splits and run on the test set once, after; about 150 ms more per
+scene, median of 10 calibration scenes at a quiet moment: 558 → 704 ms end to end).
 
 {head}
 {chr(10).join(rows)}

@@ -15,6 +15,9 @@ Run: ``.venv/bin/python bench/whole_cloud_search.py --data /work/data/dev8600 --
 became correct poses and 1 a wrong accepted pose 27 mm off its pin, no phantom; seed 8500 (217): 1
 more correct, 1 phantom; calibration, seed 8000 (132): none more correct (one miss became a
 refusal). The whole-cloud search took a median 250-257 ms per scene beside the default's 786-891 ms.
+Stop 18 wired it into ``robust`` as ``further_joints`` (``--further-joints``, opt-in), with the
+network's word on each pose it adds (a fine pass centred on it must call its end face pin), which
+keeps the 6 correct poses of seeds 8500 / 8600 and drops the wrong one and the phantom.
 """
 
 from __future__ import annotations
