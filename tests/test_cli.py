@@ -126,3 +126,17 @@ def test_locate_eye_in_hand_robot_pose_and_pictures(files, scene, tmp_path):
     assert (tmp_path / "r.png").read_bytes()[:4] == b"\x89PNG" and (tmp_path / "s.png").stat().st_size > 1000
     r = run("locate", files / "scene.ply", "--pin-range", f"{a}:{b}", "--json", "--base-from-camera", tmp_path / "eih.json")
     assert r.returncode == 2 and json.loads(r.stdout)["code"] == "BAD_ARGUMENT"  # eye-in-hand needs the pose
+
+
+def test_locate_further_joints(tmp_path, scene):
+    """``--further-joints`` (the network, then the whole cloud by geometry with the network's word on
+    each pin found there): two joints side by side, both located, one JSON object."""
+    n = np.asarray(scene["normal"], float)
+    u = np.cross(n, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    write_ply(tmp_path / "two.ply", np.vstack([scene["points"], scene["points"] + 400.0 * u]))
+    r = run("locate", tmp_path / "two.ply", "--further-joints", "--json")
+    assert r.returncode == 0, r.stderr
+    pins = [p for p in json.loads(r.stdout)["pins"] if p["status"] == "ok"]
+    for c in (np.asarray(scene["center_mm"]), np.asarray(scene["center_mm"]) + 400.0 * u):
+        assert min(np.linalg.norm(np.subtract(p["center_mm"], c)) for p in pins) < 0.5
