@@ -4,7 +4,9 @@ A method is a function ``(points_mm, options, timer[, labels]) -> list[dict]`` r
 :func:`register_method`; each returned dict holds ``center_mm``, ``rotation`` and ``quality``
 (and optionally ``status``, ``reason``, ``confidence``). Methods that accept ``labels`` get the
 whole cloud and the network's labels (0 background, 1 plate, 2 pin; ``None`` without
-segmentation); the others get the paper's data1, the points labelled plate or pin.
+segmentation), and those that also accept ``voxels`` the 2 mm voxels the labels were decided on
+(``(first point of each voxel, voxel of every point)``); the others get the paper's data1, the
+points labelled plate or pin.
 The CLI, the service and the benchmark all call :func:`locate`.
 """
 
@@ -127,15 +129,16 @@ def load_segmenter(opts: LocateOptions) -> None:
     get_model(opts.weights)
 
 
-def segment_scene(points: np.ndarray, opts: LocateOptions) -> np.ndarray:
-    """Labels (0 background, 1 plate, 2 pin) of every point, by the shipped network or ``opts.weights``."""
+def segment_scene(points: np.ndarray, opts: LocateOptions, info: dict | None = None) -> np.ndarray:
+    """Labels (0 background, 1 plate, 2 pin) of every point, by the shipped network or ``opts.weights``
+    (``info``: see :func:`pinpose.segment.segment_points`)."""
     try:
         from .segment import segment_points
     except ImportError as exc:  # pragma: no cover - only without the segmentation package
         raise PinposeError("NOT_AVAILABLE", f"segmentation is not available in this install ({exc})") from None
     req = SEGMENT_REQUESTS.get(opts.method, SegmentRequest())
     origins = opts.segment_origins if opts.segment_origins is not None else req.origins
-    return segment_points(points, weights=opts.weights, seed=opts.seed, origins=origins, refine=req.refine)
+    return segment_points(points, weights=opts.weights, seed=opts.seed, origins=origins, refine=req.refine, info=info)
 
 
 def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None, **options) -> LocateResult:
@@ -171,18 +174,21 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
     t0 = time.perf_counter()
     pts = check_points(points_mm)
     n_in = len(pts)
-    labels = None
+    labels, seg_info = None, {}
     if opts.segmentation == "auto":
         with timer.stage("model"):  # loading and the first pass: once per process and weights file
             load_segmenter(opts)
         with timer.stage("segment"):
-            labels = segment_scene(pts, opts)
+            labels = segment_scene(pts, opts, seg_info)
     fn = METHODS[opts.method]
     takes_labels = _takes_labels(fn)
     if labels is not None and (labels > 0).sum() < 3 and not takes_labels:
         raise PinposeError("NO_SEGMENT", "the network found no pin or lug plate in the cloud")
     if takes_labels:  # the whole cloud and the network's labels (None without segmentation)
-        found = fn(pts, opts, timer, labels=labels)
+        kw = {}
+        if _takes(fn, "voxels") and "pool_inverse" in seg_info:  # the voxels the labels were decided on
+            kw["voxels"] = (seg_info["pool_index"], seg_info["pool_inverse"])
+        found = fn(pts, opts, timer, labels=labels, **kw)
     else:  # the paper's data1: the points labelled pin or lug plate
         if labels is not None:
             with timer.stage("region"):
@@ -198,10 +204,14 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
     return LocateResult(method=opts.method, pins=pins, timing_ms=timer.ms, n_points=n_in)
 
 
-def _takes_labels(fn: MethodFn) -> bool:
+def _takes(fn: MethodFn, name: str) -> bool:
     import inspect
 
-    return "labels" in inspect.signature(fn).parameters
+    return name in inspect.signature(fn).parameters
+
+
+def _takes_labels(fn: MethodFn) -> bool:
+    return _takes(fn, "labels")
 
 
 def _load_optional_methods() -> None:

@@ -54,6 +54,9 @@ VIEW_BOUNDS_POINTS = 40_000
 LOCAL_PLANE_POINTS = 30_000
 #: The local plane looks at every k-th scan point, k chosen to leave about this many in all.
 LOCAL_SCAN_POINTS = 150_000
+#: :func:`local_plane` picks a pin's neighbourhood from every k-th point of about this many (the
+#: plane is fitted on at most ``LOCAL_PLANE_POINTS`` of it in any case).
+LOCAL_SELECT_POINTS = 50_000
 #: The first (dominant) plane, which only finds the candidates, is fitted on about this many of
 #: the network's plate points (the whole-cloud search keeps ``LOCAL_SCAN_POINTS``).
 FIRST_PLANE_POINTS = 40_000
@@ -112,7 +115,7 @@ def local_plane(points: np.ndarray, around: np.ndarray, radius_mm: float, opts: 
     When most of those points already lie on ``fallback`` (one plate), the plane is only refined on
     them; otherwise (another plate, a bent plate) RANSAC is run on the neighbourhood.
     """
-    k, sub = scan_subset(points)  # this stage must stay cheap
+    k, sub = scan_subset(points, LOCAL_SELECT_POINTS)  # this stage must stay cheap
     cand = np.flatnonzero(np.abs(sub[:, 0] - around[0]) < radius_mm)  # a cheap slab first, then the ball
     d = sub[cand] - around
     idx = cand[np.einsum("ij,ij->i", d, d) < radius_mm**2]
@@ -515,7 +518,7 @@ def in_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_MARGIN_MM,
-                 plate: bool = False) -> np.ndarray:
+                 plate: bool = False, voxels: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Indices (ascending) of the points within ``PIN_ROI_MM`` of what the network calls pin (or within
     ``margin_mm`` of its plate points when it sees no pin, or when ``plate`` is True).
 
@@ -526,8 +529,19 @@ def joint_region(points: np.ndarray, labels: np.ndarray, margin_mm: float = ROI_
     transform from the cells that hold labelled points), so the region's edge is exact to within
     a cell's diagonal (≈ 17 mm at the 90 mm margin) and its cost is a few passes over the points
     rather than a nearest-neighbour query per point.
+
+    ``voxels``: ``(first point of each voxel, voxel of every point)`` of the 2 mm voxels the labels
+    were decided on (every point of a voxel has its label): the region is then found on one point
+    per voxel and every point takes its voxel's answer (on 0.7-1.2 M-point scenes about half the
+    time, the region's edge moving by up to a voxel).
     """
     from scipy import ndimage
+
+    if voxels is not None:
+        rep, inv = voxels
+        near = np.zeros(len(rep), bool)
+        near[joint_region(points[rep], labels[rep], margin_mm, plate)] = True
+        return np.flatnonzero(near[inv])
 
     fg = np.flatnonzero(labels == 2) if not plate else np.zeros(0, np.intp)
     if len(fg) >= MIN_PIN_LABELS:
@@ -626,12 +640,14 @@ def _dedupe(results: list[dict], radius_mm: float = 15.0) -> list[dict]:
 
 
 @register_method("robust", segment_refine=False)
-def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels: np.ndarray | None = None) -> list[dict]:
+def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels: np.ndarray | None = None,
+                  voxels: tuple[np.ndarray, np.ndarray] | None = None) -> list[dict]:
     """Every pin in the cloud: local plate plane, rim-circle centre, end-face normal, confidence.
 
     Without labels the cloud is taken as pin + plate (data1). With the network's labels, the
     search runs on the region around its pin and plate points, and a candidate that the network
     does not call pin (``MIN_PIN_VOTE``) is dropped: a bolt head or a member's end is not a pin.
+    ``voxels``: the segmentation's 2 mm voxels (:func:`joint_region`), when it gives them.
     """
     with timer.stage("frame"):
         bounds = view_bounds(points)
@@ -641,7 +657,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
     else:
         found, errors = [], []
         with timer.stage("region"):  # the network's search region (its own stage: not the network)
-            roi = joint_region(points, labels)
+            roi = joint_region(points, labels, voxels=voxels)
         if len(roi) >= max(200, opts.min_plane_inliers):
             try:
                 found, errors = find_pins(points[roi], opts, timer, votes=labels[roi])
@@ -652,7 +668,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
             # a few stray pin labels can pull the region away from a joint whose pin the network
             # missed but whose plate it saw: search around its plate points, by geometry alone
             with timer.stage("region"):
-                plate_roi = joint_region(points, labels, plate=True)
+                plate_roi = joint_region(points, labels, plate=True, voxels=voxels)
             if len(plate_roi) >= max(200, opts.min_plane_inliers):
                 try:
                     more, errs = find_pins(points[plate_roi], opts, timer, votes=labels[plate_roi], veto=False)

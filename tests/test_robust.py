@@ -476,3 +476,28 @@ def test_the_network_centred_on_a_pin_calls_its_face_pin():
     u /= np.linalg.norm(u)
     on_plate = c + 110.0 * u + s["protrusion_mm"] * n  # a disc of the plate beside the pin
     assert pin_share_at(s["points"], on_plate, n, 0.5 * s["diameter_mm"])[0] < 0.2
+
+
+def test_the_network_region_found_on_the_segmentations_voxels(scene):
+    """``joint_region`` on one point per 2 mm voxel (the voxels the labels were decided on, as
+    ``locate`` hands them over) is the per-point region to within a voxel at its edge, and every
+    point of a voxel is in or out together."""
+    from pinpose.robust import PIN_ROI_MM, joint_region
+    from pinpose.segment.data import scene_pools
+
+    rng = np.random.default_rng(2)
+    pts = np.vstack([scene["points"], rng.uniform([-400, -400, 600], [400, 400, 900], (40000, 3))])
+    rep, _, _, inv = scene_pools(pts, return_inverse=True)
+    labels = np.r_[scene["labels"], np.zeros(40000, np.uint8)][rep][inv]  # one label per voxel, as the network gives
+    exact = joint_region(pts, labels)
+    pooled = joint_region(pts, labels, voxels=(rep, inv))
+    from scipy.spatial import cKDTree
+
+    differ = np.setxor1d(exact, pooled)
+    assert len(differ) < 0.03 * len(exact)
+    d, _ = cKDTree(pts[labels == 2]).query(pts[differ])  # only at the region's edge (cells of 10 mm)
+    assert (np.abs(d - PIN_ROI_MM) < 25.0).all()
+    member = np.zeros(len(pts), bool)
+    member[pooled] = True
+    per_voxel = np.bincount(inv, weights=member, minlength=len(rep)) / np.bincount(inv, minlength=len(rep))
+    assert set(np.unique(per_voxel)) <= {0.0, 1.0}

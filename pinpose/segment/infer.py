@@ -260,7 +260,9 @@ def segment(
         pin clusters (:func:`pinpose.segment.refine.refine_labels`, on the 2 mm pool before
         every input point takes its voxel's label).
     threads : torch intra-op threads for this call (default :func:`default_threads`).
-    info : if a dict, filled with timings (ms) and the joint centres found.
+    info : if a dict, filled with timings (ms), the joint centres found and the 2 mm voxels the
+        labels were decided on (``pool_index``: the first point of each voxel; ``pool_inverse``:
+        the voxel of every input point).
     """
     pts = np.asarray(points_mm, dtype=np.float64)
     origins = DEFAULT_ORIGINS if origins is None else int(origins)
@@ -365,6 +367,8 @@ def segment(
         info["timing_ms"]["total"] = 1000 * (time.perf_counter() - t0)
         info["joints_mm"] = [np.asarray(v.center_mm).tolist() for v in views]
         info["coarse_voxel_mm"] = cvox
+        info["pool_index"] = fine_pool  # the 2 mm voxels: the first point of each ...
+        info["pool_inverse"] = inv  # ... and the voxel of every input point (its label is the voxel's)
     return out
 
 
