@@ -49,3 +49,24 @@ def test_rim_samples_of_a_disk_with_a_missing_sector():
     assert np.linalg.norm(f["centre"]) < 0.3
     assert np.linalg.norm(slab_centroid(disk)) > 3  # the centroid is pulled away
     assert arc_coverage(rim[f["inliers"]], f["centre"]) < 0.85
+
+
+def test_the_geometric_circle_fit_is_the_least_squares_minimum():
+    """The hand-written Levenberg–Marquardt refinement finds the minimum SciPy's finds, on a 60°
+    arc with 0.3 mm noise started off by millimetres, with the same covariance."""
+    from scipy.optimize import least_squares
+
+    from pinpose.centre import circle_geometric
+
+    rng = np.random.default_rng(4)
+    t = rng.uniform(0.0, np.pi / 3, 150)
+    xy = np.column_stack([30 * np.cos(t) + 5.0, 30 * np.sin(t) - 2.0]) + rng.normal(0, 0.3, (150, 2))
+    c, r, rms, cov = circle_geometric(xy, np.array([7.0, 1.0]), 26.0)
+
+    def res(p):
+        return np.hypot(xy[:, 0] - p[0], xy[:, 1] - p[1]) - p[2]
+
+    ref = least_squares(res, [7.0, 1.0, 26.0], method="lm", xtol=1e-12, ftol=1e-12)
+    assert np.allclose(c, ref.x[:2], atol=1e-5) and abs(r - ref.x[2]) < 1e-5
+    assert rms == pytest.approx(np.sqrt(np.mean(ref.fun ** 2)), rel=1e-6)
+    assert np.allclose(cov, rms**2 * np.linalg.inv(ref.jac.T @ ref.jac), rtol=1e-3)
