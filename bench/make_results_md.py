@@ -67,6 +67,16 @@ def _e2e_one(path) -> str:
         rows.append(f"| {name} | {sc['n_points']} | {seg[0]:.0f} / {seg[1]:.0f} | "
                     f"{p['stages']['total']['median']:.0f} | {r['stages']['total']['median']:.0f} | {dw:+.0f} | "
                     f"{after(p):.1f} | {after(r):.1f} | {after(r) - after(p):+.1f} | {dc:+.0f} | {cell} |")
+    if len(st["scenes"]) > 1:  # the issue's figure is a median: over the scenes, of each column
+        import statistics as stats
+
+        ms = [(sc["methods"]["paper"], sc["methods"]["robust"]) for sc in st["scenes"].values()]
+        tot = [(p["stages"]["total"]["median"], r["stages"]["total"]["median"]) for p, r in ms]
+        aft = [(after(p), after(r)) for p, r in ms]
+        rows.append(f"| **median of the {len(ms)} scenes** | | | {stats.median(a for a, _ in tot):.0f} | "
+                    f"{stats.median(b for _, b in tot):.0f} | {stats.median(b - a for a, b in tot):+.0f} | "
+                    f"{stats.median(a for a, _ in aft):.1f} | {stats.median(b for _, b in aft):.1f} | "
+                    f"**{stats.median(b - a for a, b in aft):+.1f}** | | |")
     flag = "" if so is None else f" --segment-origins {so}"
     same = ("Both run the same network passes (same seed, the passes with a moved origin and the fine crops they open "
             "included); `paper`'s `segment` stage also holds the label refinement (docs/model-card.md, ≈30 ms), which "
