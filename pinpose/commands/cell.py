@@ -74,6 +74,7 @@ def serve_cmd(
     method: str = typer.Option("robust", "--method", help="Default pose method."),
     pin_range: Optional[str] = typer.Option(None, "--pin-range", help="Default A:B, end-face height above the plate, mm."),
     slice_thickness: float = typer.Option(5.0, "--slice-thickness", help="Default slab thickness, mm."),
+    further_joints: bool = typer.Option(False, "--further-joints", help="Default for robust: also search the whole cloud by geometry, a pin found there kept when the network confirms it (about 0.15 s more per shot; see pinpose locate --help)."),
 ) -> None:
     """Serve pinpose over HTTP (POST /v1/locate, GET /healthz, GET /v1/info, /docs) and optionally TCP."""
     from ..calib import check_euler, load_hand_eye
@@ -83,7 +84,8 @@ def serve_cmd(
 
     if euler:
         check_euler(euler)
-    defaults = {"segmentation": segmentation, "weights": weights, "method": method, "slice_thickness_mm": slice_thickness}
+    defaults = {"segmentation": segmentation, "weights": weights, "method": method, "slice_thickness_mm": slice_thickness,
+                "further_joints": further_joints}
     if pin_range:
         defaults["pin_range_mm"] = parse_range(pin_range)
     engine = Engine(
