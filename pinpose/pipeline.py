@@ -181,7 +181,7 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
         with timer.stage("segment"):
             labels = segment_scene(pts, opts, seg_info)
     fn = METHODS[opts.method]
-    takes_labels = _takes_labels(fn)
+    takes_labels = _takes(fn, "labels")
     if labels is not None and (labels > 0).sum() < 3 and not takes_labels:
         raise PinposeError("NO_SEGMENT", "the network found no pin or lug plate in the cloud")
     if takes_labels:  # the whole cloud and the network's labels (None without segmentation)
@@ -205,13 +205,11 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
 
 
 def _takes(fn: MethodFn, name: str) -> bool:
+    """Whether the method ``fn`` has a parameter ``name`` (``labels``, ``voxels``)."""
     import inspect
 
     return name in inspect.signature(fn).parameters
 
-
-def _takes_labels(fn: MethodFn) -> bool:
-    return _takes(fn, "labels")
 
 
 def _load_optional_methods() -> None:

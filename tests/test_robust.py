@@ -448,7 +448,7 @@ def test_further_joints_are_searched_and_kept_when_the_network_confirms_them(sce
     pts, labels, second = _two_joints(scene)
     asked = []
 
-    def fake_share(points, center_mm, normal, radius_mm, weights=None, seed=0, pool=None):
+    def fake_share(points, center_mm, normal, radius_mm, weights=None, seed=0):
         asked.append(np.asarray(center_mm))
         return share, 300
 

@@ -373,7 +373,7 @@ def segment(
 
 
 def pin_share_at(points_mm: np.ndarray, center_mm, normal, radius_mm: float, weights: str | os.PathLike | None = None,
-                 seed: int = 0, pool: np.ndarray | None = None) -> tuple[float, int]:
+                 seed: int = 0) -> tuple[float, int]:
     """What the network says of a pin found by geometry alone: one fine pass on a crop centred on
     its end face (the view the network knows best: training crops are centred within a few cm
     of a pin), and the share of the crop's points on that face that it calls pin.
@@ -385,8 +385,8 @@ def pin_share_at(points_mm: np.ndarray, center_mm, normal, radius_mm: float, wei
         approach direction).
     radius_mm : the pin's radius; the face's points are those within 0.8 of it of the axis and
         from 3 mm in front of the face to 10 mm behind it (the chamfer and lip).
-    pool : the scene's 2 mm voxel pool (:func:`pinpose.segment.data.scene_pools`), if computed;
-        else the crop is voxelized alone (the same spacing; far cheaper than pooling the scene).
+    weights, seed : the network (default the shipped one) and the crop's sampling seed. The crop
+        is voxelized alone at the pool's 2 mm (far cheaper than pooling the whole scene).
 
     Returns
     -------
@@ -398,7 +398,7 @@ def pin_share_at(points_mm: np.ndarray, center_mm, normal, radius_mm: float, wei
     pts = np.asarray(points_mm, dtype=np.float64)
     c = np.asarray(center_mm, dtype=np.float64)
     with torch_threads(default_threads()):
-        view = D.fine_view(pts, c, D.N_POINTS, np.random.default_rng(seed), candidates=pool)
+        view = D.fine_view(pts, c, D.N_POINTS, np.random.default_rng(seed))
         if view is None:
             return 0.0, 0
         (lab,) = predict_views(model, [view])
