@@ -20,16 +20,14 @@ Run: ``.venv/bin/python bench/refine_census.py --data /work/data/seg_dev2500 --c
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from pathlib import Path
 
 import numpy as np
 
-from pinpose import centre as centremod
 from pinpose import pin as pinmod
-from pinpose import plane as planemod
 from pinpose.bench.runner import list_scenes, load_scene
-from pinpose.frame import frame_from_normal
 from pinpose.segment import data as D
 from pinpose.segment import refine as R
 from pinpose.segment import segment_points
@@ -48,22 +46,15 @@ def clusters(pool: np.ndarray, lab: np.ndarray, truth: np.ndarray) -> list[dict]
     for k in np.flatnonzero(sizes >= 100):
         own = idx[comp == k]
         p = pool[own]
-        inl = planemod.ransac_plane(p, 1.5, 100, 0)
-        if len(inl) < 3:
+        face = R.cluster_face(p, seed=0)
+        if face is None:
             continue
-        normal, c = planemod.refine_plane(p[inl])
-        uv = (p[inl] - c) @ frame_from_normal(normal).rotation[:, :2]
+        normal, uv = face
         extent = float(np.ptp(uv, axis=0).max())
         if extent < R.ROUND_EXTENT_MM:
             continue
-        shares, centre = [], uv.mean(0)
-        for _ in range(3):
-            fit = centremod.fit_circle(centremod.rim_samples(uv, centre, bins=72), threshold_mm=1.5,
-                                       radius_range_mm=(8.0, 70.0), seed=0)
-            if fit is None:
-                break
-            shares.append(round(float(fit["inliers"].mean()), 3))
-            centre = fit["centre"]
+        fits = itertools.islice(R.outline_fits(uv, seed=0), 3)
+        shares = [round(float(fit["inliers"].mean()), 3) for fit in fits]
         stand = None
         if "normal" in plate:
             h = -((p - plate["centre"]) @ plate["normal"])

@@ -446,11 +446,10 @@ def drop_unround_pins(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, 
     for k in np.flatnonzero(sizes >= min_points):
         own = idx[comp == k]
         p = points_mm[own]
-        inl = planemod.ransac_plane(p, 1.5, 100, seed)
-        if len(inl) < 3:
+        face = cluster_face(p, seed)
+        if face is None:
             continue
-        normal, centre = planemod.refine_plane(p[inl])
-        uv = (p[inl] - centre) @ frame_from_normal(normal).rotation[:, :2]
+        normal, uv = face
         if np.ptp(uv, axis=0).max() < ROUND_EXTENT_MM or _round_outline(uv, seed):
             continue
         if axis is not None and abs(float(normal @ axis)) < np.cos(np.radians(FACE_OFF_AXIS_DEG)):
@@ -466,19 +465,38 @@ def drop_unround_pins(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, 
     return out
 
 
-def _round_outline(uv: np.ndarray, seed: int = 0) -> bool:
-    """Whether a face's outline (the outermost point in each of 72 directions) lies on one circle
-    (:func:`pinpose.centre.fit_circle`, 1.5 mm, 8–70 mm in radius): for ``ROUND_SHARE`` of it seen
-    from the face's centroid, or for ``ROUND_SHARE_CENTRED`` seen from that circle's centre."""
+def cluster_face(points_mm: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
+    """A pin cluster's face as :func:`drop_unround_pins` judges it: the plane of most of its points
+    (RANSAC, 1.5 mm, refined on its inliers). Returns ``(normal, uv)``, the inliers seen along the
+    normal, or None when RANSAC finds fewer than 3."""
+    inl = planemod.ransac_plane(points_mm, 1.5, 100, seed)
+    if len(inl) < 3:
+        return None
+    normal, centre = planemod.refine_plane(points_mm[inl])
+    return normal, (points_mm[inl] - centre) @ frame_from_normal(normal).rotation[:, :2]
+
+
+def outline_fits(uv: np.ndarray, seed: int = 0):
+    """Circles of a face's outline (the outermost point in each of 72 directions;
+    :func:`pinpose.centre.fit_circle`, 1.5 mm, 8–70 mm in radius), seen first from the face's
+    centroid, then each from the last circle's centre; a generator, ended by the first direction
+    set that gives no circle."""
     centre = uv.mean(0)
-    for need in (ROUND_SHARE, ROUND_SHARE_CENTRED):
+    while True:
         fit = centremod.fit_circle(centremod.rim_samples(uv, centre, bins=72), threshold_mm=1.5,
                                    radius_range_mm=(8.0, 70.0), seed=seed)
         if fit is None:
-            return False
+            return
+        yield fit
+        centre = fit["centre"]
+
+
+def _round_outline(uv: np.ndarray, seed: int = 0) -> bool:
+    """Whether a face's outline lies on one circle (:func:`outline_fits`): for ``ROUND_SHARE`` of it
+    seen from the face's centroid, or for ``ROUND_SHARE_CENTRED`` seen from that circle's centre."""
+    for need, fit in zip((ROUND_SHARE, ROUND_SHARE_CENTRED), outline_fits(uv, seed)):
         if fit["inliers"].mean() >= need:
             return True
-        centre = fit["centre"]
     return False
 
 
