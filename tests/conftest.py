@@ -24,3 +24,15 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
+
+
+def two_joints(scene, shift_mm: float = 400.0):
+    """The scene's joint and a copy of it ``shift_mm`` along its plate: points, labels (the first
+    joint's true labels, the copy background: a further joint the network missed) and the copy's
+    end-face centre."""
+    n = np.asarray(scene["normal"], float)
+    u = np.cross(n, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    pts = scene["points"]
+    return (np.vstack([pts, pts + shift_mm * u]), np.r_[scene["labels"], np.zeros(len(pts), np.uint8)],
+            np.asarray(scene["center_mm"]) + shift_mm * u)

@@ -10,6 +10,7 @@ import pytest
 
 from pinpose.io import write_ply
 
+from conftest import two_joints
 from test_io import _codes
 
 PINPOSE = [sys.executable, "-m", "pinpose"]
@@ -131,12 +132,10 @@ def test_locate_eye_in_hand_robot_pose_and_pictures(files, scene, tmp_path):
 def test_locate_further_joints(tmp_path, scene):
     """``--further-joints`` (the network, then the whole cloud by geometry with the network's word on
     each pin found there): two joints side by side, both located, one JSON object."""
-    n = np.asarray(scene["normal"], float)
-    u = np.cross(n, [1.0, 0.0, 0.0])
-    u /= np.linalg.norm(u)
-    write_ply(tmp_path / "two.ply", np.vstack([scene["points"], scene["points"] + 400.0 * u]))
+    pts, _, second = two_joints(scene)
+    write_ply(tmp_path / "two.ply", pts)
     r = run("locate", tmp_path / "two.ply", "--further-joints", "--json")
     assert r.returncode == 0, r.stderr
     pins = [p for p in json.loads(r.stdout)["pins"] if p["status"] == "ok"]
-    for c in (np.asarray(scene["center_mm"]), np.asarray(scene["center_mm"]) + 400.0 * u):
+    for c in (np.asarray(scene["center_mm"]), second):
         assert min(np.linalg.norm(np.subtract(p["center_mm"], c)) for p in pins) < 0.5

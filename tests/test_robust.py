@@ -5,7 +5,7 @@ import pinpose
 from pinpose.pin import find_end_face_height
 from pinpose.testing import analytic_scene, plate_pose
 
-from conftest import angle_deg
+from conftest import angle_deg, two_joints
 
 
 def _err(p, s):
@@ -426,18 +426,6 @@ def test_a_short_mushroomed_pin_is_measured_on_its_shaft():
         assert np.linalg.norm(np.subtract(p.center_mm, s["center_mm"])) < 0.3
 
 
-def _two_joints(scene):
-    """The scene's joint and a copy of it 400 mm along its plate; labels: the first joint as the
-    network saw it (true labels), the second background (a further joint every pass missed)."""
-    n = np.asarray(scene["normal"], float)
-    u = np.cross(n, [1.0, 0.0, 0.0])
-    u /= np.linalg.norm(u)
-    pts = scene["points"]
-    far = pts + 400.0 * u
-    return (np.vstack([pts, far]), np.r_[scene["labels"], np.zeros(len(far), np.uint8)],
-            np.asarray(scene["center_mm"]) + 400.0 * u)
-
-
 @pytest.mark.parametrize("share, kept", [(0.9, True), (0.2, False)])
 def test_further_joints_are_searched_and_kept_when_the_network_confirms_them(scene, monkeypatch, share, kept):
     from pinpose import robust
@@ -445,7 +433,7 @@ def test_further_joints_are_searched_and_kept_when_the_network_confirms_them(sce
     from pinpose.pipeline import Timer
     from pinpose.segment import infer
 
-    pts, labels, second = _two_joints(scene)
+    pts, labels, second = two_joints(scene)
     asked = []
 
     def fake_share(points, center_mm, normal, radius_mm, weights=None, seed=0):

@@ -129,6 +129,8 @@ MATCH_GATE_MM = 20.0
 NEEDS_PIN_RANGE = frozenset({"paper"})
 #: Methods that are given the nominal model dimensions (the registration baselines).
 NEEDS_MODEL = frozenset({"fpfh-ransac", "fpfh-icp", "ppf"})
+#: Methods that ``--further-joints`` is passed to (``LocateOptions.further_joints``).
+TAKES_FURTHER_JOINTS = frozenset({"robust"})
 
 
 def method_options(method: str, pin: dict, segmentation: str, seed: int, weights: Optional[str],
@@ -137,7 +139,7 @@ def method_options(method: str, pin: dict, segmentation: str, seed: int, weights
     pinpose's robust method nothing (it finds the end face itself; ``further_joints`` is passed
     to it)."""
     opts = dict(segmentation=segmentation, seed=seed, weights=weights)
-    if further_joints and method == "robust":
+    if further_joints and method in TAKES_FURTHER_JOINTS:
         opts["further_joints"] = True
     if method in NEEDS_PIN_RANGE:
         opts["pin_range_mm"] = tuple(pin["pin_range_mm"])
