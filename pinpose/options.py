@@ -52,6 +52,13 @@ class LocateOptions(BaseModel):
         network's passes labelled background). Off by default: it costs about 0.2 s per scene
         (median; more when it finds candidates). On the development splits (seeds 8500, 8600):
         6 more pins correct of 435, none wrong, no pose where there is no pin.
+    segment_search : bool
+        With ``segmentation="auto"``: the segmentation also searches the scene for pins by
+        geometry, gives a joint every network pass missed a fine crop centred on its pin (kept
+        when the network calls the pin's face pin there) and refines the plate labels on the
+        plates geometry finds under the pins the network confirms
+        (:func:`pinpose.segment.infer.searched_views`). On by default (every method);
+        False: off, faster by about 50 ms (median) plus the crops it adds.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -70,6 +77,7 @@ class LocateOptions(BaseModel):
     orientation: Literal["plate", "end-face"] = "plate"
     segment_origins: Optional[int] = Field(None, ge=0, le=16)
     further_joints: bool = False
+    segment_search: bool = True
 
     @field_validator("slice_thickness_mm", "ransac_threshold_mm")
     @classmethod

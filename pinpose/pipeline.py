@@ -138,7 +138,8 @@ def segment_scene(points: np.ndarray, opts: LocateOptions, info: dict | None = N
         raise PinposeError("NOT_AVAILABLE", f"segmentation is not available in this install ({exc})") from None
     req = SEGMENT_REQUESTS.get(opts.method, SegmentRequest())
     origins = opts.segment_origins if opts.segment_origins is not None else req.origins
-    return segment_points(points, weights=opts.weights, seed=opts.seed, origins=origins, refine=req.refine, info=info)
+    return segment_points(points, weights=opts.weights, seed=opts.seed, origins=origins, refine=req.refine,
+                          search=opts.segment_search, info=info)
 
 
 def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None, **options) -> LocateResult:

@@ -448,6 +448,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
             errors.append(exc)
             continue
         m["plate_normal"] = lp.normal
+        m["plate_point"] = lp.point
         if vote is not None:
             m["quality"]["network_pin_vote"] = vote
         found.append(m)

@@ -106,19 +106,22 @@ def test_bad_point_arrays():
 
 def test_each_method_asks_the_network_for_its_origins(monkeypatch):
     """segment_origins=None: the method's choice (None, the segmentation's default, for every
-    method shipped); a number overrides it."""
+    method shipped); a number overrides it. segment_search is passed as it is (default on)."""
     import pinpose.segment
     from pinpose import pipeline
     from pinpose.options import make_options
 
     seen = []
     monkeypatch.setattr(pinpose.segment, "segment_points",
-                        lambda pts, weights=None, seed=0, origins=None, refine=True, info=None: seen.append((origins, refine)) or np.zeros(len(pts), np.uint8))
+                        lambda pts, weights=None, seed=0, origins=None, refine=True, search=None, info=None:
+                        seen.append((origins, refine, search)) or np.zeros(len(pts), np.uint8))
     pts = np.zeros((10, 3))
     import pinpose.robust  # noqa: F401  (registers robust)
 
     # robust reads the labels as votes around its own planes: it asks for them unrefined
-    for kw, want in [({"method": "robust"}, (None, False)), ({"method": "paper"}, (None, True)),
-                     ({"method": "robust", "segment_origins": 0}, (0, False)), ({"method": "paper", "segment_origins": 2}, (2, True))]:
+    for kw, want in [({"method": "robust"}, (None, False, True)), ({"method": "paper"}, (None, True, True)),
+                     ({"method": "robust", "segment_origins": 0}, (0, False, True)),
+                     ({"method": "paper", "segment_origins": 2}, (2, True, True)),
+                     ({"method": "paper", "segment_search": False}, (None, True, False))]:
         pipeline.segment_scene(pts, make_options(**kw))
         assert seen[-1] == want

@@ -17,6 +17,9 @@ from pinpose.segment.infer import segment
 from pinpose.segment.metrics import SegMeter, binary, confusion, scores
 from pinpose.segment.model import ModelConfig, build_model, load_weights, save_weights
 from pinpose.segment.train import PRESETS
+from pinpose.testing import analytic_scene
+
+from conftest import angle_deg
 
 TINY = PRESETS["tiny"]
 
@@ -241,3 +244,31 @@ def test_voxel_downsample_keeps_the_first_point_of_each_voxel():
     expect = sorted({kk: i for i, kk in reversed(list(enumerate(keys)))}.values())  # first index per voxel
     assert first.tolist() == expect and np.array_equal(D.voxel_downsample(pts, 4.0), first)
     assert all(keys[first[inv[i]]] == keys[i] for i in range(0, 5000, 7))  # every point maps to its voxel
+
+
+def test_the_segmentation_search_gives_a_missed_joint_a_crop_and_its_plate():
+    """``searched_views``: a pin geometry finds where the labels so far have none gets a fine crop
+    centred on it, kept because the (shipped) network calls its face pin there, and its local
+    plate is handed to the refinement; a pin the labels have from a crop centred on it is
+    confirmed without a crop; with no crop allowed, an unconfirmed pin gives nothing."""
+    from pinpose.segment import data as D
+    from pinpose.segment.infer import get_model, searched_views
+
+    s = analytic_scene(seed=3, tilt_deg=(12.0, -8.0, 0.0))
+    pts, c, normal = s["points"], np.asarray(s["center_mm"], float), np.asarray(s["normal"], float)
+    model, _ = get_model()
+    fine = D.voxel_downsample(pts, D.FINE_VOXEL_MM)
+    pool = pts[fine]
+    crops, plates = searched_views(model, pts, pool, np.zeros(len(pool), np.uint8), [], fine, D.N_POINTS,
+                                   np.random.default_rng(0), 0, 1, 2)
+    assert len(crops) == 1 and len(plates) == 1
+    view, lab = crops[0]
+    assert np.linalg.norm(view.center_mm - c) < 1.0 and len(lab) == len(view.index)
+    assert angle_deg(plates[0][0], normal) < 0.5
+    assert abs((np.asarray(plates[0][1]) - c) @ normal - s["protrusion_mm"]) < 1.0  # the plate's face
+    covered = D.fine_view(pts, c, D.N_POINTS, np.random.default_rng(0), candidates=fine)
+    crops, plates = searched_views(model, pts, pool, s["labels"][fine], [covered], fine, D.N_POINTS,
+                                   np.random.default_rng(0), 0, 1, 2)
+    assert crops == [] and len(plates) == 1
+    assert searched_views(model, pts, pool, np.zeros(len(pool), np.uint8), [], fine, D.N_POINTS,
+                          np.random.default_rng(0), 0, 1, 0) == ([], [])

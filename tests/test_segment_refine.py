@@ -269,3 +269,44 @@ def test_a_pin_seen_from_the_side_is_judged_by_its_face_not_its_wall():
     lab = np.full(len(pts), 2, np.uint8)
     assert (drop_unround_pins(pts, lab) == 0).all()
     assert (drop_unround_pins(pts, lab, axis=np.array([0.0, 0.0, 1.0])) == 2).all()
+
+
+def test_a_plate_found_by_geometry_is_tried_before_the_planes_of_plate_votes():
+    """``plates``: the plane geometry found under a confirmed pin is the first plane tried; with
+    the plane of most votes alone (a wall) the labels stay as they are, with the pin's own plate
+    given they follow it. A given plane the pin does not stand on changes nothing."""
+    pts, truth, net, s = _network_like_labels()
+    rng = np.random.default_rng(4)
+    c = np.asarray(s["center_mm"])
+    wall = c + np.array([400.0, 0.0, 300.0]) + np.column_stack(
+        [np.zeros(150000), rng.uniform(-250, 250, 150000), rng.uniform(-250, 250, 150000)])
+    pts2 = np.vstack([pts, wall])
+    truth2 = np.r_[truth, np.zeros(len(wall), np.uint8)]
+    net2 = np.r_[net, np.ones(len(wall), np.uint8)]
+    normal = np.asarray(s["normal"], float)  # away from the camera
+    on_plate = c + s["protrusion_mm"] * normal  # the plate's face, behind the end face
+    assert np.array_equal(refine_plate(pts2, net2, seed=0, max_planes=1), net2)
+    out = refine_plate(pts2, net2, seed=0, max_planes=1, plates=[(normal, on_plate)])
+    assert _iou(truth2, out, 1) > 0.95 and (out[-len(wall):] == 0).all()
+    wall_plane = (np.array([1.0, 0.0, 0.0]), wall[0])
+    assert np.array_equal(refine_plate(pts2, net2, seed=0, max_planes=1, plates=[wall_plane]), net2)
+    lab = refine_labels(pts2, net2, seed=0, plates=[(normal, on_plate)])
+    assert _iou(truth2, lab, 1) > 0.95
+
+
+def test_a_plate_of_votes_in_front_of_the_geometric_plane_is_the_pins_plate():
+    """A pin's local plane can be the inner plate of a clevis, behind its own: a plate of votes
+    parallel to it and nearer the camera wins; one behind it, tilted or at the same depth does not."""
+    from pinpose.segment.refine import _in_front, _PlateFit
+
+    def fit(normal, centre, n_on=100):
+        normal = np.asarray(normal, float) / np.linalg.norm(normal)
+        return _PlateFit(np.arange(n_on), normal, np.asarray(centre, float), np.eye(3)[:, :2], np.arange(n_on))
+
+    geometric = fit([0, 0, 1], [0, 0, 626.0])
+    assert _in_front(fit([0, 0, 1], [30, 0, 600.0]), geometric)  # 26 mm nearer the camera
+    assert not _in_front(fit([0, 0, 1], [0, 0, 667.0]), geometric)  # behind it (a member)
+    assert not _in_front(fit([0, 0, 1], [0, 0, 625.0]), geometric)  # the same plate
+    assert not _in_front(fit([0, 0.2, 1], [0, 0, 600.0]), geometric)  # 11° off: another plane
+    assert not _in_front(fit([0, 0, 1], [0, 0, 600.0], n_on=0), geometric)  # carries no pin
+    assert not _in_front(None, geometric)

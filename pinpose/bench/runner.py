@@ -46,6 +46,7 @@ class BenchConfig:
     limit: Optional[int] = None
     weights: Optional[str] = None
     further_joints: bool = False
+    segment_search: bool = True
     scenes: list[str] = field(default_factory=list)
 
 
@@ -134,11 +135,11 @@ TAKES_FURTHER_JOINTS = frozenset({"robust"})
 
 
 def method_options(method: str, pin: dict, segmentation: str, seed: int, weights: Optional[str],
-                   further_joints: bool = False) -> dict:
+                   further_joints: bool = False, segment_search: bool = True) -> dict:
     """What the bench tells a method about a pin: the paper its range, the baselines their model,
     pinpose's robust method nothing (it finds the end face itself; ``further_joints`` is passed
-    to it)."""
-    opts = dict(segmentation=segmentation, seed=seed, weights=weights)
+    to it; ``segment_search`` to every method, as :class:`~pinpose.options.LocateOptions` has it)."""
+    opts = dict(segmentation=segmentation, seed=seed, weights=weights, segment_search=segment_search)
     if further_joints and method in TAKES_FURTHER_JOINTS:
         opts["further_joints"] = True
     if method in NEEDS_PIN_RANGE:
@@ -149,7 +150,7 @@ def method_options(method: str, pin: dict, segmentation: str, seed: int, weights
 
 
 def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
-              weights: Optional[str] = None, further_joints: bool = False) -> list[dict]:
+              weights: Optional[str] = None, further_joints: bool = False, segment_search: bool = True) -> list[dict]:
     """Every method on every pin of one scene; one record per (pin, method)."""
     from ..pipeline import locate
     from .metrics import pose_errors
@@ -176,7 +177,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
         else:
             pts = scene["points"]
         for m in methods:
-            opts = method_options(m, tp, segmentation, seed, weights, further_joints)
+            opts = method_options(m, tp, segmentation, seed, weights, further_joints, segment_search)
             key = (m, segmentation == "none" and pid)  # a whole-scene, range-free run serves every pin
             try:
                 if key not in cache or "pin_range_mm" in opts or "model_dims_mm" in opts:
@@ -396,11 +397,12 @@ def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[in
     try:
         if cfg.workers == 1:
             for i, s in enumerate(scenes):
-                take(run_scene(str(s), methods, cfg.segmentation, cfg.seed, cfg.weights, cfg.further_joints), s.name, i + 1)
+                take(run_scene(str(s), methods, cfg.segmentation, cfg.seed, cfg.weights, cfg.further_joints,
+                               cfg.segment_search), s.name, i + 1)
         else:
             threads = max(1, (os.cpu_count() or 1) // cfg.workers)
             scene_job = partial(run_scene, segmentation=cfg.segmentation, seed=cfg.seed, weights=cfg.weights,
-                                further_joints=cfg.further_joints)
+                                further_joints=cfg.further_joints, segment_search=cfg.segment_search)
 
             def crashed(folder: str) -> list[dict]:
                 # the scene killed its process twice: each method alone, so a crashing method loses only its records

@@ -25,6 +25,7 @@ def bench_cmd(
     weights: Optional[Path] = typer.Option(None, "--weights", help="--segmentation auto: network weights (default: the shipped ones)."),
     seed: int = typer.Option(0, "--seed", help="Seed of every method's random steps (ablations: the first scene seed)."),
     further_joints: bool = typer.Option(False, "--further-joints", help="robust, --segmentation auto: pinpose locate --further-joints (the whole cloud searched too, pins found there confirmed by the network)."),
+    segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="--segmentation auto: pinpose locate --segment-search (the default) or --no-segment-search, for every method."),
     scenes: int = typer.Option(0, "--scenes", help="Ablations: scenes drawn (0: the ablation's default)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
 ) -> None:
@@ -52,7 +53,8 @@ def bench_cmd(
     from ..bench.runner import BenchConfig, run_bench
 
     cfg = BenchConfig(data=str(data), methods=names, segmentation=segmentation, seed=seed, workers=workers, limit=limit,
-                      weights=str(weights) if weights else None, further_joints=further_joints)
+                      weights=str(weights) if weights else None, further_joints=further_joints,
+                      segment_search=segment_search)
     if progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 

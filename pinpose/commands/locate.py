@@ -30,6 +30,7 @@ def locate_cmd(
     weights: Optional[Path] = typer.Option(None, "--weights", help="Segmentation weights (default: the shipped model)."),
     segment_origins: Optional[int] = typer.Option(None, "--segment-origins", help="More network passes with the origin moved over the scene, to find joints far from the image centre (default 4 for every method; 0: off, faster by about 65 ms plus the fine crops of the joints they add)."),
     further_joints: bool = typer.Option(False, "--further-joints", help="robust with the network: also search the whole cloud by geometry and keep a pin found there when a network pass centred on it calls it pin (joints the network's passes missed; about 0.2 s more)."),
+    segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="With the network: also search the scene for pins by geometry, give a joint every network pass missed a fine crop centred on its pin (kept when the network calls its face pin there), and refine the plate labels on the plates found under confirmed pins (default on; off: about 50 ms faster)."),
     orientation: str = typer.Option("plate", "--orientation", help="robust: pose orientation from the plate normal or the end-face normal (plate|end-face)."),
     model_dims: Optional[str] = typer.Option(None, "--model-dims", help="fpfh-ransac, fpfh-icp, ppf: the model pin's DIAMETER:PROTRUSION, mm (default 60:35)."),
     base_from_camera: Optional[Path] = typer.Option(None, "--base-from-camera", help='JSON {"matrix": 4x4} camera -> robot base, mm.'),
@@ -51,7 +52,7 @@ def locate_cmd(
             result, truth_pins, points = _run(
                 cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations,
                 seed, base_from_camera, truth, orientation, robot_pose, euler, intrinsics, topic, index, weights,
-                model_dims, segment_origins, further_joints)
+                model_dims, segment_origins, further_joints, segment_search)
             _pictures(points, result, render, render_slices, intrinsics)
         except PinposeError as exc:
             fail(exc, as_json, out)
@@ -67,7 +68,7 @@ def locate_cmd(
 
 def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations, seed,
          base_from_camera, truth, orientation="plate", robot_pose=None, euler=None, intrinsics=None, topic=None, index=0,
-         weights=None, model_dims=None, segment_origins=None, further_joints=False):
+         weights=None, model_dims=None, segment_origins=None, further_joints=False, segment_search=True):
     from ..calib import load_hand_eye, resolve_base_from_camera
     from ..io_cell import load_any
     from ..options import make_options, parse_range
@@ -86,6 +87,7 @@ def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_t
         model_dims_mm=parse_range(model_dims) if model_dims else None,
         segment_origins=segment_origins,
         further_joints=further_joints,
+        segment_search=segment_search,
     )
     calibration = load_hand_eye(base_from_camera) if base_from_camera else None
     t_base = resolve_base_from_camera(calibration, robot_pose, euler)

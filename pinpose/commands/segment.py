@@ -85,6 +85,7 @@ def evaluate_cmd(
     fine: bool = typer.Option(True, "--fine/--coarse-only", help="Run the fine pass around each joint."),
     refine: bool = typer.Option(True, "--refine/--no-refine", help="Refine the labels by the joint's geometry: plate labels follow the plate plane that carries the pin, small stray pin clusters become background."),
     origins: Optional[int] = typer.Option(None, "--segment-origins", min=0, max=16, help="More coarse passes with the origin moved over the scene, to find joints far from the image centre (default 4; 0: off, faster by about 65 ms plus the fine crops of the joints they add)."),
+    search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="Also search the scene for pins by geometry: a joint every network pass missed gets a fine crop centred on its pin (kept when the network calls its face pin there), and the plate labels are refined on the plates found under confirmed pins (default on; off: about 50 ms faster)."),
     json_out: Optional[Path] = typer.Option(None, "--json-out", help="Also write the metrics as JSON here."),
     save_labels: Optional[Path] = typer.Option(None, "--save-labels", help="Write each scene's predicted labels here (<scene>.npy)."),
     as_json: bool = typer.Option(False, "--json", help="Print the metrics as one JSON object on stdout."),
@@ -111,7 +112,8 @@ def evaluate_cmd(
         for s in scenes:
             sc = D.load_scene(s)
             info: dict = {}
-            pred = segment(sc.points, model=model, seed=seed, fine=fine, refine=refine, origins=origins, info=info)
+            pred = segment(sc.points, model=model, seed=seed, fine=fine, refine=refine, origins=origins, search=search,
+                           info=info)
             meter.add(sc.labels, pred, sc.conditions)
             if save_labels:
                 with atomic_write(Path(save_labels) / f"{sc.name}.npy") as fh:
@@ -122,6 +124,7 @@ def evaluate_cmd(
     summary["weights"] = str(weights) if weights else "shipped"
     summary["refine"] = bool(refine)
     summary["segment_origins"] = DEFAULT_ORIGINS if origins is None else origins
+    summary["segment_search"] = bool(search)
     summary["data"] = str(data)
     summary["median_ms_per_scene"] = float(np.median(times)) if times else None
     if json_out:
@@ -145,6 +148,7 @@ def segment_cmd(
     seed: int = typer.Option(0, "--seed", help="Sampling seed."),
     refine: bool = typer.Option(True, "--refine/--no-refine", help="Refine the labels by the joint's geometry: plate labels follow the plate plane that carries the pin, small stray pin clusters become background."),
     origins: Optional[int] = typer.Option(None, "--segment-origins", min=0, max=16, help="More coarse passes with the origin moved over the scene, to find joints far from the image centre (default 4; 0: off, faster by about 65 ms plus the fine crops of the joints they add)."),
+    search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="Also search the scene for pins by geometry: a joint every network pass missed gets a fine crop centred on its pin (kept when the network calls its face pin there), and the plate labels are refined on the plates found under confirmed pins (default on; off: about 50 ms faster)."),
 ) -> None:
     """Label every finite point: 0 background, 1 lug plate, 2 pin."""
     import numpy as np  # noqa: PLC0415
@@ -156,7 +160,8 @@ def segment_cmd(
         raise PinposeError("BAD_ARGUMENT", f"--out {out}: labels are written as .npy")
     cl = load_cloud(cloud, unit.value)
     info: dict = {}
-    labels = segment(cl.points, weights=str(weights) if weights else None, seed=seed, refine=refine, origins=origins, info=info)
+    labels = segment(cl.points, weights=str(weights) if weights else None, seed=seed, refine=refine, origins=origins,
+                     search=search, info=info)
     with atomic_write(out) as fh:
         np.save(fh, labels)
     counts = np.bincount(labels, minlength=3)

@@ -17,7 +17,7 @@ BACKGROUND, PLATE, PIN = 0, 1, 2
 
 
 def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int = 0, origins: int | None = None,
-                   refine: bool = True, info: dict | None = None) -> np.ndarray:
+                   refine: bool = True, search: bool | None = None, info: dict | None = None) -> np.ndarray:
     """Labels (uint8, 0 background, 1 plate, 2 pin) for every point of an (N, 3) mm cloud.
 
     ``weights``: a ``.safetensors`` (or training ``.pt``) file; default the shipped weights.
@@ -26,6 +26,10 @@ def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int 
     (:data:`pinpose.segment.infer.DEFAULT_ORIGINS`); 0: off.
     ``refine``: the plate labels follow the plate plane that carries the pin, and small stray pin
     clusters become background (:func:`pinpose.segment.refine.refine_labels`).
+    ``search``: joints every network pass missed, found by geometry and confirmed by a fine crop
+    centred on them, and the plates geometry finds under confirmed pins
+    (:func:`pinpose.segment.infer.searched_views`); None: the default, on
+    (:data:`pinpose.segment.infer.DEFAULT_SEARCH`).
     ``info``: if a dict, filled as :func:`pinpose.segment.infer.segment` fills it (timings, joints,
     the 2 mm voxels the labels were decided on).
     The model is loaded once per weights file and cached. Raises
@@ -33,7 +37,7 @@ def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int 
     """
     from .infer import segment  # noqa: PLC0415  (torch is heavy: import on first use)
 
-    return segment(points_mm, weights=weights, seed=seed, origins=origins, refine=refine, info=info)
+    return segment(points_mm, weights=weights, seed=seed, origins=origins, refine=refine, search=search, info=info)
 
 
 __all__ = ["BACKGROUND", "PIN", "PLATE", "segment_points"]

@@ -54,6 +54,13 @@ DEFAULT_WEIGHTS = "pinpose-seg.safetensors"
 DEFAULT_ORIGINS = 4
 
 _CACHE: dict[str, tuple[PointNet2Seg, dict]] = {}
+#: ``segment(search=)``: joints that every pass missed, found by geometry and confirmed by a fine
+#: crop centred on them (:func:`searched_views`)
+DEFAULT_SEARCH = True
+SEARCH_MIN_PIN_SHARE = 0.5
+SEARCH_MIN_FACE_POINTS = 20
+SEARCH_COVERED_MM = 40.0
+SEARCH_MAX_CROPS = 2
 _LOCK = threading.Lock()
 
 
@@ -230,6 +237,7 @@ def segment(
     origin_shift: float = 0.5,
     origin_stride: int = 2,
     refine: bool = True,
+    search: bool | None = None,
     info: dict | None = None,
 ) -> np.ndarray:
     """One label per input point (uint8: 0 background, 1 plate, 2 pin), in input order.
@@ -259,6 +267,10 @@ def segment(
     refine : make the plate labels follow the plate plane that carries the pin and drop stray
         pin clusters (:func:`pinpose.segment.refine.refine_labels`, on the 2 mm pool before
         every input point takes its voxel's label).
+    search : (default :data:`DEFAULT_SEARCH`) search the pool for pins by geometry: a pin whose
+        face no crop centred on it calls pin gets a fine crop of its own, kept when the network
+        calls the face pin there (at most ``SEARCH_MAX_CROPS``), and the local plates of the pins
+        the network confirms are the refinement's first planes (:func:`searched_views`).
     threads : torch intra-op threads for this call (default :func:`default_threads`).
     info : if a dict, filled with timings (ms), the joint centres found and the 2 mm voxels the
         labels were decided on (``pool_index``: the first point of each voxel; ``pool_inverse``:
@@ -266,6 +278,7 @@ def segment(
     """
     pts = np.asarray(points_mm, dtype=np.float64)
     origins = DEFAULT_ORIGINS if origins is None else int(origins)
+    search = DEFAULT_SEARCH if search is None else bool(search)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise PinposeError("BAD_ARGUMENT", f"points must be (N, 3), got {pts.shape}")
     if len(pts) == 0:
@@ -280,7 +293,6 @@ def segment(
     rng = np.random.default_rng(seed)
     t = {}
     t0 = time.perf_counter()
-    from scipy.spatial import cKDTree  # noqa: PLC0415
 
     with torch_threads(threads or default_threads()):
         fine_pool, coarse_pool, cvox, inv = D.scene_pools(pts, n_points, return_inverse=True)
@@ -333,31 +345,23 @@ def segment(
         # each pool voxel takes the label of its nearest point in the fine crop whose centre is
         # nearest (within use_radius_mm), else of its nearest coarse point: the coarse query is
         # made only for the voxels outside every crop
-        owner = np.zeros(len(pool), np.intp)
-        inside = np.zeros(len(pool), bool)
-        if views:
-            d2 = np.empty((len(pool), len(views)))
-            for j, v in enumerate(views):
-                q = pool - v.center_mm
-                d2[:, j] = np.einsum("ij,ij->i", q, q)
-            owner = d2.argmin(1)
-            inside = d2[np.arange(len(pool)), owner] < use_radius_mm**2
-        pool_lab = np.empty(len(pool), np.uint8)
-        outside = np.flatnonzero(~inside)
-        if len(outside):
-            _, nn = cKDTree(pts[cidx]).query(pool[outside], k=1)
-            pool_lab[outside] = clab[nn]
-        for j, (v, lab) in enumerate(zip(views, flabs)):
-            m = np.flatnonzero(inside & (owner == j))
-            if not len(m):
-                continue
-            fidx, flab = _unique_labels(v.index, lab)
-            _, nn = cKDTree(pts[fidx]).query(pool[m], k=1)
-            pool_lab[m] = flab[nn]
+        pool_lab = carry_back(pts, pool, views, flabs, cidx, clab, use_radius_mm)
         t["carry_back"] = time.perf_counter() - t3
+        plates: list = []
+        if search and fine:
+            t6 = time.perf_counter()
+            more, plates = searched_views(model, pts, pool, pool_lab, views, fine_pool, n_points, rng, seed,
+                                          fine_tta, SEARCH_MAX_CROPS)
+            t["search"] = time.perf_counter() - t6
+            if more:
+                t3 = time.perf_counter()
+                views += [v for v, _ in more]
+                flabs += [lab for _, lab in more]
+                pool_lab = carry_back(pts, pool, views, flabs, cidx, clab, use_radius_mm)
+                t["carry_back"] += time.perf_counter() - t3
         if refine:
             t4 = time.perf_counter()
-            pool_lab = refine_labels(pool, pool_lab, seed=seed)
+            pool_lab = refine_labels(pool, pool_lab, seed=seed, plates=plates)
             t["refine"] = time.perf_counter() - t4
         t5 = time.perf_counter()
         out = pool_lab[inv]  # every input point takes its 2 mm voxel's label
@@ -370,6 +374,92 @@ def segment(
         info["pool_index"] = fine_pool  # the 2 mm voxels: the first point of each ...
         info["pool_inverse"] = inv  # ... and the voxel of every input point (its label is the voxel's)
     return out
+
+
+def carry_back(pts: np.ndarray, pool: np.ndarray, views: list, flabs: list, cidx: np.ndarray, clab: np.ndarray,
+               use_radius_mm: float) -> np.ndarray:
+    """Labels of the pool points: each takes the label of its nearest point in the fine crop whose
+    centre is nearest (within ``use_radius_mm``), else of its nearest coarse point (``cidx``,
+    ``clab``); the coarse query is made only for the points outside every crop."""
+    from scipy.spatial import cKDTree  # noqa: PLC0415
+
+    owner = np.zeros(len(pool), np.intp)
+    inside = np.zeros(len(pool), bool)
+    if views:
+        d2 = np.empty((len(pool), len(views)))
+        for j, v in enumerate(views):
+            q = pool - v.center_mm
+            d2[:, j] = np.einsum("ij,ij->i", q, q)
+        owner = d2.argmin(1)
+        inside = d2[np.arange(len(pool)), owner] < use_radius_mm**2
+    pool_lab = np.empty(len(pool), np.uint8)
+    outside = np.flatnonzero(~inside)
+    if len(outside):
+        _, nn = cKDTree(pts[cidx]).query(pool[outside], k=1)
+        pool_lab[outside] = clab[nn]
+    for j, (v, lab) in enumerate(zip(views, flabs)):
+        m = np.flatnonzero(inside & (owner == j))
+        if not len(m):
+            continue
+        fidx, flab = _unique_labels(v.index, lab)
+        _, nn = cKDTree(pts[fidx]).query(pool[m], k=1)
+        pool_lab[m] = flab[nn]
+    return pool_lab
+
+
+def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarray, views: list, fine_pool: np.ndarray,
+                   n_points: int, rng: np.random.Generator, seed: int, fine_tta: int, k: int) -> tuple[list, list]:
+    """Fine crops on joints that the network's passes missed and geometry finds, and the plates
+    that geometry finds under the pins the network confirms.
+
+    The pool is searched for pins by geometry alone (:func:`pinpose.robust.find_pins`, accepted
+    poses only, most confident first). A pin whose end face the labels so far call pin
+    (:func:`face_pin_share` at least ``SEARCH_MIN_PIN_SHARE``) from a crop centred within
+    ``SEARCH_COVERED_MM`` of it is confirmed as it is; any other gets a fine crop centred on its
+    face (the view the network knows best), kept when the network, seeing it there, calls the
+    face pin.
+
+    Returns
+    -------
+    (crops, plates): up to ``k`` ``(view, labels)`` pairs, and the local plate plane
+    ``(normal, point)`` of every confirmed pin (for :func:`pinpose.segment.refine.refine_labels`).
+    """
+    from .. import robust  # noqa: PLC0415
+    from ..errors import PinposeError  # noqa: PLC0415
+    from ..options import make_options  # noqa: PLC0415
+    from ..pipeline import Timer  # noqa: PLC0415
+
+    opts = make_options(method="robust", seed=seed)
+    tm = Timer()
+    try:
+        found, _ = robust.find_pins(pool, opts, tm)
+    except PinposeError:
+        return [], []
+    scored = robust._score(found, opts, tm, "whole_cloud", robust.view_bounds(pool))
+    out, plates = [], []
+    for j in sorted(range(len(found)), key=lambda j: -(scored[j]["confidence"] or 0.0)):
+        r = scored[j]
+        if r["status"] != "ok":
+            continue
+        c, n, rad = r["center_mm"], r["rotation"][:, 2], 0.5 * r["quality"]["diameter_mm"]
+        plate = (found[j]["plate_normal"], found[j]["plate_point"])
+        share, m = face_pin_share(pool, pool_lab, c, n, rad)
+        near = min((np.linalg.norm(np.subtract(v.center_mm, c)) for v in views), default=np.inf)
+        if m and share >= SEARCH_MIN_PIN_SHARE and near <= SEARCH_COVERED_MM:
+            plates.append(plate)  # the labels already have it, from a crop centred on it
+            continue
+        if len(out) >= k:
+            continue
+        v = D.fine_view(pts, np.asarray(c, dtype=np.float64), n_points, rng, candidates=fine_pool)
+        if v is None:
+            continue
+        (lab,) = predict_views(model, [v], tta=fine_tta)
+        idx, ulab = _unique_labels(v.index, lab)
+        share, m = face_pin_share(pts[idx], ulab, c, n, rad)
+        if share >= SEARCH_MIN_PIN_SHARE and m >= SEARCH_MIN_FACE_POINTS:
+            out.append((v, lab))
+            plates.append(plate)
+    return out, plates
 
 
 def pin_share_at(points_mm: np.ndarray, center_mm, normal, radius_mm: float, weights: str | os.PathLike | None = None,
@@ -403,12 +493,22 @@ def pin_share_at(points_mm: np.ndarray, center_mm, normal, radius_mm: float, wei
             return 0.0, 0
         (lab,) = predict_views(model, [view])
     idx, lab = _unique_labels(view.index, lab)
+    return face_pin_share(pts[idx], lab, c, normal, radius_mm)
+
+
+def face_pin_share(points_mm: np.ndarray, labels: np.ndarray, center_mm, normal, radius_mm: float) -> tuple[float, int]:
+    """Share of the points on a pin's end face that ``labels`` call pin, and how many there are.
+
+    The face's points are those within 0.8 ``radius_mm`` of the axis through ``center_mm`` along
+    ``normal`` (away from the camera), from 3 mm in front of the face to 10 mm behind it (the
+    chamfer and lip). Returns ``(0.0, 0)`` when there are none.
+    """
     n = np.asarray(normal, dtype=np.float64)
     n = n / np.linalg.norm(n)
-    q = pts[idx] - c
+    q = np.asarray(points_mm, dtype=np.float64) - np.asarray(center_mm, dtype=np.float64)
     along = q @ n
     radial = np.linalg.norm(q - along[:, None] * n, axis=1)
     face = (radial < 0.8 * radius_mm) & (along > -3.0) & (along < 10.0)
     if not face.any():
         return 0.0, 0
-    return float(np.mean(lab[face] == 2)), int(face.sum())
+    return float(np.mean(labels[face] == 2)), int(face.sum())

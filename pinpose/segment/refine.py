@@ -103,6 +103,10 @@ SEED_EXTENT_MM = 130.0
 SEED_RISE_MM = 8.0
 SEED_FACE_MM = 2.0
 SEED_FACE_SHARE = 0.3
+#: :func:`refine_plate` with ``plates``: a plate of votes parallel to the plane geometry found
+#: (within ``PARALLEL_DEG``) and ``IN_FRONT_MM`` nearer the camera is the pin's plate instead
+PARALLEL_DEG = 3.0
+IN_FRONT_MM = 5.0
 #: :func:`drop_unround_pins`: a pin cluster's face this wide or wider must show a circle for this
 #: share of its outline.
 ROUND_EXTENT_MM = 50.0
@@ -141,15 +145,28 @@ def _plane_of(points_mm, idx, threshold_mm, iterations, seed, min_inliers):
     return inl, planemod.orient_away_from_camera(normal, centre), centre
 
 
+def _given_plane(points_mm, plate, given, threshold_mm, min_plate):
+    """``(inliers, normal, centre)`` of the plate votes on a plane found by geometry (``given``:
+    normal and a point; refined on those votes), or None when fewer than ``min_plate`` lie on it."""
+    normal, point = (np.asarray(v, dtype=np.float64) for v in given)
+    inl = np.flatnonzero(np.abs((points_mm[plate] - point) @ normal) < threshold_mm)
+    if len(inl) < min_plate:
+        return None
+    normal, centre = planemod.refine_plane(points_mm[plate[inl]])
+    return inl, planemod.orient_away_from_camera(normal, centre), centre
+
+
 def _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_vote, min_pin, min_plate,
-               iterations, emerging=False) -> _PlateFit | None:
+               iterations, emerging=False, given=None) -> _PlateFit | None:
     """The plane of most ``plate`` points and its patches that are the pin's plate.
 
     Returns a :class:`_PlateFit`, or None when no plane holds ``min_plate`` points. ``emerging``:
     the pin must also come out of the plane (its lowest points within ``EMERGE_MM``, or its end
     face within ``FACE_MAX_MM``), not stand far above it as it does above a plate behind its own.
+    ``given``: the plane (normal, point) instead of the votes' RANSAC plane.
     """
-    fit = _plane_of(points_mm, plate, threshold_mm, iterations, seed, min_plate)
+    fit = (_plane_of(points_mm, plate, threshold_mm, iterations, seed, min_plate) if given is None
+           else _given_plane(points_mm, plate, given, threshold_mm, min_plate))
     if fit is None:
         return None
     inl, normal, centre = fit
@@ -189,6 +206,16 @@ def _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_
     return _PlateFit(cand[good[comp_pts]], normal, centre, rot, explained)
 
 
+def _in_front(votes_fit: _PlateFit | None, geometric: _PlateFit) -> bool:
+    """Whether the plate of votes that carries the pin lies parallel to the plane geometry found
+    under it and nearer the camera by more than ``IN_FRONT_MM``: the pin's local plane was then a
+    plate behind its own (the inner plate of a clevis), and the pin comes out of the front one."""
+    if votes_fit is None or not len(votes_fit.on):
+        return False
+    parallel = float(np.dot(votes_fit.normal, geometric.normal)) > np.cos(np.radians(PARALLEL_DEG))
+    return parallel and float((geometric.centre - votes_fit.centre) @ geometric.normal) > IN_FRONT_MM
+
+
 def refine_plate(
     points_mm: np.ndarray,
     labels: np.ndarray,
@@ -203,6 +230,7 @@ def refine_plate(
     max_planes: int = 2,
     grow: bool = False,
     plate_out: dict | None = None,
+    plates: list | None = None,
 ) -> np.ndarray:
     """Plate labels made to follow the plate plane that carries the pin.
 
@@ -223,6 +251,10 @@ def refine_plate(
     grow : also make plate labels on the pin pin (:func:`grow_pin`, on the plate found), before
         the plate labels off the plate are judged by their distance to the pin.
     plate_out : if a dict, given the plate found: ``normal`` (away from the camera) and ``centre``.
+    plates : planes ``(normal, point)`` that geometry found pins standing on (the local plate of a
+        pin the network confirmed, :func:`pinpose.segment.infer.searched_views`): the first that
+        carries the pin is the plate, unless the planes of plate votes give one parallel to it and
+        nearer the camera (:func:`_in_front`).
 
     Returns
     -------
@@ -234,6 +266,13 @@ def refine_plate(
     pin_pts = points_mm[lab == 2]
     if len(plate) < min_plate or len(pin_pts) < min_pin:
         return lab
+    geometric = None
+    for given in plates or ():
+        geometric = _pin_plate(points_mm, lab, plate, pin_pts, seed, threshold_mm, cell_mm, min_vote, min_pin,
+                               min_plate, iterations, given=given)
+        if geometric is not None and len(geometric.on):
+            break
+        geometric = None
     rest, found = plate, None
     for attempt in range(max_planes):
         if len(rest) < min_plate:
@@ -243,6 +282,8 @@ def refine_plate(
         if found is None or len(found.on):
             break
         rest = np.setdiff1d(rest, found.explained, assume_unique=True)  # not the pin's plate: the next plane
+    if geometric is not None and not _in_front(found, geometric):
+        found = geometric
     if found is None or not len(found.on):
         return lab
     on, normal, centre, rot = found.on, found.normal, found.centre, found.rot
@@ -501,7 +542,7 @@ def _round_outline(uv: np.ndarray, seed: int = 0) -> bool:
 
 
 def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, grow: bool = True,
-                  round_pins: bool = True) -> np.ndarray:
+                  round_pins: bool = True, plates: list | None = None) -> np.ndarray:
     """What ``segment(refine=True)`` runs.
 
     :func:`seed_pin` when the network labels fewer than ``SEED_BELOW`` pin points,
@@ -509,7 +550,8 @@ def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, grow
     :func:`drop_unround_pins`; when that last step leaves no pin (every pin cluster the network saw
     was other steel), once more from :func:`seed_pin`.
     ``grow=False`` leaves the pin labels as they are (no seed, no growth); ``round_pins=False``
-    keeps pin clusters whatever their face.
+    keeps pin clusters whatever their face; ``plates``: planes found by geometry under pins the
+    network confirmed, tried first (:func:`refine_plate`).
     """
     start = np.asarray(labels, dtype=np.uint8)
     for attempt in range(2):
@@ -517,7 +559,8 @@ def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, grow
         if grow and np.count_nonzero(lab == 2) < SEED_BELOW:
             lab = seed_pin(points_mm, lab, seed=seed)
         plate: dict = {}
-        lab = drop_stray_pins(points_mm, refine_plate(points_mm, lab, seed=seed, grow=grow, plate_out=plate))
+        lab = drop_stray_pins(points_mm, refine_plate(points_mm, lab, seed=seed, grow=grow, plate_out=plate,
+                                                      plates=plates))
         if not round_pins:
             break
         kept = drop_unround_pins(points_mm, lab, seed=seed, axis=plate.get("normal"))
