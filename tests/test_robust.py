@@ -489,4 +489,3 @@ def test_the_network_region_found_on_the_segmentations_voxels(scene):
     member[pooled] = True
     per_voxel = np.bincount(inv, weights=member, minlength=len(rep)) / np.bincount(inv, minlength=len(rep))
     assert set(np.unique(per_voxel)) <= {0.0, 1.0}
-
