@@ -231,15 +231,26 @@ def _rim_circle(pin: dict, n: int = 120) -> Optional[np.ndarray]:
 
 
 def _draw_axes(ax, cam: _Camera, pin: dict, length: float) -> None:
+    from matplotlib import patheffects  # noqa: PLC0415
+
     c = np.asarray(pin["center_mm"], dtype=float)
     R = np.asarray(pin["rotation"], dtype=float)
     o = cam(c)[0]
+    tips = [cam(c - R[:, k] * length if k == 2 else c + R[:, k] * length)[0] for k in range(3)]
+    in_plane = max(float(np.linalg.norm(tips[0] - o)), float(np.linalg.norm(tips[1] - o)), 1e-9)
     for k, (name, colour) in enumerate(zip(("X'", "Y'", "Z'"), AXIS_COLOURS)):
-        tip = cam(c - R[:, k] * length if k == 2 else c + R[:, k] * length)[0]
+        tip = tips[k]
         # Z' points away from the camera (into the plate); draw it reversed, toward the viewer,
         # so it does not vanish behind the centre, and say so.
         ax.annotate("", xy=tip, xytext=o, arrowprops=dict(arrowstyle="-|>", color=colour, lw=2.2), zorder=6)
-        ax.text(*tip, f" {name}" + (" (−)" if k == 2 else ""), color=colour, fontsize=10, fontweight="bold", zorder=7)
+        label = f" {name}" + (" (−)" if k == 2 else "")
+        style = dict(color=colour, fontsize=10, fontweight="bold", zorder=7, annotation_clip=True,
+                     path_effects=[patheffects.withStroke(linewidth=3, foreground="white")])  # readable on any colour
+        if k == 2 and np.linalg.norm(tip - o) < 0.35 * in_plane:
+            # seen almost end-on, Z' (−) ends on the centre marker: its label goes beside it
+            ax.annotate(label, xy=o, xytext=(14, 14), textcoords="offset points", **style)
+        else:
+            ax.annotate(label, xy=tip, **style)
 
 
 def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Optional[np.ndarray] = None,
@@ -348,7 +359,9 @@ def _legend(ax) -> None:
     if not handles:
         return
     uniq = dict(zip(names, handles))
-    leg = ax.legend(uniq.values(), uniq.keys(), loc="lower right", fontsize=8, framealpha=0.9)
+    # beside the picture, not on it: a pin near the image's edge stays visible
+    leg = ax.legend(uniq.values(), uniq.keys(), loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+                    fontsize=8, framealpha=0.9)
     for h in getattr(leg, "legend_handles", getattr(leg, "legendHandles", [])):
         if hasattr(h, "set_sizes"):
             h.set_sizes([25.0])
@@ -424,11 +437,16 @@ def _draw_truth(ax, cam: _Camera, truth: Optional[dict]) -> None:
 
 
 def _save(fig, plt, path, dpi) -> Path:
+    from .io import atomic_write  # noqa: PLC0415
+
     out = Path(path)
     if out.suffix.lower() != ".png":
         raise PinposeError("BAD_ARGUMENT", f"pictures are written as PNG; got {out.name!r}")
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(out, dpi=dpi)
-    plt.close(fig)
+    try:
+        with atomic_write(out, "wb") as fh:  # never a half-written picture
+            fig.savefig(fh, dpi=dpi, format="png", bbox_inches="tight")
+    finally:
+        plt.close(fig)
     return out
