@@ -1,7 +1,7 @@
 """Time each stage of ``pinpose.locate`` on a ~500k-point pin + plate cloud (a benchmark, not a test).
 
 Run: ``.venv/bin/python bench/locate_stages.py [--repeats 10] [--methods paper,robust]
-[--segmentation none|auto] [--data DIR [--scenes a,b,c]] [--json-out FILE]``
+[--segmentation none|auto] [--no-segment-search] [--data DIR [--scenes a,b,c]] [--json-out FILE]``
 
 With ``--data`` (a ``pinpose synth`` dataset) the raw scenes themselves are timed (the whole
 cloud in, as a camera delivers it; ``paper`` gets each scene's nominal pin range from its
@@ -36,12 +36,12 @@ from pinpose.testing import analytic_scene
 
 
 def time_methods(pts: np.ndarray, methods: list[str], pin_range, segmentation: str, repeats: int,
-                 segment_origins: int | None = None) -> dict:
+                 segment_origins: int | None = None, segment_search: bool = True) -> dict:
     """Per method: per-stage wall medians / p90 (ms) and the median CPU time (ms) of ``repeats``
     calls. The methods take turns (call i of every method, then call i + 1), so a slow spell of
     the machine falls on all of them alike."""
     kws = {m: dict(method=m, segmentation=segmentation, pin_range_mm=pin_range if m == "paper" else None,
-                   segment_origins=segment_origins) for m in methods}
+                   segment_origins=segment_origins, segment_search=segment_search) for m in methods}
     for kw in kws.values():
         try:
             pinpose.locate(pts, **kw)  # warm-up
@@ -109,6 +109,7 @@ def main() -> None:
     ap.add_argument("--data", default=None, help="a pinpose synth dataset: time its raw scenes")
     ap.add_argument("--scenes", default=None, help="scene names in --data, a,b,c (default: its first three)")
     ap.add_argument("--segment-origins", type=int, default=None, help="locate's segment_origins (default: each method's)")
+    ap.add_argument("--no-segment-search", action="store_true", help="locate's segment_search=False (default on)")
     ap.add_argument("--json-out", default=None)
     args = ap.parse_args()
     methods = [args.method] if args.method else [m for m in args.methods.split(",") if m]
@@ -120,7 +121,8 @@ def main() -> None:
         for _ in range(args.repeats):
             pinpose.load_cloud(path)
         load_ms = (time.perf_counter() - t0) * 1e3 / args.repeats
-        res = time_methods(pts, methods, pin_range, args.segmentation, args.repeats, args.segment_origins)
+        res = time_methods(pts, methods, pin_range, args.segmentation, args.repeats, args.segment_origins,
+                           not args.no_segment_search)
         for m, r in res.items():
             table = Table(title=f"{name}: pinpose.locate, {len(pts)} points, method {m}, segmentation "
                                 f"{args.segmentation}, {args.repeats} runs")
@@ -147,7 +149,7 @@ def main() -> None:
                    "repeats": args.repeats, "load_average": os.getloadavg()[0], "methods": res}
         else:
             out = {"data": str(args.data), "segmentation": args.segmentation, "repeats": args.repeats,
-                   "segment_origins": args.segment_origins,
+                   "segment_origins": args.segment_origins, "segment_search": not args.no_segment_search,
                    "load_average": os.getloadavg()[0], "scenes": out_scenes}
         Path(args.json_out).write_text(json.dumps(out, indent=1) + "\n")
 
