@@ -134,8 +134,9 @@ def test_locate_further_joints(tmp_path, scene):
     each pin found there): two joints side by side, both located, one JSON object."""
     pts, _, second = two_joints(scene)
     write_ply(tmp_path / "two.ply", pts)
-    r = run("locate", tmp_path / "two.ply", "--further-joints", "--json")
-    assert r.returncode == 0, r.stderr
-    pins = [p for p in json.loads(r.stdout)["pins"] if p["status"] == "ok"]
-    for c in (np.asarray(scene["center_mm"]), second):
-        assert min(np.linalg.norm(np.subtract(p["center_mm"], c)) for p in pins) < 0.5
+    for extra in ([], ["--no-segment-search"]):  # with and without the segmentation's own search
+        r = run("locate", tmp_path / "two.ply", "--further-joints", "--json", *extra)
+        assert r.returncode == 0, r.stderr
+        pins = [p for p in json.loads(r.stdout)["pins"] if p["status"] == "ok"]
+        for c in (np.asarray(scene["center_mm"]), second):
+            assert min(np.linalg.norm(np.subtract(p["center_mm"], c)) for p in pins) < 0.5

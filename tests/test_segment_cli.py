@@ -83,10 +83,13 @@ def test_evaluate_seg(ds, weights, tmp_path):
     s = json.loads(r.stdout.strip().splitlines()[-1])
     assert s["scenes"] == 5 and 0 <= s["miou"] <= 1 and len(s["iou"]) == 3
     assert {"clean", "clutter"} <= set(s["by_condition"])
-    assert s["segment_origins"] == 4 and s["refine"] is True  # the defaults, as run
+    assert s["segment_origins"] == 4 and s["refine"] is True and s["segment_search"] is True  # the defaults, as run
     r = runner.invoke(app, ["evaluate-seg", "--data", str(ds), "--weights", str(weights), "--limit", "1",
                             "--segment-origins", "0"])
     assert r.exit_code == 0 and "mIoU" in r.stdout
+    r = runner.invoke(app, ["evaluate-seg", "--data", str(ds), "--weights", str(weights), "--limit", "1",
+                            "--no-segment-search", "--json"])
+    assert r.exit_code == 0 and json.loads(r.stdout.strip().splitlines()[-1])["segment_search"] is False
     r = runner.invoke(app, ["evaluate-seg", "--data", str(ds), "--weights", str(weights), "--segment-origins", "-1"])
     assert r.exit_code == 2
 
