@@ -51,6 +51,9 @@ def _e2e_one(path) -> str:
     so = st.get("segment_origins")
     origins = (f"each method's default `segment_origins` ({DEFAULT_ORIGINS} for both)" if so is None
                else f"`--segment-origins {so}` for both methods")
+    search = st.get("segment_search", True)
+    if not search:
+        origins += ", without the segmentation's search by geometry (`--no-segment-search`)"
     rows = ["| scene | points | network (`segment`): `paper` / `robust` | `paper` total | `robust` total | difference | after the network: `paper` | `robust` | difference | CPU difference | `robust` search (refusals) |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
 
@@ -77,7 +80,7 @@ def _e2e_one(path) -> str:
                     f"{stats.median(b for _, b in tot):.0f} | {stats.median(b - a for a, b in tot):+.0f} | "
                     f"{stats.median(a for a, _ in aft):.1f} | {stats.median(b for _, b in aft):.1f} | "
                     f"**{stats.median(b - a for a, b in aft):+.1f}** | | |")
-    flag = "" if so is None else f" --segment-origins {so}"
+    flag = ("" if so is None else f" --segment-origins {so}") + ("" if search else " --no-segment-search")
     same = ("Both run the same network passes (same seed, the passes with a moved origin and the fine crops they open "
             "included); `paper`'s `segment` stage also holds the label refinement (docs/model-card.md, ≈30 ms), which "
             "`robust` does not ask for.")

@@ -584,7 +584,7 @@ def pin_vote(labels: np.ndarray) -> float:
     return float((labels == 2).mean()) if len(labels) else 0.0
 
 
-def _score(found: list[dict], opts: LocateOptions, timer: Timer, search: str, bounds: np.ndarray | None) -> list[dict]:
+def score_pins(found: list[dict], opts: LocateOptions, timer: Timer, search: str, bounds: np.ndarray | None) -> list[dict]:
     """Frame, confidence and status of each measured pin; ``search`` says where it was found,
     ``bounds`` (:func:`view_bounds`) how far the view reaches."""
     results = []
@@ -654,7 +654,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
         bounds = view_bounds(points)
     if labels is None:
         found, errors = find_pins(points, opts, timer)
-        results = _score(found, opts, timer, "whole_cloud", bounds)
+        results = score_pins(found, opts, timer, "whole_cloud", bounds)
     else:
         found, errors = [], []
         with timer.stage("region"):  # the network's search region (its own stage: not the network)
@@ -664,7 +664,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
                 found, errors = find_pins(points[roi], opts, timer, votes=labels[roi])
             except PinposeError as exc:
                 errors = [exc]
-        results = _dedupe(_score(found, opts, timer, "network_roi", bounds))  # a split pin can also be found by recursion
+        results = _dedupe(score_pins(found, opts, timer, "network_roi", bounds))  # a split pin can also be found by recursion
         if PLATE_FALLBACK and not any(r["status"] == "ok" for r in results) and np.count_nonzero(labels == 2) >= MIN_PIN_LABELS:
             # a few stray pin labels can pull the region away from a joint whose pin the network
             # missed but whose plate it saw: search around its plate points, by geometry alone
@@ -675,7 +675,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
                     more, errs = find_pins(points[plate_roi], opts, timer, votes=labels[plate_roi], veto=False)
                 except PinposeError as exc:
                     more, errs = [], [exc]
-                results = _dedupe(results + _score(more, opts, timer, "network_plate", bounds))
+                results = _dedupe(results + score_pins(more, opts, timer, "network_plate", bounds))
                 errors += errs
         fallback = GEOMETRY_FALLBACK and not any(r["status"] == "ok" for r in results)
         if fallback or opts.further_joints:
@@ -687,7 +687,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
                 more, errs = find_pins(points, opts, timer)
             except PinposeError as exc:
                 more, errs = [], [exc]
-            more = _score(more, opts, timer, "whole_cloud", bounds)
+            more = score_pins(more, opts, timer, "whole_cloud", bounds)
             if not fallback:
                 more = confirmed_by_network(points, more, results, opts, timer)
             results += more

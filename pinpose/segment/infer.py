@@ -435,7 +435,7 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
         found, _ = robust.find_pins(pool, opts, tm)
     except PinposeError:
         return [], []
-    scored = robust._score(found, opts, tm, "whole_cloud", robust.view_bounds(pool))
+    scored = robust.score_pins(found, opts, tm, "whole_cloud", robust.view_bounds(pool))
     out, plates = [], []
     for j in sorted(range(len(found)), key=lambda j: -(scored[j]["confidence"] or 0.0)):
         r = scored[j]
