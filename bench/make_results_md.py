@@ -177,7 +177,9 @@ The same test set, raw scenes in: the network (docs/model-card.md) labels every 
 the points it calls pin or plate (data1, after the label refinement), `robust` gets the whole cloud with the labels (the network
 marks the joint region and vetoes non-pins, the geometry does the rest; when that region yields no
 accepted pin, the whole cloud is searched by geometry). Both get the segmentation's default
-{DEFAULT_ORIGINS} more coarse passes with a moved origin (joints far from the image centre). Wall time
+{DEFAULT_ORIGINS} more coarse passes with a moved origin (joints far from the image centre) and its search by
+geometry (since stop 19: a joint every pass missed gets a crop of its own when geometry finds its pin
+and the network confirms it there; docs/model-card.md, step 5b). Wall time
 {arun['wall_s']:.0f} s, {arun['config']['workers']} worker(s).
 
 {accepted_lines(arecs)}
