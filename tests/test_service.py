@@ -96,6 +96,8 @@ def test_health_info_openapi(client, server):
     spec = client.get("/openapi.json").json()
     names = {p["name"] for p in spec["paths"]["/v1/locate"]["post"]["parameters"]}
     assert {"pin_range_mm", "slice_thickness_mm", "ransac_threshold_mm", "seed", "format", "robot_pose"} <= names
+    assert {"segment_search", "further_joints", "segment_origins"} <= names  # every LocateOptions field
+    assert info["defaults"]["segment_search"] is True
 
 
 @pytest.mark.parametrize(

@@ -75,6 +75,7 @@ def serve_cmd(
     pin_range: Optional[str] = typer.Option(None, "--pin-range", help="Default A:B, end-face height above the plate, mm."),
     slice_thickness: float = typer.Option(5.0, "--slice-thickness", help="Default slab thickness, mm."),
     further_joints: bool = typer.Option(False, "--further-joints", help="Default for robust: also search the whole cloud by geometry, a pin found there kept when the network confirms it (about 0.15 s more per shot; see pinpose locate --help)."),
+    segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="Default for every method: the segmentation's search by geometry (joints every network pass missed; off: about 30-50 ms faster per shot; see pinpose locate --help)."),
 ) -> None:
     """Serve pinpose over HTTP (POST /v1/locate, GET /healthz, GET /v1/info, /docs) and optionally TCP."""
     from ..calib import check_euler, load_hand_eye
@@ -85,7 +86,7 @@ def serve_cmd(
     if euler:
         check_euler(euler)
     defaults = {"segmentation": segmentation, "weights": weights, "method": method, "slice_thickness_mm": slice_thickness,
-                "further_joints": further_joints}
+                "further_joints": further_joints, "segment_search": segment_search}
     if pin_range:
         defaults["pin_range_mm"] = parse_range(pin_range)
     engine = Engine(
