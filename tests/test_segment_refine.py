@@ -126,17 +126,23 @@ def test_the_plates_own_edge_stays_plate():
     assert (out[len(s["points"]): len(s["points"]) + 8000] == 0).mean() > 0.95
 
 
-def test_other_steel_called_plate_does_not_hide_the_pins_plate():
-    """The network calls a large wall plate, more of it than of the real plate: the pin does not
-    stand on the wall, so the plane it comes out of is taken next."""
+def _with_a_wall_called_plate():
+    """``_network_like_labels`` plus a large wall beside the joint, every point of it called plate
+    by the network (more votes than the real plate). Returns points, truth, network labels, the
+    wall's points and the analytic scene."""
     pts, truth, net, s = _network_like_labels()
     rng = np.random.default_rng(4)
     c = np.asarray(s["center_mm"])
     wall = c + np.array([400.0, 0.0, 300.0]) + np.column_stack(
         [np.zeros(150000), rng.uniform(-250, 250, 150000), rng.uniform(-250, 250, 150000)])
-    pts2 = np.vstack([pts, wall])
-    truth2 = np.r_[truth, np.zeros(len(wall), np.uint8)]
-    net2 = np.r_[net, np.ones(len(wall), np.uint8)]
+    return (np.vstack([pts, wall]), np.r_[truth, np.zeros(len(wall), np.uint8)],
+            np.r_[net, np.ones(len(wall), np.uint8)], wall, s)
+
+
+def test_other_steel_called_plate_does_not_hide_the_pins_plate():
+    """The network calls a large wall plate, more of it than of the real plate: the pin does not
+    stand on the wall, so the plane it comes out of is taken next."""
+    pts2, truth2, net2, wall, s = _with_a_wall_called_plate()
     assert (net2 == 1).sum() > 2 * ((net2 == 1) & (truth2 == 1)).sum()  # the wall holds most votes
     out = refine_plate(pts2, net2, seed=0)
     assert _iou(truth2, out, 1) > 0.95
@@ -275,16 +281,9 @@ def test_a_plate_found_by_geometry_is_tried_before_the_planes_of_plate_votes():
     """``plates``: the plane geometry found under a confirmed pin is the first plane tried; with
     the plane of most votes alone (a wall) the labels stay as they are, with the pin's own plate
     given they follow it. A given plane the pin does not stand on changes nothing."""
-    pts, truth, net, s = _network_like_labels()
-    rng = np.random.default_rng(4)
-    c = np.asarray(s["center_mm"])
-    wall = c + np.array([400.0, 0.0, 300.0]) + np.column_stack(
-        [np.zeros(150000), rng.uniform(-250, 250, 150000), rng.uniform(-250, 250, 150000)])
-    pts2 = np.vstack([pts, wall])
-    truth2 = np.r_[truth, np.zeros(len(wall), np.uint8)]
-    net2 = np.r_[net, np.ones(len(wall), np.uint8)]
+    pts2, truth2, net2, wall, s = _with_a_wall_called_plate()
     normal = np.asarray(s["normal"], float)  # away from the camera
-    on_plate = c + s["protrusion_mm"] * normal  # the plate's face, behind the end face
+    on_plate = np.asarray(s["center_mm"], float) + s["protrusion_mm"] * normal  # the plate's face, behind the end face
     assert np.array_equal(refine_plate(pts2, net2, seed=0, max_planes=1), net2)
     out = refine_plate(pts2, net2, seed=0, max_planes=1, plates=[(normal, on_plate)])
     assert _iou(truth2, out, 1) > 0.95 and (out[-len(wall):] == 0).all()
