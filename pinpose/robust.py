@@ -76,11 +76,6 @@ MIN_PIN_VOTE = 0.3
 #: geometry alone (``PLATE_FALLBACK``), then, still without, the whole cloud (``GEOMETRY_FALLBACK``).
 PLATE_FALLBACK = True
 GEOMETRY_FALLBACK = True
-#: ``further_joints``: a pin found by geometry away from the network's pins is kept when a fine
-#: pass centred on it calls this share of its end face pin (seeds 8500 / 8600: the 6 real pins
-#: found so 0.84-1.0, a pose 27 mm off its pin 0.32, a pose at no pin 0.0), over this many points.
-FURTHER_MIN_PIN_SHARE = 0.5
-FURTHER_MIN_FACE_POINTS = 20
 #: With the network: a group too wide for one pin is searched for its pin-labelled clusters of at
 #: least this many points, each taken with the group's points within this margin (mm).
 MIN_SPLIT_PIN_POINTS = 200
@@ -605,9 +600,10 @@ def confirmed_by_network(points: np.ndarray, found: list[dict], known: list[dict
                          timer: Timer, radius_mm: float = 15.0) -> list[dict]:
     """Of the accepted pins ``found`` by geometry alone, those farther than ``radius_mm`` from
     every pin ``known`` that the network, looking at a crop centred on each
-    (:func:`pinpose.segment.infer.pin_share_at`), calls pin: ``FURTHER_MIN_PIN_SHARE`` of the end
-    face's points or more (``quality["network_pin_share"]``). The others are dropped."""
-    from .segment.infer import pin_share_at  # noqa: PLC0415 (torch: only with the network)
+    (:func:`pinpose.segment.infer.pin_share_at`), calls pin (:func:`pinpose.segment.infer.network_confirms`,
+    the rule the segmentation's own search uses; ``quality["network_pin_share"]``). The others
+    are dropped."""
+    from .segment.infer import network_confirms, pin_share_at  # noqa: PLC0415 (torch: only with the network)
 
     out = []
     for r in found:
@@ -618,7 +614,7 @@ def confirmed_by_network(points: np.ndarray, found: list[dict], known: list[dict
             share, n = pin_share_at(points, r["center_mm"], r["rotation"][:, 2], 0.5 * r["quality"]["diameter_mm"],
                                     opts.weights, opts.seed)
         r["quality"]["network_pin_share"] = share
-        if share >= FURTHER_MIN_PIN_SHARE and n >= FURTHER_MIN_FACE_POINTS:
+        if network_confirms(share, n):
             out.append(r)
     return out
 

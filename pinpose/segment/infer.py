@@ -57,8 +57,12 @@ _CACHE: dict[str, tuple[PointNet2Seg, dict]] = {}
 #: ``segment(search=)``: joints that every pass missed, found by geometry and confirmed by a fine
 #: crop centred on them (:func:`searched_views`)
 DEFAULT_SEARCH = True
-SEARCH_MIN_PIN_SHARE = 0.5
-SEARCH_MIN_FACE_POINTS = 20
+#: :func:`network_confirms`: a pin found by geometry is one to the network when a fine pass centred
+#: on it calls this share of its end face pin, over this many points (``segment``'s search and
+#: ``locate --further-joints``; seeds 8500 / 8600: the 6 real further pins 0.84-1.0, a pose 27 mm
+#: off its pin 0.32, a pose at no pin 0.0)
+CONFIRM_MIN_PIN_SHARE = 0.5
+CONFIRM_MIN_FACE_POINTS = 20
 SEARCH_COVERED_MM = 40.0
 SEARCH_MAX_CROPS = 2
 _LOCK = threading.Lock()
@@ -414,7 +418,7 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
 
     The pool is searched for pins by geometry alone (:func:`pinpose.robust.find_pins`, accepted
     poses only, most confident first). A pin whose end face the labels so far call pin
-    (:func:`face_pin_share` at least ``SEARCH_MIN_PIN_SHARE``) from a crop centred within
+    (:func:`face_pin_share` at least ``CONFIRM_MIN_PIN_SHARE``) from a crop centred within
     ``SEARCH_COVERED_MM`` of it is confirmed as it is; any other gets a fine crop centred on its
     face (the view the network knows best), kept when the network, seeing it there, calls the
     face pin.
@@ -445,19 +449,14 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
         plate = (found[j]["plate_normal"], found[j]["plate_point"])
         share, m = face_pin_share(pool, pool_lab, c, n, rad)
         near = min((np.linalg.norm(np.subtract(v.center_mm, c)) for v in views), default=np.inf)
-        if m and share >= SEARCH_MIN_PIN_SHARE and near <= SEARCH_COVERED_MM:
+        if m and share >= CONFIRM_MIN_PIN_SHARE and near <= SEARCH_COVERED_MM:
             plates.append(plate)  # the labels already have it, from a crop centred on it
             continue
         if len(out) >= k:
             continue
-        v = D.fine_view(pts, np.asarray(c, dtype=np.float64), n_points, rng, candidates=fine_pool)
-        if v is None:
-            continue
-        (lab,) = predict_views(model, [v], tta=fine_tta)
-        idx, ulab = _unique_labels(v.index, lab)
-        share, m = face_pin_share(pts[idx], ulab, c, n, rad)
-        if share >= SEARCH_MIN_PIN_SHARE and m >= SEARCH_MIN_FACE_POINTS:
-            out.append((v, lab))
+        seen = centred_pass(model, pts, c, n, rad, n_points, rng, candidates=fine_pool, tta=fine_tta)
+        if seen is not None and network_confirms(*seen[2:]):
+            out.append(seen[:2])
             plates.append(plate)
     return out, plates
 
@@ -485,15 +484,33 @@ def pin_share_at(points_mm: np.ndarray, center_mm, normal, radius_mm: float, wei
     """
     model, _ = get_model(weights)
     model.eval()
-    pts = np.asarray(points_mm, dtype=np.float64)
-    c = np.asarray(center_mm, dtype=np.float64)
     with torch_threads(default_threads()):
-        view = D.fine_view(pts, c, D.N_POINTS, np.random.default_rng(seed))
-        if view is None:
-            return 0.0, 0
-        (lab,) = predict_views(model, [view])
-    idx, lab = _unique_labels(view.index, lab)
-    return face_pin_share(pts[idx], lab, c, normal, radius_mm)
+        seen = centred_pass(model, np.asarray(points_mm, dtype=np.float64), center_mm, normal, radius_mm, D.N_POINTS,
+                            np.random.default_rng(seed))
+    return (0.0, 0) if seen is None else seen[2:]
+
+
+def centred_pass(model, pts: np.ndarray, center_mm, normal, radius_mm: float, n_points: int, rng: np.random.Generator,
+                 candidates: np.ndarray | None = None, tta: int = 1):
+    """One fine pass on a crop centred on a pin's end face, and what it says of the face.
+
+    Returns ``(view, labels, share, points)``: the crop (:func:`pinpose.segment.data.fine_view`,
+    from ``candidates`` when given), the network's labels of it, and :func:`face_pin_share` of
+    them; None when the crop holds too few points.
+    """
+    c = np.asarray(center_mm, dtype=np.float64)
+    view = D.fine_view(pts, c, n_points, rng, candidates=candidates)
+    if view is None:
+        return None
+    (lab,) = predict_views(model, [view], tta=tta)
+    idx, ulab = _unique_labels(view.index, lab)
+    return (view, lab, *face_pin_share(pts[idx], ulab, c, normal, radius_mm))
+
+
+def network_confirms(share: float, points: int) -> bool:
+    """Whether a centred pass's word on a pin found by geometry (:func:`centred_pass`) confirms it:
+    ``CONFIRM_MIN_PIN_SHARE`` of its end face called pin, over ``CONFIRM_MIN_FACE_POINTS`` or more."""
+    return share >= CONFIRM_MIN_PIN_SHARE and points >= CONFIRM_MIN_FACE_POINTS
 
 
 def face_pin_share(points_mm: np.ndarray, labels: np.ndarray, center_mm, normal, radius_mm: float) -> tuple[float, int]:
