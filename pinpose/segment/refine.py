@@ -139,10 +139,7 @@ def _plane_of(points_mm, idx, threshold_mm, iterations, seed, min_inliers):
     ``idx``; refined on them, normal away from the camera), or None when it holds fewer than
     ``min_inliers`` points."""
     inl = planemod.ransac_plane(points_mm[idx], threshold_mm, iterations, seed)
-    if len(inl) < min_inliers:
-        return None
-    normal, centre = planemod.refine_plane(points_mm[idx[inl]])
-    return inl, planemod.orient_away_from_camera(normal, centre), centre
+    return _refined_on(points_mm, idx, inl, min_inliers)
 
 
 def _given_plane(points_mm, plate, given, threshold_mm, min_plate):
@@ -150,9 +147,15 @@ def _given_plane(points_mm, plate, given, threshold_mm, min_plate):
     normal and a point; refined on those votes), or None when fewer than ``min_plate`` lie on it."""
     normal, point = (np.asarray(v, dtype=np.float64) for v in given)
     inl = np.flatnonzero(np.abs((points_mm[plate] - point) @ normal) < threshold_mm)
-    if len(inl) < min_plate:
+    return _refined_on(points_mm, plate, inl, min_plate)
+
+
+def _refined_on(points_mm, idx, inl, min_inliers):
+    """``(inl, normal, centre)``: the plane refined on ``points_mm[idx[inl]]``, normal away from the
+    camera; None when there are fewer than ``min_inliers``."""
+    if len(inl) < min_inliers:
         return None
-    normal, centre = planemod.refine_plane(points_mm[plate[inl]])
+    normal, centre = planemod.refine_plane(points_mm[idx[inl]])
     return inl, planemod.orient_away_from_camera(normal, centre), centre
 
 
