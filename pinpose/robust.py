@@ -50,6 +50,9 @@ BEYOND_SAMPLE = 8000
 BEYOND_SECTORS = 8
 #: The view's extent (:func:`view_bounds`) is taken over about this many scan points.
 VIEW_BOUNDS_POINTS = 40_000
+#: A face's outermost point within this distance (mm, at its depth) of the view's extent is the
+#: image's edge, not the rim (:func:`at_view_edge`).
+VIEW_EDGE_MM = 3.0
 #: A pin's local plate plane is fitted on at most this many of its neighbours (every k-th in scan order).
 LOCAL_PLANE_POINTS = 30_000
 #: The local plane looks at every k-th scan point, k chosen to leave about this many in all.
@@ -210,10 +213,12 @@ def _max_or_none(x: np.ndarray | None) -> float | None:
 
 
 def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int,
-                context: np.ndarray | None = None) -> dict:
+                context: np.ndarray | None = None, bounds: np.ndarray | None = None) -> dict:
     """Centre, axis and quality figures of one pin from its points and its plate plane.
 
     ``context``: points around the candidate (its off-plate neighbours) for ``face_beyond_rim``.
+    ``bounds``: the view's extent (:func:`view_bounds`); where the face runs out of it, the
+    outermost face points are the image's edge, not the rim, and are no rim samples.
     Raises ``NO_PIN`` when no end face can be found.
     """
     h = pin.height_above_plate(pts, pl)
@@ -250,6 +255,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     r_rough = np.hypot(*(rim_uv - rough).T)
     outer = rim_uv[r_rough >= 0.5 * np.percentile(r_rough, 99)]  # the rim is among the outer points
     rim = centre.rim_samples(outer, rough, bins=bins)
+    if bounds is not None:
+        rim = rim[~at_view_edge(_uv_to_camera(rim, pl.point, rot, axis, w_face), bounds)]
     # one rim sample per sector: with fewer than 36 sectors (a sparse face) the coverage is counted
     # in those, or a whole rim could never show more than bins / 36 of itself
     c_face = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed, coverage_bins=min(36, bins))
@@ -334,6 +341,22 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     return {"center_mm": c3, "quality": quality, "end_face_normal": face_normal}
 
 
+def _uv_to_camera(uv: np.ndarray, origin: np.ndarray, rot: np.ndarray, axis: np.ndarray, w: float) -> np.ndarray:
+    """Camera-frame points of plate-frame coordinates ``uv`` at height ``w`` above the plate
+    (:func:`pin_coordinates`' inverse)."""
+    return origin + uv @ rot[:, :2].T - axis * w
+
+
+def at_view_edge(points: np.ndarray, bounds: np.ndarray, margin_mm: float = VIEW_EDGE_MM) -> np.ndarray:
+    """Which points lie within ``margin_mm`` (at their depth) of the view's extent ``bounds``
+    (:func:`view_bounds`): where a surface ends there, the image ended, not the surface."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    z = np.maximum(p[:, 2], 1e-9)
+    m = margin_mm / z
+    x, y = p[:, 0] / z, p[:, 1] / z
+    return (x - bounds[0, 0] < m) | (bounds[1, 0] - x < m) | (y - bounds[0, 1] < m) | (bounds[1, 1] - y < m)
+
+
 def view_bounds(points: np.ndarray, n: int = VIEW_BOUNDS_POINTS) -> np.ndarray | None:
     """The cloud's extent in normalised image coordinates: ``[[x/z min, y/z min], [x/z max, y/z max]]``
     over every k-th point (about ``n``: every row of a scan keeps points within a few pixels of its
@@ -360,13 +383,17 @@ def plate_width_mm(inliers: np.ndarray) -> float:
 
 
 def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int = 0,
-              votes: np.ndarray | None = None, veto: bool = True) -> tuple[list[dict], list[PinposeError]]:
+              votes: np.ndarray | None = None, veto: bool = True,
+              bounds: np.ndarray | None = None) -> tuple[list[dict], list[PinposeError]]:
     """Pins standing off the dominant plate of ``points``, and those of other plates (recursively).
 
     ``votes`` (the network's labels of ``points``, optional) drop candidates it does not call pin
     (unless ``veto`` is False: then they only choose the first plane and split wide groups);
     where it calls enough points plate (``MIN_PLATE_VOTES``), the first plane is fitted on those
     (in a region with more of other steel than of plate, the dominant plane is not the plate).
+
+    ``bounds``: the view's extent (:func:`view_bounds` of the whole scan, which ``points`` may be
+    a part of), so that a face cut by the image's edge is measured on its rim alone.
 
     Off-plate groups no wider than a pin are measured against their own local plate plane; wider
     groups (another joint's plate, a member) are searched again with a plane of their own and,
@@ -403,7 +430,8 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         pts = points[idx]
         if depth < 2 and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
             try:
-                more, errs = find_pins(pts, opts, timer, depth + 1, votes=None if votes is None else votes[idx], veto=veto)
+                more, errs = find_pins(pts, opts, timer, depth + 1, votes=None if votes is None else votes[idx], veto=veto,
+                                       bounds=bounds)
                 found += more
                 errors += errs
             except PinposeError as exc:
@@ -438,7 +466,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
             context = points[cand[near]]
         try:
             with timer.stage("centre"):
-                m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth, context=context)
+                m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth, context=context, bounds=bounds)
         except PinposeError as exc:
             errors.append(exc)
             continue
@@ -649,7 +677,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
     with timer.stage("frame"):
         bounds = view_bounds(points)
     if labels is None:
-        found, errors = find_pins(points, opts, timer)
+        found, errors = find_pins(points, opts, timer, bounds=bounds)
         results = score_pins(found, opts, timer, "whole_cloud", bounds)
     else:
         found, errors = [], []
@@ -657,7 +685,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
             roi = joint_region(points, labels, voxels=voxels)
         if len(roi) >= max(200, opts.min_plane_inliers):
             try:
-                found, errors = find_pins(points[roi], opts, timer, votes=labels[roi])
+                found, errors = find_pins(points[roi], opts, timer, votes=labels[roi], bounds=bounds)
             except PinposeError as exc:
                 errors = [exc]
         results = _dedupe(score_pins(found, opts, timer, "network_roi", bounds))  # a split pin can also be found by recursion
@@ -668,7 +696,8 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
                 plate_roi = joint_region(points, labels, plate=True, voxels=voxels)
             if len(plate_roi) >= max(200, opts.min_plane_inliers):
                 try:
-                    more, errs = find_pins(points[plate_roi], opts, timer, votes=labels[plate_roi], veto=False)
+                    more, errs = find_pins(points[plate_roi], opts, timer, votes=labels[plate_roi], veto=False,
+                                           bounds=bounds)
                 except PinposeError as exc:
                     more, errs = [], [exc]
                 results = _dedupe(results + score_pins(more, opts, timer, "network_plate", bounds))
@@ -680,7 +709,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
             # found pins, a pin found elsewhere by geometry must also be one to the network
             # (further_joints: a further joint every pass labelled background)
             try:
-                more, errs = find_pins(points, opts, timer)
+                more, errs = find_pins(points, opts, timer, bounds=bounds)
             except PinposeError as exc:
                 more, errs = [], [exc]
             more = score_pins(more, opts, timer, "whole_cloud", bounds)

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 import pinpose
+from pinpose import robust
 from pinpose.pin import find_end_face_height
 from pinpose.testing import analytic_scene, plate_pose
 
@@ -320,6 +321,30 @@ def test_a_pin_cut_by_the_image_edge_is_refused_as_out_of_frame():
     assert hidden.quality["rim_in_view"] == 1.0
     whole = pinpose.locate(pts, method="robust", segmentation="none").pins[0]
     assert whole.status == "ok" and whole.quality["rim_in_view"] == 1.0
+
+
+def test_the_image_edge_is_not_taken_for_the_rim(monkeypatch):
+    s = analytic_scene(seed=3)
+    pts, c = s["points"], s["center_mm"]
+    x0 = (c[0] - 0.45 * s["diameter_mm"] / 2) / c[2]  # the frame ends across the face: ~35 % of the rim in view
+    cut = pts[pts[:, 0] / pts[:, 2] < x0]
+    p = pinpose.locate(cut, method="robust", segmentation="none").pins[0]
+    # only the rim in view counts as seen, and the circle is the rim's: the cut's straight edge is no part of it
+    assert p.quality["face_rim_fraction"] <= p.quality["rim_in_view"]
+    assert np.linalg.norm(np.subtract(p.center_mm, c)) < 0.2 and abs(p.quality["diameter_mm"] - 60.0) < 0.7
+    monkeypatch.setattr(robust, "at_view_edge", lambda q, b, margin_mm=3.0: np.zeros(len(q), bool))
+    blind = pinpose.locate(cut, method="robust", segmentation="none").pins[0]
+    # the cut's edge counted as rim: more "rim" seen and a circle pulled off the pin's
+    assert blind.quality["face_rim_fraction"] > p.quality["face_rim_fraction"]
+    assert np.linalg.norm(np.subtract(blind.center_mm, c)) > 2 * np.linalg.norm(np.subtract(p.center_mm, c))
+
+
+def test_at_view_edge_marks_points_within_the_margin_of_the_views_extent():
+    bounds = np.array([[-0.5, -0.4], [0.5, 0.4]])
+    z = 600.0
+    p = np.array([[-0.5 * z + 1.0, 0.0, z], [0.5 * z - 5.0, 0.0, z], [0.0, 0.4 * z - 2.9, z], [0.0, 0.0, z]])
+    assert robust.at_view_edge(p, bounds).tolist() == [True, False, True, False]
+    assert robust.at_view_edge(p, bounds, margin_mm=6.0).tolist() == [True, True, True, False]
 
 
 def test_stray_pin_labels_away_from_the_joint_fall_back_to_the_networks_plate(scene, monkeypatch):

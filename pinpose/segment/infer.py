@@ -435,11 +435,12 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
 
     opts = make_options(method="robust", seed=seed)
     tm = Timer()
+    bounds = robust.view_bounds(pool)
     try:
-        found, _ = robust.find_pins(pool, opts, tm)
+        found, _ = robust.find_pins(pool, opts, tm, bounds=bounds)
     except PinposeError:
         return [], []
-    scored = robust.score_pins(found, opts, tm, "whole_cloud", robust.view_bounds(pool))
+    scored = robust.score_pins(found, opts, tm, "whole_cloud", bounds)
     out, plates = [], []
     for j in sorted(range(len(found)), key=lambda j: -(scored[j]["confidence"] or 0.0)):
         r = scored[j]
