@@ -76,6 +76,22 @@ def test_small_stray_pin_clusters_become_background():
     assert (both[-len(stray):] == 0).all() and _iou(np.r_[truth, np.zeros(len(stray), np.uint8)], both, 1) > 0.97
 
 
+def test_a_stray_pin_patch_does_not_keep_far_steel_called_plate():
+    """Other steel at the end face's height far from the joint, called plate, with a stray pin
+    patch on it: the patch is no pin, so it protects none of the plate labels around it."""
+    pts, truth, net, s = _network_like_labels()
+    c, n, u, v = _plate_frame(s)  # n: toward the camera; c: the end face's centre
+    rng = np.random.default_rng(2)
+    a, b = rng.uniform(-40, 40, (2, 3000))
+    flat = c + 350.0 * u + a[:, None] * u + b[:, None] * v + rng.normal(0, 0.2, (3000, 1)) * n
+    pts2 = np.vstack([pts, flat])
+    net2 = np.r_[net, np.ones(len(flat), np.uint8)]
+    net2[-60:] = 2  # a stray pin patch on it
+    out = refine_labels(pts2, net2)
+    assert (out[-len(flat):] == 0).all()
+    assert _iou(np.r_[truth, np.zeros(len(flat), np.uint8)], out, 1) > 0.97
+
+
 def test_the_plate_beyond_a_shadow_is_plate_too():
     """A strip with no returns (a shadow, a bar lying across) cuts the plate in two; the far part,
     which the pin does not stand on, is half plate to the network and all plate after."""

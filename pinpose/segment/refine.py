@@ -18,7 +18,8 @@ pin. So (:func:`refine_plate`):
    ``BEHIND_MM`` behind the plate's face become background (the pin seen stands out of its
    plate toward the camera).
 4. Plate labels off that plate and farther than ``keep_mm`` from every pin point (washers and
-   rings stand on the plate around the pin, so they stay) become background, except on the
+   rings stand on the plate around the pin, so they stay), or farther than ``JOINT_REACH_MM``
+   from every pin cluster that is no stray patch, become background, except on the
    plate's own edges: up to ``EDGE_DEPTH_MM`` behind its face and within ``EDGE_GAP_MM`` of its
    outline.
 
@@ -68,6 +69,14 @@ PIN_HEIGHT_MM = 150.0
 COPLANAR_SHARE = 0.05
 #: A pin stands on the patch nearest its projected points within this distance (a washer's width).
 FOOT_GAP_MM = 25.0
+#: Plate labels off the plate are kept near pin labels (washers, rings, the inner plate) only
+#: within this distance of a pin cluster that :func:`drop_stray_pins` keeps: a stray pin patch on
+#: far steel protected the plate labels around it, other steel at the end face's height that the
+#: paper method's densest slab then took in (seed 2700 scene 19: a flat 340 mm from the pin, 20 mm
+#: off the plate). Development splits (seeds 2300-2800, 100 scenes each): mIoU unchanged or up
+#: (2700 +0.07), paper end to end on undamaged scenes 116 -> 119 of 180 (true labels 124); 150 mm
+#: and 300 mm gave +0.01 / -0.04 points of mIoU and 3 / 1 scenes
+JOINT_REACH_MM = 200.0
 #: Plate labels up to this far behind the plate's face and within ``EDGE_GAP_MM`` of its outline
 #: (in the plane) are the plate's own edges (lug plates are 20–40 mm thick) and stay plate.
 EDGE_DEPTH_MM = 40.0
@@ -307,6 +316,10 @@ def refine_plate(
     off = np.flatnonzero(off)
     if len(off):
         dist, _ = cKDTree(pin_pts).query(points_mm[off], k=1, distance_upper_bound=keep_mm)
+        joint = points_mm[drop_stray_pins(points_mm, out) == 2]
+        if len(joint):  # ... and within a joint's reach of a pin that is no stray patch
+            d_joint, _ = cKDTree(joint).query(points_mm[off], k=1, distance_upper_bound=JOINT_REACH_MM)
+            dist[~np.isfinite(d_joint)] = np.inf
         drop = off[~np.isfinite(dist)]
         if len(drop):
             # the plate's own edges: just behind its face, along its outline
