@@ -272,3 +272,27 @@ def test_the_segmentation_search_gives_a_missed_joint_a_crop_and_its_plate():
     assert crops == [] and len(plates) == 1
     assert searched_views(model, pts, pool, np.zeros(len(pool), np.uint8), [], fine, D.N_POINTS,
                           np.random.default_rng(0), 0, 1, 0) == ([], [])
+
+
+def test_the_segmentation_search_crops_a_pin_refused_only_for_running_out_of_the_image(monkeypatch):
+    """A pin that geometry refuses because its face runs out of the image is a pin all the same
+    (``SEARCH_REFUSED``): it gets its crop; one refused for anything else does not."""
+    from pinpose import robust
+    from pinpose.segment import data as D
+    from pinpose.segment.infer import get_model, searched_views
+
+    s = analytic_scene(seed=3, tilt_deg=(12.0, -8.0, 0.0))
+    pts, c = s["points"], np.asarray(s["center_mm"], float)
+    model, _ = get_model()
+    fine = D.voxel_downsample(pts, D.FINE_VOXEL_MM)
+    pool = pts[fine]
+    score = robust.score_pins
+    for reason, crops_expected in (("END_FACE_OUT_OF_FRAME", 1), ("RIM_NOT_SEEN", 0)):
+        def refused(found, *a, _reason=reason, **k):
+            return [{**r, "status": "rejected", "reason": _reason, "confidence": 0.0} for r in score(found, *a, **k)]
+        monkeypatch.setattr(robust, "score_pins", refused)
+        crops, plates = searched_views(model, pts, pool, np.zeros(len(pool), np.uint8), [], fine, D.N_POINTS,
+                                       np.random.default_rng(0), 0, 1, 2)
+        assert len(crops) == crops_expected and len(plates) == crops_expected, reason
+        if crops:
+            assert np.linalg.norm(crops[0][0].center_mm - c) < 1.0

@@ -65,6 +65,10 @@ CONFIRM_MIN_PIN_SHARE = 0.5
 CONFIRM_MIN_FACE_POINTS = 20
 SEARCH_COVERED_MM = 40.0
 SEARCH_MAX_CROPS = 2
+#: The search also crops pins that geometry refuses for these reasons only: a face that runs out of
+#: the image is a pin all the same (the robot must be told to aim at it), and every pass of the
+#: network, which learnt its joints whole, can miss one cut by the image's edge
+SEARCH_REFUSED = frozenset({"END_FACE_OUT_OF_FRAME"})
 _LOCK = threading.Lock()
 
 
@@ -416,8 +420,9 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
     """Fine crops on joints that the network's passes missed and geometry finds, and the plates
     that geometry finds under the pins the network confirms.
 
-    The pool is searched for pins by geometry alone (:func:`pinpose.robust.find_pins`, accepted
-    poses only, most confident first). A pin whose end face the labels so far call pin
+    The pool is searched for pins by geometry alone (:func:`pinpose.robust.find_pins`: accepted
+    poses, most confident first, then those refused only for a face that runs out of the image,
+    ``SEARCH_REFUSED``). A pin whose end face the labels so far call pin
     (:func:`face_pin_share` at least ``CONFIRM_MIN_PIN_SHARE``) from a crop centred within
     ``SEARCH_COVERED_MM`` of it is confirmed as it is; any other gets a fine crop centred on its
     face (the view the network knows best), kept when the network, seeing it there, calls the
@@ -444,7 +449,7 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
     out, plates = [], []
     for j in sorted(range(len(found)), key=lambda j: -(scored[j]["confidence"] or 0.0)):
         r = scored[j]
-        if r["status"] != "ok":
+        if r["status"] != "ok" and r["reason"] not in SEARCH_REFUSED:
             continue
         c, n, rad = r["center_mm"], r["rotation"][:, 2], 0.5 * r["quality"]["diameter_mm"]
         plate = (found[j]["plate_normal"], found[j]["plate_point"])
