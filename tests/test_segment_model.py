@@ -274,6 +274,22 @@ def test_the_segmentation_search_gives_a_missed_joint_a_crop_and_its_plate():
                           np.random.default_rng(0), 0, 1, 0) == ([], [])
 
 
+def test_segment_info_gives_what_the_refinement_got():
+    """``info``'s pool and search plates let a caller refine the unrefined labels itself
+    (bench/refine_reach.py) and get exactly what ``segment(refine=True)`` gives."""
+    from pinpose.segment.infer import get_model, segment
+    from pinpose.segment.refine import refine_labels
+
+    s = analytic_scene(seed=3, tilt_deg=(12.0, -8.0, 0.0))
+    model, _ = get_model()
+    info: dict = {}
+    raw = segment(s["points"], model=model, refine=False, info=info)
+    assert len(info["plates"]) == 1 and angle_deg(info["plates"][0][0], s["normal"]) < 0.5
+    pool = s["points"][info["pool_index"]]
+    again = refine_labels(pool, raw[info["pool_index"]], seed=0, plates=info["plates"])[info["pool_inverse"]]
+    assert np.array_equal(again, segment(s["points"], model=model))
+
+
 def test_the_segmentation_search_crops_a_pin_refused_only_for_running_out_of_the_image(monkeypatch):
     """A pin that geometry refuses because its face runs out of the image is a pin all the same
     (``SEARCH_REFUSED``): it gets its crop; one refused for anything else does not."""

@@ -280,9 +280,10 @@ def segment(
         calls the face pin there (at most ``SEARCH_MAX_CROPS``), and the local plates of the pins
         the network confirms are the refinement's first planes (:func:`searched_views`).
     threads : torch intra-op threads for this call (default :func:`default_threads`).
-    info : if a dict, filled with timings (ms), the joint centres found and the 2 mm voxels the
+    info : if a dict, filled with timings (ms), the joint centres found, the 2 mm voxels the
         labels were decided on (``pool_index``: the first point of each voxel; ``pool_inverse``:
-        the voxel of every input point).
+        the voxel of every input point) and the search's ``plates`` (what ``refine_labels`` got,
+        or would have with ``refine=True``).
     """
     pts = np.asarray(points_mm, dtype=np.float64)
     origins = DEFAULT_ORIGINS if origins is None else int(origins)
@@ -381,6 +382,7 @@ def segment(
         info["coarse_voxel_mm"] = cvox
         info["pool_index"] = fine_pool  # the 2 mm voxels: the first point of each ...
         info["pool_inverse"] = inv  # ... and the voxel of every input point (its label is the voxel's)
+        info["plates"] = plates  # the search's plates (normal, point), tried first by the refinement
     return out
 
 
