@@ -23,6 +23,9 @@ RAMPS: tuple[tuple[str, float, float], ...] = (
 #: below this share) is refused ``END_FACE_OUT_OF_FRAME`` instead: the rest of the rim was never in
 #: the image, so the robot should aim the camera at the pin (not clean it, not give up on it).
 IN_VIEW_SHARE = 0.9
+#: ... and so is one without a rim circle (``rim_in_view`` unknown) whose face's outermost points
+#: lie at the view's edge for at least this share of its sectors (``rim_at_view_edge``)
+EDGE_SHARE = 0.1
 #: Reject below this confidence.
 THRESHOLD = 0.5
 #: Hard limits: (figure, comparison, limit, reason code).
@@ -105,6 +108,16 @@ def corroborated(quality: dict) -> bool:
             and quality.get("side_wall_fraction", 0.0) >= CORROBORATING_SHARE)
 
 
+def out_of_frame(quality: dict) -> bool:
+    """Whether the end face runs out of the image: less than :data:`IN_VIEW_SHARE` of the fitted
+    rim inside the view, or, without a rim circle, :data:`EDGE_SHARE` of the face's outermost
+    points at the view's edge."""
+    seen = quality.get("rim_in_view")
+    if seen is not None:
+        return seen < IN_VIEW_SHARE
+    return (quality.get("rim_at_view_edge") or 0.0) >= EDGE_SHARE
+
+
 def score(quality: dict) -> tuple[float, str | None]:
     """Confidence of one pin and the reason code when it is rejected (``None`` when accepted)."""
     both = corroborated(quality)
@@ -113,8 +126,7 @@ def score(quality: dict) -> tuple[float, str | None]:
             continue
         v = quality.get(key)
         if v is not None and ((op == "<" and v < limit) or (op == ">" and v > limit)):
-            seen = quality.get("rim_in_view")
-            if code == "RIM_NOT_SEEN" and seen is not None and seen < IN_VIEW_SHARE:
+            if code == "RIM_NOT_SEEN" and out_of_frame(quality):
                 code = "END_FACE_OUT_OF_FRAME"
             return 0.0, code
     if quality.get("centre_source") == "centroid":

@@ -255,8 +255,11 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     r_rough = np.hypot(*(rim_uv - rough).T)
     outer = rim_uv[r_rough >= 0.5 * np.percentile(r_rough, 99)]  # the rim is among the outer points
     rim = centre.rim_samples(outer, rough, bins=bins)
+    edge_share = None
     if bounds is not None:
-        rim = rim[~at_view_edge(_uv_to_camera(rim, pl.point, rot, axis, w_face), bounds)]
+        edge = at_view_edge(_uv_to_camera(rim, pl.point, rot, axis, w_face), bounds)
+        edge_share = float(edge.mean()) if len(edge) else 0.0
+        rim = rim[~edge]
     # one rim sample per sector: with fewer than 36 sectors (a sparse face) the coverage is counted
     # in those, or a whole rim could never show more than bins / 36 of itself
     c_face = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed, coverage_bins=min(36, bins))
@@ -322,6 +325,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "end_face_height_mm": float(w_c),
         "pin_range_mm": [max(0.5, face_h - 6.0), face_h + 6.0] if opts.pin_range_mm is None else list(opts.pin_range_mm),
         "end_face_points": n_face,
+        "end_face_extent_mm": float(rmax),
+        "rim_at_view_edge": edge_share,
         "end_face_fill": fill,
         "face_beyond_rim": face_beyond_rim(context, pl.point, axis, rot, centre_uv, radius, w_face, half, n_face),
         "face_beyond_rim_sector": _max_or_none(face_beyond_rim(context, pl.point, axis, rot, centre_uv, radius,

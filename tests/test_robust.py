@@ -223,6 +223,12 @@ def test_a_rim_seen_in_part_is_accepted_when_the_side_wall_agrees():
                "centre_source": "face_rim", "rim_wall_disagreement_mm": 0.0, "rim_in_view": 1.0}
     assert confidence.score(partial) == (0.0, "RIM_NOT_SEEN")
     assert confidence.score({**partial, "rim_in_view": 0.4}) == (0.0, "END_FACE_OUT_OF_FRAME")
+    # no rim circle at all: the face's outermost points at the view's edge say where the rest went
+    none = {**partial, "centre_source": "centroid", "rim_fraction": 0.0, "face_rim_fraction": 0.0,
+            "rim_in_view": None, "rim_at_view_edge": 0.3}
+    assert confidence.score(none) == (0.0, "END_FACE_OUT_OF_FRAME")
+    assert confidence.score({**none, "rim_at_view_edge": 0.0}) == (0.0, "RIM_NOT_SEEN")
+    assert confidence.score({**none, "rim_at_view_edge": None}) == (0.0, "RIM_NOT_SEEN")
     both = {**partial, "centre_source": "face_rim+side_wall", "side_wall_fraction": 0.4,
             "rim_fraction": 0.4, "rim_wall_disagreement_mm": 0.6}
     assert confidence.corroborated(both)
@@ -331,6 +337,10 @@ def test_the_image_edge_is_not_taken_for_the_rim(monkeypatch):
     p = pinpose.locate(cut, method="robust", segmentation="none").pins[0]
     # only the rim in view counts as seen, and the circle is the rim's: the cut's straight edge is no part of it
     assert p.quality["face_rim_fraction"] <= p.quality["rim_in_view"]
+    assert 0.2 < p.quality["rim_at_view_edge"] < 0.5  # the sectors that end at the cut
+    whole = pinpose.locate(pts, method="robust", segmentation="none").pins[0]
+    assert whole.quality["rim_at_view_edge"] == 0.0
+    assert abs(whole.quality["end_face_extent_mm"] - 0.5 * s["diameter_mm"]) < 2.0
     assert np.linalg.norm(np.subtract(p.center_mm, c)) < 0.2 and abs(p.quality["diameter_mm"] - 60.0) < 0.7
     monkeypatch.setattr(robust, "at_view_edge", lambda q, b, margin_mm=3.0: np.zeros(len(q), bool))
     blind = pinpose.locate(cut, method="robust", segmentation="none").pins[0]

@@ -454,6 +454,8 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
         if r["status"] != "ok" and r["reason"] not in SEARCH_REFUSED:
             continue
         c, n, rad = r["center_mm"], r["rotation"][:, 2], 0.5 * r["quality"]["diameter_mm"]
+        if not np.isfinite(rad):  # no rim circle (a face cut by the image's edge): the face seen
+            rad = r["quality"]["end_face_extent_mm"]
         plate = (found[j]["plate_normal"], found[j]["plate_point"])
         share, m = face_pin_share(pool, pool_lab, c, n, rad)
         near = min((np.linalg.norm(np.subtract(v.center_mm, c)) for v in views), default=np.inf)
