@@ -69,8 +69,13 @@ RIM_LIMITS = frozenset({"rim_fraction", "face_rim_fraction"})
 #: within ``CORROBORATED_MM``. On the calibration and development splits every pin refused for
 #: its rim (``RIM_NOT_SEEN``, ``END_FACE_OUT_OF_FRAME``) whose two cues agreed so was located within
 #: 0.35 mm (face rim 26-39 %, wall 33-44 %, 0.44-0.92 mm apart), and no candidate away from a pin had both.
+#: Stop 20: 0.25 -> 0.2. The face rim of a face cut by the image's edge no longer counts the cut
+#: as rim (about two sectors of 36 fewer), and of the 1,313 candidates the whole-cloud search scores
+#: on the calibration, tuning and development splits (seeds 8000, 7000, 8500, 8600, 8700), all 275
+#: whose cues agree within 1 mm at 17 % or more each are within 1.5 mm of a true pin
+#: (``bench/corroboration_census.py``; one of them, 0.32 mm off, lies between 20 and 25 %).
 CORROBORATED_MM = 1.0
-CORROBORATING_SHARE = 0.25
+CORROBORATING_SHARE = 0.2
 #: Figures a corroborated rim does not need: how much of one circle was seen, and the face's
 #: centroid (the centroid of a face seen in part is not its centre).
 CORROBORATED_SKIPS = frozenset({"rim_fraction", "centroid_offset_mm"})

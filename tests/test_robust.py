@@ -236,7 +236,8 @@ def test_a_rim_seen_in_part_is_accepted_when_the_side_wall_agrees():
     assert confidence.score({**both, "rim_in_view": 0.4}) == (1.0, None)
     # cues that disagree, or a wall seen too little, corroborate nothing
     assert confidence.score({**both, "rim_wall_disagreement_mm": 1.5}) == (0.0, "RIM_NOT_SEEN")
-    assert confidence.score({**both, "side_wall_fraction": 0.2}) == (0.0, "RIM_NOT_SEEN")
+    assert confidence.score({**both, "side_wall_fraction": 0.15}) == (0.0, "RIM_NOT_SEEN")
+    assert confidence.score({**both, "side_wall_fraction": 0.22, "face_rim_fraction": 0.22})[1] is None  # 20 % each suffice
     assert confidence.score({**both, "face_rim_fraction": 0.1}) == (0.0, "RIM_NOT_SEEN")
     # the other limits still hold
     assert confidence.score({**both, "end_face_fill": 0.1}) == (0.0, "END_FACE_IS_A_RING")
