@@ -179,7 +179,8 @@ marks the joint region and vetoes non-pins, the geometry does the rest; when tha
 accepted pin, the whole cloud is searched by geometry). Both get the segmentation's default
 {DEFAULT_ORIGINS} more coarse passes with a moved origin (joints far from the image centre) and its search by
 geometry (since stop 19: a joint every pass missed gets a crop of its own when geometry finds its pin
-and the network confirms it there; docs/model-card.md, step 5b). Wall time
+and the network confirms it there; since stop 20 also a pin geometry refuses only because its face
+runs out of the image; docs/model-card.md, step 5b). Wall time
 {arun['wall_s']:.0f} s, {arun['config']['workers']} worker(s).
 
 {accepted_lines(arecs)}
@@ -195,7 +196,10 @@ and the network confirms it there; docs/model-card.md, step 5b). Wall time
 By how much of each pin's end-face rim lies inside the image (`frame_table.md`: the true rim
 circle projected with truth.json's camera; occlusion not counted). A pin counts as in view, and is
 scored above, from 30 returns on the pin; a further joint at the image's edge can have its end face
-mostly or wholly outside the frame, where no method can see the centre it is asked for.
+mostly or wholly outside the frame, where no method can see the centre it is asked for. Since
+stop 20 the robust method measures such a face on its rim alone (the face's outermost points at the
+image's edge are not its rim) and refuses it `END_FACE_OUT_OF_FRAME` unless the rim in view and
+the side wall agree (the corroborated rim): the cell should aim the camera at the pin.
 
 {frame_md}
 
