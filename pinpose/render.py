@@ -304,7 +304,7 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
                 ax.scatter(uv[m, 0], uv[m, 1], s=1.5, c=s["slab"][keep][m], cmap=cmap, vmin=0, vmax=max(1, n_slabs - 1),
                            lw=0, label="pin band, by slab", rasterized=True)
             elif m.any():  # no slabs (robust): the band between the pin range's ends, one colour
-                ax.scatter(uv[m, 0], uv[m, 1], s=1.5, c=cmap(0.15), lw=0, label="pin (within its pin range)",
+                ax.scatter(uv[m, 0], uv[m, 1], s=1.5, color=cmap(0.15), lw=0, label="pin (within its pin range)",
                            rasterized=True)
         if best is not None:
             m = s["band"] & (s["slab"] == best)
@@ -322,13 +322,19 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
             r = cam(circle)
             ax.plot(r[:, 0], r[:, 1], "--", color="#e31a1c", lw=1.4, label="fitted pin circle", zorder=6)
         o = cam(np.asarray(pin["center_mm"]))[0]
-        ax.plot(*o, marker="+", ms=22, mew=2.5, color="black", zorder=8)
-        ax.plot(*o, marker="o", ms=7, mfc="yellow", mec="black", zorder=9, label="end-face centre")
-        _draw_axes(ax, cam, pin, _axes_length(pts, pin, s["band"]))
+        if pin.get("status", "ok") == "ok":
+            ax.plot(*o, marker="+", ms=22, mew=2.5, color="black", zorder=8)
+            ax.plot(*o, marker="o", ms=7, mfc="yellow", mec="black", zorder=9, label="end-face centre")
+            _draw_axes(ax, cam, pin, _axes_length(pts, pin, s["band"]))
+        else:  # no pose to act on: where it was found, and why not (the numbers below)
+            ax.plot(*o, marker="X", ms=11, mfc="white", mec="#e31a1c", mew=1.8, zorder=9,
+                    label="rejected pin (no pose)")
     _draw_truth(ax, cam, truth)
     if pins:
         text = "\n\n".join(_numbers(res, p) for p in pins)
-        ax.text(0.01, 0.99, text, transform=ax.transAxes, va="top", ha="left", family="monospace", fontsize=8.5,
+        # below the picture, not on it: a pin in the image's corner (one refused for running out of
+        # the frame) stays visible
+        ax.text(0.0, -0.11, text, transform=ax.transAxes, va="top", ha="left", family="monospace", fontsize=8.5,
                 bbox=dict(boxstyle="round", fc="white", ec="0.6", alpha=0.9), zorder=10)
     else:
         ax.text(0.5, 0.5, "no pin located", transform=ax.transAxes, ha="center", fontsize=14, color="red")

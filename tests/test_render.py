@@ -142,3 +142,22 @@ def test_the_caption_names_a_refusals_reason():
     assert "pin 1 (robust, rejected: END_FACE_OUT_OF_FRAME)" in render._numbers({"method": "robust"}, pin)
     ok = dict(pin, status="ok", reason=None)
     assert "pin 1 (robust, ok)\n" in render._numbers({"method": "robust"}, ok)
+
+
+def test_a_rejected_pin_is_drawn_as_a_refusal_not_a_pose(tmp_path, monkeypatch):
+    """A pin refused (here its face runs out of the image) is marked where it was found, with no
+    centre marker and no frame axes: there is no pose to act on."""
+    s = analytic_scene(seed=3, width=320, height=240)
+    pts, c = s["points"], s["center_mm"]
+    cut = pts[pts[:, 0] / pts[:, 2] < (c[0] - 0.45 * s["diameter_mm"] / 2) / c[2]]
+    res = pinpose.locate(cut, method="robust", segmentation="none")
+    assert res.pins[0].status == "rejected"
+    seen = []
+    legend = render._legend
+    monkeypatch.setattr(render, "_legend", lambda ax: (seen.extend(ax.get_legend_handles_labels()[1]), legend(ax)))
+    _png(render.render_locate(cut, res, tmp_path / "refused.png"))
+    assert "rejected pin (no pose)" in seen and "end-face centre" not in seen
+    whole = pinpose.locate(pts, method="robust", segmentation="none")
+    seen.clear()
+    _png(render.render_locate(pts, whole, tmp_path / "whole.png"))
+    assert "end-face centre" in seen and "rejected pin (no pose)" not in seen
