@@ -69,6 +69,11 @@ SEARCH_MAX_CROPS = 2
 #: the image is a pin all the same (the robot must be told to aim at it), and every pass of the
 #: network, which learnt its joints whole, can miss one cut by the image's edge
 SEARCH_REFUSED = frozenset({"END_FACE_OUT_OF_FRAME"})
+#: ... and such a pin's crop is kept only when the network calls this share of its face pin (it has
+#: no accepted pose to vouch for it: seed 2800 scene 43, a clutter item at the image's edge, 0.55,
+#: against a real pin cut by the edge, seed 8600 scene 50, 1.0; real further pins confirmed so
+#: scored 0.84-1.0)
+SEARCH_REFUSED_MIN_SHARE = 0.8
 _LOCK = threading.Lock()
 
 
@@ -428,7 +433,7 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
     (:func:`face_pin_share` at least ``CONFIRM_MIN_PIN_SHARE``) from a crop centred within
     ``SEARCH_COVERED_MM`` of it is confirmed as it is; any other gets a fine crop centred on its
     face (the view the network knows best), kept when the network, seeing it there, calls the
-    face pin.
+    face pin (``SEARCH_REFUSED_MIN_SHARE`` of it for a refused pin).
 
     Returns
     -------
@@ -465,7 +470,7 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
         if len(out) >= k:
             continue
         seen = centred_pass(model, pts, c, n, rad, n_points, rng, candidates=fine_pool, tta=fine_tta)
-        if seen is not None and network_confirms(*seen[2:]):
+        if seen is not None and network_confirms(*seen[2:]) and (r["status"] == "ok" or seen[2] >= SEARCH_REFUSED_MIN_SHARE):
             out.append(seen[:2])
             plates.append(plate)
     return out, plates
