@@ -312,3 +312,11 @@ def test_the_segmentation_search_crops_a_pin_refused_only_for_running_out_of_the
         assert len(crops) == crops_expected and len(plates) == crops_expected, reason
         if crops:
             assert np.linalg.norm(crops[0][0].center_mm - c) < 1.0
+    # a refused pin needs a clearer word from the network than an accepted one
+    from pinpose.segment import infer
+
+    monkeypatch.setattr(robust, "score_pins", lambda found, *a, **k: [
+        {**r, "status": "rejected", "reason": "END_FACE_OUT_OF_FRAME", "confidence": 0.0} for r in score(found, *a, **k)])
+    monkeypatch.setattr(infer, "SEARCH_REFUSED_MIN_SHARE", 1.01)
+    assert searched_views(model, pts, pool, np.zeros(len(pool), np.uint8), [], fine, D.N_POINTS,
+                          np.random.default_rng(0), 0, 1, 2) == ([], [])
