@@ -470,7 +470,8 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
         if len(out) >= k:
             continue
         seen = centred_pass(model, pts, c, n, rad, n_points, rng, candidates=fine_pool, tta=fine_tta)
-        if seen is not None and network_confirms(*seen[2:]) and (r["status"] == "ok" or seen[2] >= SEARCH_REFUSED_MIN_SHARE):
+        clear = r["status"] == "ok" or (seen is not None and seen[2] >= SEARCH_REFUSED_MIN_SHARE)
+        if seen is not None and network_confirms(*seen[2:]) and clear:
             out.append(seen[:2])
             plates.append(plate)
     return out, plates
