@@ -6,8 +6,9 @@ those whose two cues agree are real pins.
 For every scene the robust method's geometry alone runs on the whole cloud (``robust.find_pins``
 and ``robust.score_pins``, as the fallback and ``--further-joints`` do: the search that meets the
 most non-pins). Each scored candidate, accepted or not, is matched to the nearest true pin. For
-each share ``s`` the candidates whose face rim and side wall were both fitted over at least ``s``
-of their circles with centres within ``confidence.CORROBORATED_MM`` are counted: how many lie
+each share ``s`` the candidates that ``confidence.corroborated(quality, s)`` calls corroborated
+(face rim and side wall both fitted over at least ``s`` of their circles, centres within
+``confidence.CORROBORATED_MM``) are counted: how many lie
 within 1.5 mm of a true pin (correct), how many do not (wrong), and, of those the rim limits
 alone would refuse, how many are correct. Prints a markdown table.
 """
@@ -52,10 +53,7 @@ def main() -> None:
     print("| share of each circle | both cues agree | within 1.5 mm of a pin | wrong | refused by the rim limits alone (correct) |")
     print("|---|---|---|---|---|")
     for share in (float(x) for x in a.shares.split(",")):
-        both = [(dist, q) for dist, q in rows
-                if q.get("centre_source") == "face_rim+side_wall"
-                and q.get("rim_wall_disagreement_mm", np.inf) <= confidence.CORROBORATED_MM
-                and q.get("face_rim_fraction", 0.0) >= share and q.get("side_wall_fraction", 0.0) >= share]
+        both = [(dist, q) for dist, q in rows if confidence.corroborated(q, share)]
         limited = [(dist, q) for dist, q in both
                    if min(q.get("face_rim_fraction", 0.0), q.get("rim_fraction", 0.0)) < rim_limit]
         good = sum(dist <= 1.5 for dist, _ in both)

@@ -104,13 +104,14 @@ def ramp(value: float, good: float, bad: float) -> float:
     return float(min(1.0, max(0.0, t)))
 
 
-def corroborated(quality: dict) -> bool:
+def corroborated(quality: dict, share: float = CORROBORATING_SHARE) -> bool:
     """True when the end face's rim and the side wall were both fitted, each over at least
-    :data:`CORROBORATING_SHARE` of its circle, and their centres agree within :data:`CORROBORATED_MM`."""
+    ``share`` (:data:`CORROBORATING_SHARE`) of its circle, and their centres agree within
+    :data:`CORROBORATED_MM`."""
     return (quality.get("centre_source") == "face_rim+side_wall"
             and quality.get("rim_wall_disagreement_mm", math.inf) <= CORROBORATED_MM
-            and quality.get("face_rim_fraction", 0.0) >= CORROBORATING_SHARE
-            and quality.get("side_wall_fraction", 0.0) >= CORROBORATING_SHARE)
+            and quality.get("face_rim_fraction", 0.0) >= share
+            and quality.get("side_wall_fraction", 0.0) >= share)
 
 
 def out_of_frame(quality: dict) -> bool:

@@ -318,7 +318,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     rmax = np.percentile(r_face, 98) if len(r_face) else 0.0
     ring = (r_face > 0.55 * rmax) & (r_face < 0.95 * rmax)
     w_c = float(np.median(w[face][ring])) if ring.sum() >= 20 else w_face
-    c3 = pl.point + rot[:, 0] * centre_uv[0] + rot[:, 1] * centre_uv[1] - axis * w_c
+    c3 = _uv_to_camera(centre_uv, pl.point, rot, axis, w_c)
     quality = {
         **pl.quality(),
         "pin_points": int(len(pts)),

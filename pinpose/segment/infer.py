@@ -470,8 +470,8 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
         if len(out) >= k:
             continue
         seen = centred_pass(model, pts, c, n, rad, n_points, rng, candidates=fine_pool, tta=fine_tta)
-        clear = r["status"] == "ok" or (seen is not None and seen[2] >= SEARCH_REFUSED_MIN_SHARE)
-        if seen is not None and network_confirms(*seen[2:]) and clear:
+        need = CONFIRM_MIN_PIN_SHARE if r["status"] == "ok" else SEARCH_REFUSED_MIN_SHARE
+        if seen is not None and network_confirms(*seen[2:], min_share=need):
             out.append(seen[:2])
             plates.append(plate)
     return out, plates
@@ -523,10 +523,12 @@ def centred_pass(model, pts: np.ndarray, center_mm, normal, radius_mm: float, n_
     return (view, lab, *face_pin_share(pts[idx], ulab, c, normal, radius_mm))
 
 
-def network_confirms(share: float, points: int) -> bool:
+def network_confirms(share: float, points: int, min_share: float = CONFIRM_MIN_PIN_SHARE) -> bool:
     """Whether a centred pass's word on a pin found by geometry (:func:`centred_pass`) confirms it:
-    ``CONFIRM_MIN_PIN_SHARE`` of its end face called pin, over ``CONFIRM_MIN_FACE_POINTS`` or more."""
-    return share >= CONFIRM_MIN_PIN_SHARE and points >= CONFIRM_MIN_FACE_POINTS
+    ``min_share`` (:data:`CONFIRM_MIN_PIN_SHARE`; a refused pin's search crop asks
+    :data:`SEARCH_REFUSED_MIN_SHARE`) of its end face called pin, over ``CONFIRM_MIN_FACE_POINTS``
+    or more."""
+    return share >= min_share and points >= CONFIRM_MIN_FACE_POINTS
 
 
 def face_pin_share(points_mm: np.ndarray, labels: np.ndarray, center_mm, normal, radius_mm: float) -> tuple[float, int]:
