@@ -175,3 +175,49 @@ def test_with_the_oracle_a_far_off_answer_is_a_wrong_pose_not_a_missed_pin(datas
     (r,) = recs
     assert r["status"] == "ok" and r["code"] is None
     assert r["errors"]["centre"] > 30 and not is_success(r, 1.5, 1.5)
+
+
+def test_a_pin_whose_end_face_lies_wholly_outside_the_image_is_not_scored(dataset, tmp_path):
+    """A truth pin with returns on its side wall but no part of its end face's rim in the image has
+    no end face to measure: recorded as not_visible (with why, and the share in the image), and
+    left out of the metrics; the pin in view is scored as before."""
+    import shutil
+
+    from pinpose.bench.runner import run_scene
+
+    src = dataset / "scene_0000"
+    f = tmp_path / "scene_0000"
+    shutil.copytree(src, f)
+    truth = json.loads((f / "truth.json").read_text())
+    labels, inst = np.load(f / "labels.npy"), np.load(f / "instances.npy")
+    # 40 plate returns become pin 1's side wall; its end face lies 40 mm past the image's left edge
+    bg = np.flatnonzero(labels == 1)[:40]
+    labels[bg], inst[bg] = 2, 1
+    np.save(f / "labels.npy", labels), np.save(f / "instances.npy", inst)
+    z = 450.0
+    x = -(119.5 / truth["camera"]["fx"]) * z - 40.0 - 0.5 * truth["pins"][0]["diameter_mm"]
+    truth["pins"].append(dict(truth["pins"][0], id=1, center_mm=[x, 0.0, z]))
+    (f / "truth.json").write_text(json.dumps(truth))
+    recs = run_scene(str(f), ["robust"], "none", 0)
+    by_id = {r["pin_id"]: r for r in recs}
+    assert by_id[1]["status"] == "not_visible" and "wholly outside the image" in by_id[1]["message"]
+    assert by_id[1]["end_face_in_image"] == 0.0
+    assert by_id[0]["status"] == "ok" and by_id[0]["end_face_in_image"] == 1.0
+    s = summarize(recs)
+    assert s["n"] == 1 and s["not_visible"] == 1
+
+
+def test_accepted_poses_at_a_pin_out_of_view_are_counted():
+    """An accepted pose at a truth pin out of view (and at no pin in view) is counted apart from the
+    poses at no pin; one at a pin in view, or a rejected one, is not."""
+    from types import SimpleNamespace as NS
+
+    from pinpose.bench.runner import accepted_out_of_view, unmatched_accepted
+
+    truth = [{"id": 0, "center_mm": [0, 0, 500], "diameter_mm": 60.0},
+             {"id": 1, "center_mm": [300, 0, 520], "diameter_mm": 60.0}]
+    res = NS(pins=[NS(status="ok", center_mm=[0.4, 0, 500]), NS(status="ok", center_mm=[310, 5, 520]),
+                   NS(status="rejected", center_mm=[300, 0, 520]), NS(status="ok", center_mm=[-200, 80, 600])])
+    assert accepted_out_of_view(res, truth, hidden=[1]) == 1
+    assert accepted_out_of_view(res, truth, hidden=[]) == 0
+    assert unmatched_accepted(res, truth) == 1

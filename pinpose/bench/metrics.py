@@ -94,10 +94,16 @@ def _pct(x: Sequence[float], q: float) -> float:
 def summarize(records: Sequence[dict]) -> dict:
     """Aggregates of one method's records (one per pin).
 
-    ``n`` (pins in view; ``not_visible`` ones are counted apart and left out); ``failures`` (reported: errors and rejections) with counts by code; ``success`` at each
-    tolerance (fraction of all pins); ``mse``/``mae`` per axis over the poses returned; medians and
-    90th percentiles of the centre and normal errors; time per stage (median, p90, ms).
+    ``n`` (pins in view; ``not_visible`` ones, too few returns or the end face wholly outside the
+    image, are counted apart and left out); ``failures`` (reported: errors and rejections) with
+    counts by code; ``success`` at each tolerance (fraction of all pins); ``mse``/``mae`` per axis
+    over the poses returned; medians and 90th percentiles of the centre and normal errors; time per
+    stage (median, p90, ms); ``accepted_no_pin`` and ``accepted_out_of_view``: accepted poses far
+    from every truth pin, and at a pin out of view only (summed over the records that carry them,
+    each scene's first record of a whole-scene run).
     """
+    extra = {k: int(sum(r.get(src, 0) or 0 for r in records))
+             for k, src in (("accepted_no_pin", "unmatched_accepted"), ("accepted_out_of_view", "accepted_out_of_view"))}
     hidden = sum(r.get("status") == "not_visible" for r in records)
     records = [r for r in records if r.get("status") != "not_visible"]
     n = len(records)
@@ -106,7 +112,8 @@ def summarize(records: Sequence[dict]) -> dict:
     for r in records:
         if r.get("status") != "ok":
             codes[r.get("code") or "REJECTED"] = codes.get(r.get("code") or "REJECTED", 0) + 1
-    out = {"n": n, "not_visible": hidden, "posed": len(posed), "failures": n - len(posed), "failure_codes": codes, "success": {}}
+    out = {"n": n, "not_visible": hidden, "posed": len(posed), "failures": n - len(posed), "failure_codes": codes,
+           **extra, "success": {}}
     for tm, td in TOLERANCES:
         k = sum(is_success(r, tm, td) for r in records)
         out["success"][f"{tm:g}/{td:g}"] = {"count": int(k), "rate": k / n if n else float("nan")}

@@ -262,7 +262,7 @@ def write_report(out: str | Path, run: Optional[dict] = None, records: Optional[
     n_scenes = len(run["scenes"])
     text = f"""# pinpose bench report
 
-Data `{cfg['data']}` ({n_scenes} scenes, {summary['overall'][methods[0]]['n']} pins in view; {summary['overall'][methods[0]]['not_visible']} more pins of the truth are out of view and not scored), segmentation
+Data `{cfg['data']}` ({n_scenes} scenes, {summary['overall'][methods[0]]['n']} pins in view; {summary['overall'][methods[0]]['not_visible']} more pins of the truth are out of view, with fewer than 30 returns or the end face wholly outside the image, and not scored), segmentation
 `{cfg['segmentation']}`, seed {cfg['seed']}, {cfg['workers']} worker(s); wall time {run['wall_s']:.0f} s on
 {run['cpu_count']} CPUs. Success: every one of X, Y, Z within the distance and every one of Rx, Ry, Rz within
 the angle (paper §3.6); reported failures are never successes. MSE/MAE are over the poses returned.

@@ -27,6 +27,11 @@ from ..errors import PinposeError
 #: A truth pin with fewer returns than this on the pin itself (true labels) is out of view: recorded as
 #: ``not_visible`` and left out of every metric (other joints of a scene are often outside the image).
 MIN_VISIBLE_PIN_POINTS = 30
+#: So is a truth pin whose end face lies wholly outside the image (no sample of its rim in the
+#: frame, :func:`pinpose.bench.metrics.rim_in_frame`): only its side wall can be in view, and there
+#: is no end face to measure. An accepted pose at such a pin is still counted
+#: (``accepted_out_of_view``).
+MIN_END_FACE_IN_IMAGE = 0.0
 #: Code of a method's records when its process died on the scene (a native crash: OpenCV's PPF
 #: matcher aborts with "double free or corruption" on some clouds). Counted as a failure.
 CRASHED = "CRASHED"
@@ -165,12 +170,16 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
     truth = scene["truth"]
     out = []
     cache: dict = {}
+    hidden = []  # ids of the truth pins out of view
+    in_images = {}
     for tp in truth["pins"]:
         pid = int(tp.get("id", 0))
         conds = pin_conditions(truth, tp)
         n_pin = visible_pin_points(scene, pid)
-        if out_of_view(n_pin):
-            out += [_not_visible_record(folder.name, pid, m, n_pin, conds, load_ms) for m in methods]
+        in_image = in_images[pid] = end_face_in_image(truth, tp)
+        if out_of_view(n_pin, in_image):
+            out += [_not_visible_record(folder.name, pid, m, n_pin, conds, load_ms, in_image) for m in methods]
+            hidden.append(pid)
             continue
         if segmentation == "none":
             pts = pin_points(scene, pid)
@@ -216,11 +225,24 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
                 rec["code"] = "REJECTED"
             out.append(rec)
     if segmentation != "none":  # whole-scene runs (per-pin runs see one pin's points only)
+        for m in methods:
+            # every pin out of view: the methods that need nothing of a pin still run once, so an
+            # accepted pose on this scene is counted
+            opts = method_options(m, {}, segmentation, seed, weights, further_joints, segment_search) \
+                if m not in NEEDS_PIN_RANGE | NEEDS_MODEL else None
+            if opts is not None and (m, False) not in cache and any(r["method"] == m for r in out):
+                try:
+                    cache[(m, False)] = locate(scene["points"], method=m, **opts)
+                except Exception:  # noqa: BLE001 (nothing to score here: only poses it accepts count)
+                    pass
         for (m, _), res in cache.items():
             # on the scene's first record of the method, so a sum over records counts every scene once
             first = next((r for r in out if r["method"] == m), None)
             if first is not None:
                 first["unmatched_accepted"] = unmatched_accepted(res, truth["pins"])
+                first["accepted_out_of_view"] = accepted_out_of_view(res, truth["pins"], hidden)
+    for r in out:
+        r["end_face_in_image"] = in_images.get(r["pin_id"])
     return out
 
 
@@ -237,20 +259,47 @@ def unmatched_accepted(result, truth_pins: Sequence[dict]) -> int:
                for p in result.pins)
 
 
+def accepted_out_of_view(result, truth_pins: Sequence[dict], hidden: Sequence[int]) -> int:
+    """Accepted poses of one whole-scene result within :func:`match_gate_mm` of a truth pin that is
+    out of view (its id in ``hidden``: too few returns, or its end face wholly outside the image)
+    and of no pin in view: poses a robot would act on where no end face was seen."""
+    near = [[float(np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"]))) <= match_gate_mm(tp)
+             for tp in truth_pins] for p in result.pins if p.status == "ok"]
+    out = [int(tp.get("id", 0)) in set(hidden) for tp in truth_pins]
+    return sum(any(n and o for n, o in zip(row, out)) and not any(n and not o for n, o in zip(row, out))
+               for row in near)
+
+
 def _small(q: dict) -> dict:
     """The scalar entries of a quality dict (lists of slab counts etc. left out of the JSONL)."""
     return {k: v for k, v in q.items() if isinstance(v, (int, float, str, bool)) or v is None}
 
 
-def out_of_view(n_pin: Optional[int]) -> bool:
+def end_face_in_image(truth: dict, pin: dict) -> Optional[float]:
+    """Share of the truth pin's end-face rim inside the truth camera's image
+    (:func:`pinpose.bench.metrics.rim_in_frame`); None when truth.json lacks the camera or the pin's
+    axis, diameter or centre."""
+    from .metrics import rim_in_frame
+
+    camera = truth.get("camera")
+    return rim_in_frame(pin, camera) if isinstance(camera, dict) else None
+
+
+def out_of_view(n_pin: Optional[int], in_image: Optional[float] = None) -> bool:
     """True for a truth pin with fewer than :data:`MIN_VISIBLE_PIN_POINTS` returns on it (``n_pin``
-    from :func:`visible_pin_points`; None, no labels: taken as in view)."""
-    return n_pin is not None and n_pin < MIN_VISIBLE_PIN_POINTS
+    from :func:`visible_pin_points`; None, no labels: taken as in view), or whose end face lies
+    wholly outside the image (``in_image`` from :func:`end_face_in_image` at most
+    :data:`MIN_END_FACE_IN_IMAGE`; None, unknown: taken as in view)."""
+    return ((n_pin is not None and n_pin < MIN_VISIBLE_PIN_POINTS)
+            or (in_image is not None and in_image <= MIN_END_FACE_IN_IMAGE))
 
 
-def _not_visible_record(scene, pid, method, n_pin, conds, load_ms=0.0) -> dict:
-    rec = _error_record(scene, pid, method, None, f"{n_pin} returns on the pin: out of view", conds, load_ms)
+def _not_visible_record(scene, pid, method, n_pin, conds, load_ms=0.0, in_image=None) -> dict:
+    why = (f"{n_pin} returns on the pin" if n_pin is not None and n_pin < MIN_VISIBLE_PIN_POINTS
+           else "its end face lies wholly outside the image")
+    rec = _error_record(scene, pid, method, None, f"{why}: out of view", conds, load_ms)
     rec["status"] = "not_visible"
+    rec["end_face_in_image"] = in_image
     return rec
 
 
@@ -361,7 +410,9 @@ def crash_records(folder: str, method: str) -> list[dict]:
         pid = int(tp.get("id", 0))
         conds = pin_conditions(scene["truth"], tp)
         n_pin = visible_pin_points(scene, pid)
-        out.append(_not_visible_record(folder.name, pid, method, n_pin, conds) if out_of_view(n_pin)
+        in_image = end_face_in_image(scene["truth"], tp)
+        out.append(_not_visible_record(folder.name, pid, method, n_pin, conds, in_image=in_image)
+                   if out_of_view(n_pin, in_image)
                    else _error_record(folder.name, pid, method, CRASHED, msg, conds))
     return out
 
