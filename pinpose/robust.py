@@ -208,10 +208,6 @@ def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.nda
     return (n_sector / (np.pi * (r1 * r1 - r0 * r0) / sectors)) / face_density
 
 
-def _max_or_none(x: np.ndarray | None) -> float | None:
-    return None if x is None else float(np.max(x))
-
-
 def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int,
                 context: np.ndarray | None = None, bounds: np.ndarray | None = None) -> dict:
     """Centre, axis and quality figures of one pin from its points and its plate plane.
@@ -319,6 +315,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     ring = (r_face > 0.55 * rmax) & (r_face < 0.95 * rmax)
     w_c = float(np.median(w[face][ring])) if ring.sum() >= 20 else w_face
     c3 = _uv_to_camera(centre_uv, pl.point, rot, axis, w_c)
+    beyond = face_beyond_rim(context, pl.point, axis, rot, centre_uv, radius, w_face, half, n_face, sectors=BEYOND_SECTORS)
     quality = {
         **pl.quality(),
         "pin_points": int(len(pts)),
@@ -328,9 +325,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "end_face_extent_mm": float(rmax),
         "rim_at_view_edge": edge_share,
         "end_face_fill": fill,
-        "face_beyond_rim": face_beyond_rim(context, pl.point, axis, rot, centre_uv, radius, w_face, half, n_face),
-        "face_beyond_rim_sector": _max_or_none(face_beyond_rim(context, pl.point, axis, rot, centre_uv, radius,
-                                                               w_face, half, n_face, sectors=BEYOND_SECTORS)),
+        "face_beyond_rim": None if beyond is None else float(np.mean(beyond)),  # the whole ring's: its sectors' mean
+        "face_beyond_rim_sector": None if beyond is None else float(np.max(beyond)),
         "centre_source": source,
         "diameter_mm": float(2 * radius),
         "diameter_source": "side_wall" if "side_wall" in source else "end_face",
