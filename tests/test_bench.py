@@ -221,3 +221,25 @@ def test_accepted_poses_at_a_pin_out_of_view_are_counted():
     assert accepted_out_of_view(res, truth, hidden=[1]) == 1
     assert accepted_out_of_view(res, truth, hidden=[]) == 0
     assert unmatched_accepted(res, truth) == 1
+
+
+def test_one_worker_runs_a_crash_prone_method_in_a_process_of_its_own(dataset, tmp_path, monkeypatch):
+    """With ``--workers 1`` a method whose native code can abort (PPF) still runs in a spawned
+    process, so a crash costs one scene; the records are those of the in-process run."""
+    from pinpose.bench import runner
+    from pinpose.bench.runner import BenchConfig, run_bench
+
+    cfg = dict(data=str(dataset), methods=("paper",), limit=1, workers=1)
+    inline = run_bench(BenchConfig(**cfg), tmp_path / "a")["paper"]
+    calls = []
+    real = runner.map_in_processes
+
+    def spy(fn, items, workers, **kw):
+        calls.append(workers)
+        yield from real(fn, items, workers, **kw)
+
+    monkeypatch.setattr(runner, "map_in_processes", spy)
+    monkeypatch.setattr(runner, "CRASH_PRONE", frozenset({"paper"}))
+    isolated = run_bench(BenchConfig(**cfg), tmp_path / "b")["paper"]
+    assert calls == [1]
+    assert [r["center_mm"] for r in isolated] == [r["center_mm"] for r in inline]

@@ -35,6 +35,9 @@ MIN_END_FACE_IN_IMAGE = 0.0
 #: Code of a method's records when its process died on the scene (a native crash: OpenCV's PPF
 #: matcher aborts with "double free or corruption" on some clouds). Counted as a failure.
 CRASHED = "CRASHED"
+#: Methods whose native code can abort the process (OpenCV's PPF matcher): with them, even one
+#: worker runs in a process of its own, so that a crash costs that scene's records only.
+CRASH_PRONE = frozenset({"ppf"})
 #: Methods of ``pinpose bench`` when ``--methods`` is not given.
 DEFAULT_METHODS = ("paper", "fpfh-ransac", "fpfh-icp", "ppf")
 
@@ -446,7 +449,7 @@ def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[in
             progress(done, len(scenes), name)
 
     try:
-        if cfg.workers == 1:
+        if cfg.workers == 1 and not CRASH_PRONE & set(methods):
             for i, s in enumerate(scenes):
                 take(run_scene(str(s), methods, cfg.segmentation, cfg.seed, cfg.weights, cfg.further_joints,
                                cfg.segment_search), s.name, i + 1)
