@@ -70,14 +70,26 @@ def smoothed_histogram(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return np.convolve(counts, [0.25, 0.5, 0.25], mode="same")
 
 
-def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fraction: float = 0.3,
+#: The end face is the highest histogram peak holding at least this share of the largest one
+#: (:func:`find_end_face_height`). A washer's annulus can hold many times the face's points: a
+#: plain washer about 3 times, a heavy one (outer diameter 3 times the bore) about 8 times, and the
+#: synthetic light pins (24-40 mm, washers 8-20 mm wider in radius) up to 6 times. At 0.3 (stop 21
+#: and before) the washer's top was taken for the face on 15 of the 115 searches on a pin of a
+#: light-family development split (seed 32000: a pose accepted 13 mm off, three refused); at 0.1
+#: on none, and none of the 1,011 searches on a pin of the calibration, tuning and development
+#: splits (seeds 8000, 7000, 8500, 8600) changed its answer.
+FACE_MIN_FRACTION = 0.1
+
+
+def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fraction: float = FACE_MIN_FRACTION,
                          grease_mm: float = 6.0) -> float | None:
     """Height of the end face above the plate, from the histogram of the pin's heights.
 
     A flat end face is a sharp peak; the side wall spreads thinly over all heights. The end face is
-    the highest peak holding at least ``min_fraction`` of the largest peak, except that a larger peak
-    less than ``grease_mm`` below it wins (a grease layer sits on top of the face). Washers and
-    retaining rings are lower than the face, so they are never taken when the face is seen.
+    the highest peak holding at least ``min_fraction`` (:data:`FACE_MIN_FRACTION`) of the largest
+    peak, except that a larger peak less than ``grease_mm`` below it wins (a grease layer sits on
+    top of the face). Washers and retaining rings are lower than the face, so they are never taken
+    when the face is seen, however much more of them is seen.
     """
     h = height_mm[np.isfinite(height_mm)]
     if len(h) < 10:

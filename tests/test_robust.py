@@ -61,6 +61,18 @@ def test_end_face_height_ignores_a_washer():
     assert find_end_face_height(np.concatenate([face, side, washer])) == pytest.approx(32, abs=0.2)
 
 
+def test_end_face_height_ignores_a_washer_much_wider_than_the_pin():
+    """A small pin in a heavy washer: the washer's annulus holds six times the face's points (at 0.3
+    of the largest peak the washer's top was taken for the face, 13 mm low); a few stray returns
+    spread above the face form no peak of their own."""
+    rng = np.random.default_rng(1)
+    face = rng.normal(20, 0.3, 600)
+    side = rng.uniform(7, 20, 150)
+    washer = rng.normal(7, 0.3, 3600)
+    stray = rng.uniform(21, 60, 60)
+    assert find_end_face_height(np.concatenate([face, side, washer, stray])) == pytest.approx(20, abs=0.2)
+
+
 def test_end_face_height_looks_through_a_grease_layer():
     rng = np.random.default_rng(0)
     face = rng.normal(32, 0.3, 3000)
