@@ -135,11 +135,13 @@ def splits_md(entries: list[str] | None) -> str:
         acc = [x for x in r if x.get("status") == "ok" and x.get("errors")]
         wrong = sum(not is_success(x, 1.5, 1.5) for x in acc)
         nopin = sum(x.get("unmatched_accepted", 0) for x in recs["robust"])
+        hidden = sum(x.get("accepted_out_of_view", 0) for x in recs["robust"])
         codes = ", ".join(f"{c} {k}" for c, k in sorted(s["failure_codes"].items())) or "none"
         rows.append(f"| {name} | {s['n']} | {100 * s['success']['1.5/1.5']['rate']:.1f}% ({s['success']['1.5/1.5']['count']}) | "
-                    f"{100 * s['success']['0.5/0.5']['rate']:.1f}% ({s['success']['0.5/0.5']['count']}) | {len(acc)} | {wrong} | {nopin} | {codes} |")
-    head = ("| split | pins | success 1.5/1.5 | success 0.5/0.5 | accepted | of them wrong | accepted at no pin | reported failures |\n"
-            "|---|---|---|---|---|---|---|---|")
+                    f"{100 * s['success']['0.5/0.5']['rate']:.1f}% ({s['success']['0.5/0.5']['count']}) | {len(acc)} | {wrong} | {nopin} | {hidden} | {codes} |")
+    head = ("| split | pins | success 1.5/1.5 | success 0.5/0.5 | accepted | of them wrong | accepted at no pin | "
+            "accepted at a pin out of view | reported failures |\n"
+            "|---|---|---|---|---|---|---|---|---|")
     return f"""### `robust` on the other splits (same command, same network)
 The confidence's thresholds were set on the calibration split (seed 8000) and the geometry's later
 changes checked on it, the tuning split (seed 7000) and development splits (seed 8500, made to
@@ -150,6 +152,10 @@ them trains the network. Rows marked `--further-joints` ran `pinpose bench ... -
 pin found elsewhere is kept when one network pass centred on it calls its end face pin; it was
 chosen on the seed-8500/8600 splits and run on the test set once, after; about 150 ms more per
 scene, median of 10 calibration scenes at a quiet moment: 558 → 704 ms end to end).
+Rows named *light pins* ran on scans of `pinpose synth --camera user-3mp --family light`: pins of
+24–40 mm in 10–18 mm plates seen by a 3 MP camera, a pin family and a camera that no training,
+calibration or selection split uses (stop 21). Seed 32000 is for development (stop 21's end-face
+height rule was chosen on it); seed 33000 is held out, run once after.
 
 {head}
 {chr(10).join(rows)}

@@ -38,10 +38,13 @@ def tables(summary: dict, methods: list[str]) -> dict[str, str]:
         rows.append([f"`{m}`", str(s["n"]),
                      *(f"{_pct(s['success'][f'{a:g}/{b:g}']['rate'])} ({s['success'][f'{a:g}/{b:g}']['count']})"
                        for a, b in TOLERANCES),
-                     str(s["failures"]), _f(s["centre_median"]), _f(s["centre_p90"]), _f(s["normal_median"]),
+                     str(s["failures"]), f"{s['posed']} ({s['posed'] - s['success']['1.5/1.5']['count']})",
+                     f"{s.get('accepted_no_pin', 0)} / {s.get('accepted_out_of_view', 0)}",
+                     _f(s["centre_median"]), _f(s["centre_p90"]), _f(s["normal_median"]),
                      _f(s["normal_p90"]), _f(s["time_ms"].get("total", {}).get("median"), 0),
                      _f(s["time_ms"].get("total", {}).get("p90"), 0)])
     t["overall"] = _table(["method", "pins", "success 1.5 mm/1.5°", "success 0.5 mm/0.5°", "reported failures",
+                           "accepted (of them wrong)", "accepted at no pin / at a pin out of view",
                            "median \\|Δc\\| mm", "p90 \\|Δc\\| mm", "median normal err °", "p90 normal err °",
                            "median time ms", "p90 time ms"], rows)
     rows = []
