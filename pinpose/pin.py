@@ -73,11 +73,12 @@ def smoothed_histogram(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
 #: The end face is the highest histogram peak holding at least this share of the largest one
 #: (:func:`find_end_face_height`). A washer's annulus can hold many times the face's points: a
 #: plain washer about 3 times, a heavy one (outer diameter 3 times the bore) about 8 times, and the
-#: synthetic light pins (24-40 mm, washers 8-20 mm wider in radius) up to 6 times. At 0.3 (stop 21
-#: and before) the washer's top was taken for the face on 15 of the 115 searches on a pin of a
+#: synthetic light pins (24-40 mm, washers 8-20 mm wider in radius) up to 6 times. At 0.3 (until
+#: stop 21) the washer's top was taken for the face on 15 of the 115 searches on a pin of a
 #: light-family development split (seed 32000: a pose accepted 13 mm off, three refused); at 0.1
 #: on none, and none of the 1,011 searches on a pin of the calibration, tuning and development
-#: splits (seeds 8000, 7000, 8500, 8600) changed its answer.
+#: splits (seeds 8000, 7000, 8500, 8600) changed its answer (``bench/end_face_census.py``, run
+#: with 0.3 in place; with 0.1 in place the searches themselves differ: 9 of 109 on seed 32000).
 FACE_MIN_FRACTION = 0.1
 
 
