@@ -243,3 +243,21 @@ def test_one_worker_runs_a_crash_prone_method_in_a_process_of_its_own(dataset, t
     isolated = run_bench(BenchConfig(**cfg), tmp_path / "b")["paper"]
     assert calls == [1]
     assert [r["center_mm"] for r in isolated] == [r["center_mm"] for r in inline]
+
+
+def test_a_scene_whose_every_pin_is_out_of_view_still_counts_its_accepted_poses(dataset, tmp_path):
+    """Where no truth pin is in view nothing is scored, but robust still runs once on the scene, so
+    a pose it accepts there is counted (here the one real pin, its truth moved out of the image:
+    a pose where the truth has no pin)."""
+    import shutil
+
+    from pinpose.bench.runner import run_scene
+
+    f = tmp_path / "scene_0000"
+    shutil.copytree(dataset / "scene_0000", f)
+    truth = json.loads((f / "truth.json").read_text())
+    truth["pins"][0]["center_mm"] = [-900.0, 0.0, 450.0]
+    (f / "truth.json").write_text(json.dumps(truth))
+    (rec,) = run_scene(str(f), ["robust"], "auto", 0)
+    assert rec["status"] == "not_visible" and rec["end_face_in_image"] == 0.0
+    assert rec["unmatched_accepted"] == 1 and rec["accepted_out_of_view"] == 0

@@ -233,7 +233,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
             # accepted pose on this scene is counted
             opts = method_options(m, {}, segmentation, seed, weights, further_joints, segment_search) \
                 if m not in NEEDS_PIN_RANGE | NEEDS_MODEL else None
-            if opts is not None and (m, False) not in cache and any(r["method"] == m for r in out):
+            if opts is not None and truth["pins"] and len(hidden) == len(truth["pins"]):
                 try:
                     cache[(m, False)] = locate(scene["points"], method=m, **opts)
                 except Exception:  # noqa: BLE001 (nothing to score here: only poses it accepts count)
@@ -268,7 +268,8 @@ def accepted_out_of_view(result, truth_pins: Sequence[dict], hidden: Sequence[in
     and of no pin in view: poses a robot would act on where no end face was seen."""
     near = [[float(np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"]))) <= match_gate_mm(tp)
              for tp in truth_pins] for p in result.pins if p.status == "ok"]
-    out = [int(tp.get("id", 0)) in set(hidden) for tp in truth_pins]
+    hidden = set(hidden)
+    out = [int(tp.get("id", 0)) in hidden for tp in truth_pins]
     return sum(any(n and o for n, o in zip(row, out)) and not any(n and not o for n, o in zip(row, out))
                for row in near)
 
