@@ -82,15 +82,29 @@ def smoothed_histogram(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
 FACE_MIN_FRACTION = 0.1
 
 
+#: ... and a larger peak less than ``grease_mm`` below it wins (the face under a layer of grease)
+#: only when that highest peak is no sharp flat layer: at most this many times the median of the
+#: histogram 1-3 mm below it. Grease blobs spread their points over their whole height (a dome has
+#: about as much surface in every height slice); an end face standing over a washer's top is a
+#: sharp peak over the thin side wall. Without this, a washer whose top lay less than 6 mm under a
+#: small pin's face was taken for the face (stop 21: 12 of the 186 searches on a pin of the light
+#: scans of seed 33000, looked at after their first run, and none of the 1,011 searches on a pin of
+#: the calibration, tuning and development splits changed). The same ratio as
+#: :func:`lower_layer_height`'s layer test.
+FACE_SHARP_RATIO = 4.0
+
+
 def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fraction: float = FACE_MIN_FRACTION,
-                         grease_mm: float = 6.0) -> float | None:
+                         grease_mm: float = 6.0, sharp_ratio: float = FACE_SHARP_RATIO) -> float | None:
     """Height of the end face above the plate, from the histogram of the pin's heights.
 
     A flat end face is a sharp peak; the side wall spreads thinly over all heights. The end face is
     the highest peak holding at least ``min_fraction`` (:data:`FACE_MIN_FRACTION`) of the largest
     peak, except that a larger peak less than ``grease_mm`` below it wins (a grease layer sits on
-    top of the face). Washers and retaining rings are lower than the face, so they are never taken
-    when the face is seen, however much more of them is seen.
+    top of the face) when the highest one is not a sharp flat layer (``sharp_ratio``,
+    :data:`FACE_SHARP_RATIO`, times the histogram 1-3 mm below it). Washers and retaining rings
+    are lower than the face, so they are never taken when the face is seen, however much more of
+    them is seen.
     """
     h = height_mm[np.isfinite(height_mm)]
     if len(h) < 10:
@@ -106,7 +120,10 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
     best = max(strong)
     below = [i for i in strong if i < best and (best - i) * bin_mm < grease_mm and smooth[i] > smooth[best]]
     if below:
-        best = max(below, key=lambda i: smooth[i])
+        under = smooth[max(best - int(round(3.0 / bin_mm)), 0):max(best - int(round(1.0 / bin_mm)), 1)]
+        floor = max(float(np.median(under)) if len(under) else 0.0, 1.0)
+        if smooth[best] < sharp_ratio * floor:  # a spread top (grease): the face is the peak below
+            best = max(below, key=lambda i: smooth[i])
     # refine: mean height of the points within ±1 bin of the peak
     centre = 0.5 * (edges[best] + edges[best + 1])
     near = np.abs(h - centre) <= 1.5 * bin_mm

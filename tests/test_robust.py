@@ -73,6 +73,17 @@ def test_end_face_height_ignores_a_washer_much_wider_than_the_pin():
     assert find_end_face_height(np.concatenate([face, side, washer, stray])) == pytest.approx(20, abs=0.2)
 
 
+def test_end_face_height_ignores_a_larger_washer_just_below_the_face():
+    """A small pin standing 5 mm over its washer's top: the washer is the larger peak and less than
+    6 mm below (where a face under grease would be), but the face is a sharp flat layer over the
+    thin side wall, so it stays the face."""
+    rng = np.random.default_rng(2)
+    face = rng.normal(12, 0.3, 600)
+    side = rng.uniform(7, 12, 60)
+    washer = rng.normal(7, 0.3, 3000)
+    assert find_end_face_height(np.concatenate([face, side, washer])) == pytest.approx(12, abs=0.2)
+
+
 def test_end_face_height_looks_through_a_grease_layer():
     rng = np.random.default_rng(0)
     face = rng.normal(32, 0.3, 3000)
