@@ -1,20 +1,21 @@
-"""Census of the end-face height rule: every end-face search `robust` makes on a split, and which
-share of the largest height peak (``pinpose.pin.find_end_face_height``'s ``min_fraction``) finds
-the true face.
+"""Census of the end-face height rules: every end-face search `robust` makes on a split, and which
+rule of ``pinpose.pin.find_end_face_height`` finds the true face: the share of the largest height
+peak (``min_fraction``) and the sharpness a highest peak needs to keep a larger one just below it
+from winning (``sharp_ratio``; ``inf``: the larger one always wins, the rule before stop 21).
 
-    python bench/end_face_census.py --data /work/data/calib8000 /work/data/user32000 ... [--fractions 0.3,0.1,0.05]
+    python bench/end_face_census.py --data /work/data/calib8000 /work/data/user32000 ... [--rules 0.3:inf,0.1:inf,0.1:4]
 
 For every scene ``pinpose.locate`` runs as the benchmark runs it (method ``robust``, the shipped
 network); each call of ``robust.measure_pin`` is recorded: the heights above its plate plane that
 it searches (those over 2.5 RANSAC thresholds) and the true pin nearest the candidate in that
 plane. A search counts as *on a pin* when its candidate's median lies within a quarter of that
 pin's diameter of the pin's axis, and as *away* when farther than three quarters. For each
-fraction, the searches on a pin whose answer lies within 2 mm of the true face's height above the
-same plane are counted, with those it gains and loses against the first fraction, and the
+rule, the searches on a pin whose answer lies within 2 mm of the true face's height above the
+same plane are counted, with those it gains and loses against the first rule, and the
 searches away from every pin whose answer changes (candidates on other steel: what they become is
 for the benchmark to say). The searches recorded are those the pipeline makes with the rule in
-place (its answers steer the later searches). Stop 21 chose 0.1 with it (pin.FACE_MIN_FRACTION),
-run with 0.3 in place.
+place (its answers steer the later searches). Stop 21 chose 0.1 (pin.FACE_MIN_FRACTION) with it,
+run with 0.3 in place, and then the sharpness 4 (pin.FACE_SHARP_RATIO), run with 0.1 in place.
 """
 
 from __future__ import annotations
@@ -66,44 +67,46 @@ def record(scene_dirs: list[Path]) -> list[dict]:
     return rows
 
 
-def compare(rows: list[dict], fractions: list[float]) -> str:
-    """A markdown table: per fraction, the searches on a pin that find its face, gained and lost
-    against the first fraction, and the searches away from every pin whose answer changes."""
+def compare(rows: list[dict], rules: list[tuple[float, float]]) -> str:
+    """A markdown table: per rule ``(min_fraction, sharp_ratio)``, the searches on a pin that find
+    its face, gained and lost against the first rule, and the searches away from every pin whose
+    answer changes."""
     from pinpose.pin import find_end_face_height
 
     on = [r for r in rows if r["truth"] and r["truth"][0] < 0.25 * r["truth"][2] and len(r["heights"]) >= 10]
     away = [r for r in rows if r["truth"] and r["truth"][0] > 0.75 * r["truth"][2] and len(r["heights"]) >= 10]
 
-    def answers(f: float, group: list[dict]) -> list[float | None]:
-        return [find_end_face_height(r["heights"], min_fraction=f) for r in group]
+    def answers(rule: tuple[float, float], group: list[dict]) -> list[float | None]:
+        return [find_end_face_height(r["heights"], min_fraction=rule[0], sharp_ratio=rule[1]) for r in group]
 
     def right(v: float | None, r: dict) -> bool:
         return v is not None and abs(v - r["truth"][1]) < 2.0
 
-    base_on, base_away = answers(fractions[0], on), answers(fractions[0], away)
+    base_on, base_away = answers(rules[0], on), answers(rules[0], away)
     lines = [f"{len(rows)} searches: {len(on)} on a pin, {len(away)} away from every pin", "",
-             "| share of the largest peak | on a pin: face found | gained | lost | away: answer changed |",
-             "|---|---|---|---|---|"]
-    for f in fractions:
-        a_on, a_away = answers(f, on), answers(f, away)
+             "| share of the largest peak | sharpness kept | on a pin: face found | gained | lost | away: answer changed |",
+             "|---|---|---|---|---|---|"]
+    for rule in rules:
+        a_on, a_away = answers(rule, on), answers(rule, away)
         ok = [right(v, r) for v, r in zip(a_on, on)]
         was = [right(v, r) for v, r in zip(base_on, on)]
         gained = sum(o and not w for o, w in zip(ok, was))
         lost = sum(w and not o for o, w in zip(ok, was))
         changed = sum((a if a is not None else -1.0) != (b if b is not None else -1.0) for a, b in zip(a_away, base_away))
-        lines.append(f"| {f:g} | {sum(ok)} | {gained} | {lost} | {changed} |")
+        lines.append(f"| {rule[0]:g} | {rule[1]:g} | {sum(ok)} | {gained} | {lost} | {changed} |")
     return "\n".join(lines)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="+", required=True, help="dataset folders (pinpose synth layout)")
-    ap.add_argument("--fractions", default="0.3,0.1,0.05", help="shares of the largest peak; the first is the baseline")
+    ap.add_argument("--rules", default="0.3:inf,0.1:inf,0.1:4,0.05:4",
+                    help="MIN_FRACTION:SHARP_RATIO pairs, comma-separated; the first is the baseline")
     a = ap.parse_args()
-    fractions = [float(x) for x in a.fractions.split(",")]
+    rules = [(float(f), float(r)) for f, r in (x.split(":") for x in a.rules.split(","))]
     for root in a.data:
         rows = record(sorted(Path(root).glob("scene_*")))
-        print(f"\n## {root}\n\n{compare(rows, fractions)}")
+        print(f"\n## {root}\n\n{compare(rows, rules)}")
 
 
 if __name__ == "__main__":

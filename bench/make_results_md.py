@@ -154,8 +154,10 @@ chosen on the seed-8500/8600 splits and run on the test set once, after; about 1
 scene, median of 10 calibration scenes at a quiet moment: 558 → 704 ms end to end).
 Rows named *light pins* ran on scans of `pinpose synth --camera user-3mp --family light`: pins of
 24–40 mm in 10–18 mm plates seen by a 3 MP camera, a pin family and a camera that no training,
-calibration or selection split uses (stop 21). Seed 32000 is for development (stop 21's end-face
-height rule was chosen on it); seed 33000 is held out, run once after.
+calibration or selection split uses (stop 21). Seed 32000 is for development (the first of stop
+21's two end-face height rules was chosen on it). Seed 33000 was held out for that rule, run once
+and looked at after; the second rule (a washer just under a small face) was found there, so it is
+a development split now. Seed 34000 is held out for both, run once after.
 
 {head}
 {chr(10).join(rows)}
