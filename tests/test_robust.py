@@ -91,6 +91,17 @@ def test_end_face_height_looks_through_a_grease_layer():
     assert find_end_face_height(np.concatenate([face, grease, rng.uniform(0, 32, 300)])) == pytest.approx(32, abs=0.2)
 
 
+def test_end_face_height_looks_through_grease_domes():
+    """Grease blobs are domes: they spread their points over their whole height (a plateau with
+    noise maxima, no sharp layer), so a noise maximum on top of them does not win over the face
+    just below, which holds more points."""
+    rng = np.random.default_rng(3)
+    face = rng.normal(32, 0.3, 2500)
+    domes = rng.uniform(32.3, 36.5, 1800)
+    side = rng.uniform(0, 32, 300)
+    assert find_end_face_height(np.concatenate([face, domes, side])) == pytest.approx(32, abs=0.3)
+
+
 def test_sparse_pin_scores_lower_and_bad_figures_are_rejected(scene):
     from pinpose.confidence import score
 
