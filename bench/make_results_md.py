@@ -128,17 +128,13 @@ def splits_md(entries: list[str] | None) -> str:
     for e in entries:
         name, _, folder = e.partition("=")
         _, recs = read_predictions(folder)
-        r = [x for x in recs.get("robust", []) if x.get("status") != "not_visible"]
-        if not r:
+        s = summarize(recs.get("robust", []))  # not_visible records are left out, their counters kept
+        if not s["n"]:
             continue
-        s = summarize(r)
-        acc = [x for x in r if x.get("status") == "ok" and x.get("errors")]
-        wrong = sum(not is_success(x, 1.5, 1.5) for x in acc)
-        nopin = sum(x.get("unmatched_accepted", 0) for x in recs["robust"])
-        hidden = sum(x.get("accepted_out_of_view", 0) for x in recs["robust"])
+        wrong = s["posed"] - s["success"]["1.5/1.5"]["count"]
         codes = ", ".join(f"{c} {k}" for c, k in sorted(s["failure_codes"].items())) or "none"
         rows.append(f"| {name} | {s['n']} | {100 * s['success']['1.5/1.5']['rate']:.1f}% ({s['success']['1.5/1.5']['count']}) | "
-                    f"{100 * s['success']['0.5/0.5']['rate']:.1f}% ({s['success']['0.5/0.5']['count']}) | {len(acc)} | {wrong} | {nopin} | {hidden} | {codes} |")
+                    f"{100 * s['success']['0.5/0.5']['rate']:.1f}% ({s['success']['0.5/0.5']['count']}) | {s['posed']} | {wrong} | {s['accepted_no_pin']} | {s['accepted_out_of_view']} | {codes} |")
     head = ("| split | pins | success 1.5/1.5 | success 0.5/0.5 | accepted | of them wrong | accepted at no pin | "
             "accepted at a pin out of view | reported failures |\n"
             "|---|---|---|---|---|---|---|---|---|")

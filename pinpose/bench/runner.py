@@ -254,24 +254,27 @@ def match_gate_mm(truth_pin: dict) -> float:
     return max(MATCH_GATE_MM, 0.5 * float(truth_pin["diameter_mm"]))
 
 
+def _accepted_near(result, truth_pins: Sequence[dict]) -> list[list[bool]]:
+    """Per accepted pose of one whole-scene result, whether it lies within :func:`match_gate_mm`
+    of each truth pin."""
+    return [[float(np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"]))) <= match_gate_mm(tp)
+             for tp in truth_pins] for p in result.pins if p.status == "ok"]
+
+
 def unmatched_accepted(result, truth_pins: Sequence[dict]) -> int:
     """Accepted poses of one whole-scene result farther than :func:`match_gate_mm` from every truth
     pin (in view or not): poses a robot would act on where there is no pin."""
-    return sum(p.status == "ok" and all(np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"])) > match_gate_mm(tp)
-                                        for tp in truth_pins)
-               for p in result.pins)
+    return sum(not any(row) for row in _accepted_near(result, truth_pins))
 
 
 def accepted_out_of_view(result, truth_pins: Sequence[dict], hidden: Sequence[int]) -> int:
     """Accepted poses of one whole-scene result within :func:`match_gate_mm` of a truth pin that is
     out of view (its id in ``hidden``: too few returns, or its end face wholly outside the image)
     and of no pin in view: poses a robot would act on where no end face was seen."""
-    near = [[float(np.linalg.norm(np.subtract(p.center_mm, tp["center_mm"]))) <= match_gate_mm(tp)
-             for tp in truth_pins] for p in result.pins if p.status == "ok"]
     hidden = set(hidden)
     out = [int(tp.get("id", 0)) in hidden for tp in truth_pins]
     return sum(any(n and o for n, o in zip(row, out)) and not any(n and not o for n, o in zip(row, out))
-               for row in near)
+               for row in _accepted_near(result, truth_pins))
 
 
 def _small(q: dict) -> dict:
@@ -285,8 +288,7 @@ def end_face_in_image(truth: dict, pin: dict) -> Optional[float]:
     axis, diameter or centre."""
     from .metrics import rim_in_frame
 
-    camera = truth.get("camera")
-    return rim_in_frame(pin, camera) if isinstance(camera, dict) else None
+    return rim_in_frame(pin, truth.get("camera") or {})
 
 
 def out_of_view(n_pin: Optional[int], in_image: Optional[float] = None) -> bool:
