@@ -43,6 +43,11 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     # splits saw at least 47 % of its face's rim)
     ("face_rim_fraction", "<", 0.42, "RIM_NOT_SEEN"),
     ("end_face_height_mm", "<", 5.0, "NOT_A_PIN"),
+    # pins are 24 mm across or more; a bolt's or a rod's end (16-18 mm across, accepted 7 times on a
+    # development split, seed 8500, once the circle fits took faces down to 7 mm in radius) is not.
+    # The larger of the fitted diameter and the face's extent: a chamfered face's flat edge alone
+    # is up to 6 mm smaller than its pin (correct small pins on seeds 32000-36000: 24.9 mm or more)
+    ("pin_span_mm", "<", 21.0, "TOO_SMALL"),
     # a filled disc scores about 1 (0.72 was the lowest of 129 correct poses on the calibration
     # split); a washer or retaining ring taken for the end face scores about 0
     ("end_face_fill", "<", 0.35, "END_FACE_IS_A_RING"),
@@ -54,6 +59,10 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     # outside it (a member's flange cut out around a few network pin votes scored 0.76 on the
     # calibration split; correct poses there score at most 0.013)
     ("face_beyond_rim", ">", 0.3, "END_FACE_UNBOUNDED"),
+    # the face's points reach far past the fitted circle: it is a circle on part of a wider flat
+    # (a member's end, 3.6 times its radius, on seed 8500). Correct poses on the calibration, tuning
+    # and development splits: at most 1.16; greased small pins (seeds 35000, 36000): at most 1.58
+    ("end_face_extent_ratio", ">", 2.0, "END_FACE_UNBOUNDED"),
     # the same on one side only: a flat that goes on past part of the "rim" (a keeper bar's rounded
     # end, its top around a bolt) fills the ring's sectors there. Two such were accepted on a fresh
     # development split (seed 8600) at 0.92 and 1.34, their whole ring at 0.22 and 0.25; the 731
@@ -88,6 +97,7 @@ REASON_TEXT: dict[str, str] = {
     "RIM_NOT_SEEN": "too little of the end face's rim was seen (damage, oil or grease, or a steep view)",
     "END_FACE_OUT_OF_FRAME": "the end face runs out of the image: aim the camera at the pin",
     "NOT_A_PIN": "the candidate stands less than 5 mm off the plate",
+    "TOO_SMALL": "the round part found is smaller than any pin (under 21 mm across): a bolt or a rod's end",
     "END_FACE_IS_A_RING": "the face found is a ring (a washer or a retaining ring), not a pin's end",
     "END_FACE_NOT_A_DISC": "the points lie well inside the fitted circle (a dome inside a washer)",
     "END_FACE_UNBOUNDED": "the flat goes on past the fitted rim: a cut from a larger surface",

@@ -20,8 +20,11 @@ from .pipeline import Timer, register_method
 
 #: Above this pin tilt the end-face normal is not trusted as the pin axis (a damaged face).
 MAX_AXIS_TILT_DEG = 3.0
-#: Pin radius range (mm) accepted by the circle fits (pins are 40–90 mm across; margins for damage).
-RADIUS_RANGE_MM = (12.0, 60.0)
+#: Pin radius range (mm) accepted by the circle fits: pins 20-120 mm across. The face's circle is
+#: smaller than the pin by its chamfer (up to 3 mm), so a 24 mm pin's face is about 9 mm in
+#: radius; the lower bound of 12 mm that served the pins of 40-90 mm could not fit it at all
+#: (the fit then took a circle through grease beside the face: stop 22's note).
+RADIUS_RANGE_MM = (7.0, 60.0)
 #: Radial run per unit of depth of a pin's end chamfer (45°: 1).
 CHAMFER_SLOPE = 1.0
 #: A side-wall circle belongs to the pin when its radius minus the face rim's lies in this range:
@@ -39,6 +42,29 @@ MUSHROOM_MM = 0.5
 #: ... and the side wall must be seen over this share of its circle: a greased pin's short arc
 #: (28 %, a 36 mm "wall" beside a face rim seen at 89 %) once passed as a shaft (stop 14's note).
 MUSHROOM_WALL_SEEN = 0.35
+#: A rim sample is covered (grease on the face's edge, a part lying across the pin) when its sector
+#: holds at least ``COVER_POINTS`` points standing higher than the end face's layer, radially
+#: within ``COVER_ABOVE_MM`` of the sample (from inside it to outside it): the face's outermost
+#: point there is the foot of what covers it, or its flank coming down through the face's layer.
+#: And it is no face edge when points lower than the layer lie inward of it (``COVER_BELOW_MM``):
+#: nothing inside a face's edge is lower than the face (dents are under 1 mm), so the sample is on
+#: something past the rim, over the chamfer (grease on the pin's side reaching the face's height).
+#: See :func:`covered_rim`.
+COVER_POINTS = 3
+COVER_ABOVE_MM = (-3.0, 8.0)
+COVER_BELOW_MM = (-5.0, -0.5)
+#: A rim sample is detached from the face (:func:`detached_rim`) when, within this depth (mm)
+#: inside it in its sector, the face's points leave a radial gap wider than this many point
+#: spacings, and at least this many mm.
+DETACHED_DEPTH_MM = 6.0
+DETACHED_GAP_SPACINGS = 4.0
+DETACHED_GAP_MM = 1.2
+#: ``rim_outside``: the share of rim samples farther than this (mm) outside the face's circle.
+RIM_OUTSIDE_MM = 1.5
+#: Radial cell (mm) in which a lower point counts as under the face (:func:`under_face`).
+UNDER_FACE_CELL_MM = 0.5
+#: ... and lie inside the face's circle, to this tolerance (mm).
+MUSHROOM_INSIDE_MM = 1.0
 #: Off-plate groups wider than this (mm) are other plates or members, searched for pins of their own.
 MAX_PIN_EXTENT_MM = 180.0
 #: ``face_beyond_rim`` counts face-height points in the ring this far (mm) outside the fitted rim …
@@ -172,6 +198,116 @@ def _side_wall_plausible(side: dict, face: dict | None) -> bool:
     return SIDE_MINUS_FACE_MM[0] <= side["radius"] - face["radius"] <= SIDE_MINUS_FACE_MM[1]
 
 
+def covered_rim(rim_uv: np.ndarray, other_uv: np.ndarray, centre_uv: np.ndarray, bins: int,
+                window_mm: tuple[float, float], min_points: int = COVER_POINTS) -> np.ndarray:
+    """Which rim samples have other points (higher, or lower, than the end face) near them.
+
+    Parameters
+    ----------
+    rim_uv : (K, 2) rim samples in the pin frame (mm), at most one per sector of ``bins`` around
+        ``centre_uv`` (as :func:`pinpose.centre.rim_samples` gives them).
+    other_uv : (M, 2) the pin frame positions of the points higher (or lower) than the face's layer.
+    centre_uv : (2,) the centre the sectors are counted around (mm).
+    bins : the number of equal sectors.
+    window_mm : (lo, hi): a point counts for the sample of its sector when its radius minus the
+        sample's lies in this range (negative: inward of the sample).
+    min_points : a sample is flagged when at least this many points count for it.
+
+    Returns
+    -------
+    (K,) bool, True where the sample is flagged.
+    """
+    if len(rim_uv) == 0 or len(other_uv) == 0:
+        return np.zeros(len(rim_uv), bool)
+
+    def sector_radius(xy):
+        d = xy - centre_uv
+        k = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(np.intp) % bins
+        return k, np.hypot(d[:, 0], d[:, 1])
+
+    ks, rs = sector_radius(rim_uv)
+    ka, ra = sector_radius(other_uv)
+    sample_r = np.full(bins, np.nan)
+    sample_r[ks] = rs
+    with np.errstate(invalid="ignore"):
+        dr = ra - sample_r[ka]
+        near = (dr >= window_mm[0]) & (dr <= window_mm[1])
+    return np.bincount(ka[near], minlength=bins)[ks] >= min_points
+
+
+def face_spacing_mm(n_face: int, radii: np.ndarray) -> float:
+    """The mean spacing (mm) of ``n_face`` points spread over the disc their ``radii`` reach."""
+    r = float(np.percentile(radii, 98)) if len(radii) else 0.0
+    return float(np.sqrt(np.pi * r * r / max(n_face, 1)))
+
+
+def detached_rim(rim_uv: np.ndarray, face_uv: np.ndarray, centre_uv: np.ndarray, bins: int,
+                 spacing_mm: float) -> np.ndarray:
+    """Which rim samples lie on a band of the face's layer cut off from the face by a radial gap.
+
+    In each sample's sector of ``bins`` around ``centre_uv``, the face points ``face_uv`` within
+    ``DETACHED_DEPTH_MM`` inside the sample are sorted by radius; a gap wider than
+    ``DETACHED_GAP_SPACINGS`` point spacings (at least ``DETACHED_GAP_MM``) flags it. Grease on the
+    pin's side that reaches the face's height lies past the chamfer, over a gap; a face's own rim
+    has no gap inside it. (An oil dropout next to the rim is a gap too: its sample is lost, not
+    moved, so the rim is seen less, never in the wrong place.)
+    """
+    if len(rim_uv) == 0:
+        return np.zeros(0, bool)
+    d = face_uv - centre_uv
+    k = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(np.intp) % bins
+    r = np.hypot(d[:, 0], d[:, 1])
+    ds = rim_uv - centre_uv
+    ks = ((np.arctan2(ds[:, 1], ds[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(np.intp) % bins
+    rs = np.hypot(ds[:, 0], ds[:, 1])
+    sample_r = np.full(bins, np.nan)
+    sample_r[ks] = rs
+    with np.errstate(invalid="ignore"):
+        keep = r >= sample_r[k] - DETACHED_DEPTH_MM
+    order = np.lexsort((r[keep], k[keep]))
+    kk, rr = k[keep][order], r[keep][order]
+    gap = np.diff(rr)
+    same = kk[1:] == kk[:-1]
+    limit = max(DETACHED_GAP_MM, DETACHED_GAP_SPACINGS * spacing_mm)
+    widest = np.zeros(bins)
+    np.maximum.at(widest, kk[1:][same], gap[same])
+    return widest[ks] > limit
+
+
+def rim_outside_share(rim_uv: np.ndarray, fit: dict | None, margin_mm: float = RIM_OUTSIDE_MM) -> float | None:
+    """Share of the rim samples more than ``margin_mm`` outside the circle ``fit`` (None without one)."""
+    if fit is None or len(rim_uv) == 0:
+        return None
+    r = np.hypot(*(rim_uv - fit["centre"]).T)
+    return float(np.mean(r > fit["radius"] + margin_mm))
+
+
+def under_face(xy: np.ndarray, face_uv: np.ndarray, centre_uv: np.ndarray, bins: int,
+               cell_mm: float = UNDER_FACE_CELL_MM) -> np.ndarray:
+    """Which of the points ``xy`` lie under the end face in the pin frame's projection: a face point
+    in the same sector of ``bins`` around ``centre_uv`` at the same radius, to one ``cell_mm``
+    either side (a mushroomed lip overhangs the shaft, which is lower than the face and seen
+    under it; grease past the rim leaves a gap in the face's layer over the chamfer).
+    """
+    if len(xy) == 0 or len(face_uv) == 0:
+        return np.zeros(len(xy), bool)
+
+    def cells(p):
+        d = p - centre_uv
+        k = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(np.int64) % bins
+        return k, np.floor(np.hypot(d[:, 0], d[:, 1]) / cell_mm).astype(np.int64)
+
+    kf, rf = cells(face_uv)
+    occupied = np.unique(kf * 100_000 + rf)
+    kx, rx = cells(xy)
+    hit = np.zeros(len(xy), bool)
+    for step in (-1, 0, 1):
+        code = kx * 100_000 + rx + step
+        pos = np.searchsorted(occupied, code).clip(0, len(occupied) - 1)
+        hit |= occupied[pos] == code
+    return hit
+
+
 def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.ndarray, rot: np.ndarray,
                     centre_uv: np.ndarray, radius: float, w_face: float, half_mm: float, n_face: int,
                     sectors: int = 1) -> float | np.ndarray | None:
@@ -251,6 +387,15 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     r_rough = np.hypot(*(rim_uv - rough).T)
     outer = rim_uv[r_rough >= 0.5 * np.percentile(r_rough, 99)]  # the rim is among the outer points
     rim = centre.rim_samples(outer, rough, bins=bins)
+    # a rim sample with grease (or a part) standing on the face at it is no rim: the face's
+    # outermost point there is where the grease meets it, or the grease's flank beyond the rim
+    below = uv[w < w_face - half - 0.5]
+    below = below[~under_face(below, rim_uv, rough, bins)]  # not under a flared lip: in a gap of the face
+    covered = (covered_rim(rim, uv[w > w_face + half], rough, bins, COVER_ABOVE_MM)
+               | covered_rim(rim, below, rough, bins, COVER_BELOW_MM)
+               | detached_rim(rim, rim_uv, rough, bins, face_spacing_mm(len(face_uv), r_rough)))
+    covered_share = float(covered.mean()) if len(covered) else 0.0
+    rim = rim[~covered]
     edge_share = None
     if bounds is not None:
         edge = at_view_edge(_uv_to_camera(rim, pl.point, rot, axis, w_face), bounds)
@@ -292,8 +437,11 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
             # its rim is not concentric with the axis, the shaft below the lip is. Otherwise trust
             # the face's rim when most of it is seen.
             rim_fit, wall_fit = fits[0][1], fits[1][1]  # two fits: the face rim's first, then the side wall's
+            # the shaft of a mushroomed pin lies inside its flared face: a "wall" circle that pokes
+            # out of the face's is something else (grease on the side, a washer's bore)
             mushroomed = (wall_fit["radius"] < rim_fit["radius"] - MUSHROOM_MM
-                          and wall_fit["coverage"] >= MUSHROOM_WALL_SEEN)
+                          and wall_fit["coverage"] >= MUSHROOM_WALL_SEEN
+                          and disagreement + wall_fit["radius"] <= rim_fit["radius"] + MUSHROOM_INSIDE_MM)
             k = 1 if mushroomed else 0 if rim_fit["coverage"] >= 0.5 else int(np.argmax(weights))
             centre_uv, source = cs[k], fits[k][0]
         else:
@@ -323,7 +471,15 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "pin_range_mm": [max(0.5, face_h - 6.0), face_h + 6.0] if opts.pin_range_mm is None else list(opts.pin_range_mm),
         "end_face_points": n_face,
         "end_face_extent_mm": float(rmax),
+        # how far the face's points reach from the centre, per rim radius (about 1; a circle fitted
+        # on part of a wider flat: several), and the pin's size by the larger of its two measures
+        "end_face_extent_ratio": float(rmax / radius) if np.isfinite(radius) and radius > 0 else None,
+        "pin_span_mm": float(max(2 * radius if np.isfinite(radius) else 0.0, 2 * rmax)),
         "rim_at_view_edge": edge_share,
+        "rim_covered": covered_share,
+        # rim samples (not covered) more than RIM_OUTSIDE_MM outside the face's circle: the face goes
+        # on past it there (a square end, grease the cover tests missed); inside it is only damage
+        "rim_outside": rim_outside_share(rim, c_face),
         "end_face_fill": fill,
         "face_beyond_rim": None if beyond is None else float(np.mean(beyond)),  # the whole ring's: its sectors' mean
         "face_beyond_rim_sector": None if beyond is None else float(np.max(beyond)),

@@ -559,3 +559,77 @@ def test_the_network_region_found_on_the_segmentations_voxels(scene):
     member[pooled] = True
     per_voxel = np.bincount(inv, weights=member, minlength=len(rep)) / np.bincount(inv, minlength=len(rep))
     assert set(np.unique(per_voxel)) <= {0.0, 1.0}
+
+
+def test_a_small_pin_whose_face_is_under_12_mm_in_radius_is_located():
+    """The circle fits take faces down to 7 mm in radius (a 24 mm pin with a 3 mm chamfer is 9 mm)."""
+    s = analytic_scene(seed=3, tilt_deg=(15, 5, 0), diameter_mm=22, protrusion_mm=18, distance_mm=350,
+                       plate_mm=120, width=640, height=480)
+    p = pinpose.locate(s["points"], method="robust", segmentation="none").pins[0]
+    assert p.status == "ok" and _err(p, s) < 0.3
+    assert p.quality["diameter_mm"] == pytest.approx(22, abs=1.0)
+
+
+def test_a_bolt_sized_cylinder_is_too_small_for_a_pin():
+    s = analytic_scene(seed=4, tilt_deg=(15, 5, 0), diameter_mm=16, protrusion_mm=18, distance_mm=350,
+                       plate_mm=120, width=640, height=480)
+    p = pinpose.locate(s["points"], method="robust", segmentation="none").pins[0]
+    assert p.status == "rejected" and p.reason == "TOO_SMALL"
+    assert p.quality["pin_span_mm"] < 21
+
+
+def _ring(radius, n, start_deg=0.0):
+    a = np.radians(start_deg) + np.linspace(0, 2 * np.pi, n, endpoint=False) + np.pi / n
+    return radius * np.c_[np.cos(a), np.sin(a)]
+
+
+def test_covered_rim_flags_samples_with_something_standing_on_them():
+    rim = _ring(15.0, 36)
+    rng = np.random.default_rng(0)
+    a = rng.uniform(0, np.radians(60), 400)  # grease over the first 60° of the rim
+    r = rng.uniform(14.0, 19.0, 400)
+    above = np.c_[r * np.cos(a), r * np.sin(a)]
+    flagged = robust.covered_rim(rim, above, np.zeros(2), 36, robust.COVER_ABOVE_MM)
+    ang = np.degrees(np.arctan2(rim[:, 1], rim[:, 0])) % 360
+    assert flagged[(ang > 5) & (ang < 55)].all() and not flagged[(ang > 70) & (ang < 350)].any()
+    inside = np.c_[np.full(50, 5.0), np.zeros(50)]  # a blob in the face's middle, far inside the rim
+    assert not robust.covered_rim(rim, inside, np.zeros(2), 36, robust.COVER_ABOVE_MM).any()
+
+
+def test_detached_rim_flags_a_band_cut_off_from_the_face_by_a_gap():
+    g = np.mgrid[-16:16:0.3, -16:16:0.3].reshape(2, -1).T
+    r = np.hypot(*g.T)
+    ang = np.degrees(np.arctan2(g[:, 1], g[:, 0])) % 360
+    face = g[(r < 12.0) | ((r > 14.5) & (r < 16.0) & (ang < 60))]  # a band past a 2.5 mm gap, over 60°
+    from pinpose import centre as ctr
+    rim = ctr.rim_samples(face, np.zeros(2), bins=90)
+    flagged = robust.detached_rim(rim, face, np.zeros(2), 90, 0.3)
+    ra = np.degrees(np.arctan2(rim[:, 1], rim[:, 0])) % 360
+    assert flagged[(ra > 5) & (ra < 55)].all() and not flagged[(ra > 65) & (ra < 355)].any()
+
+
+def test_under_face_tells_a_shaft_under_a_lip_from_a_gap():
+    g = np.mgrid[-17:17:0.3, -17:17:0.3].reshape(2, -1).T
+    face = g[np.hypot(*g.T) < 16.5]  # a face flared to 16.5 mm over a 15 mm shaft
+    shaft = _ring(15.0, 200)
+    assert robust.under_face(shaft, face, np.zeros(2), 90).all()
+    ring_face = g[(np.hypot(*g.T) < 12.0)]  # a face that ends at 12 mm: the same points lie in its gap
+    assert not robust.under_face(shaft, ring_face, np.zeros(2), 90).any()
+
+
+def test_grease_over_the_rim_does_not_move_the_centre():
+    """A blob on the face's edge: a band at the face's height past the rim, its top above the face."""
+    s = analytic_scene(seed=7, tilt_deg=(20, 0, 0), diameter_mm=34, protrusion_mm=20, distance_mm=400,
+                       plate_mm=140, width=640, height=480)
+    n = s["normal"]
+    u = np.cross(n, [1.0, 0, 0]); u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    rng = np.random.default_rng(1)
+    k = 3000
+    a = rng.uniform(0.3, 1.5, k)  # about 70° of the rim
+    r = np.r_[rng.uniform(18.0, 20.5, k // 2), rng.uniform(15.5, 18.0, k - k // 2)]
+    h = np.r_[rng.normal(0, 0.1, k // 2), rng.uniform(2.0, 3.0, k - k // 2)]  # at the face; above it
+    blob = s["center_mm"] + (r * np.cos(a))[:, None] * u + (r * np.sin(a))[:, None] * v - h[:, None] * n
+    p = pinpose.locate(np.vstack([s["points"], blob]), method="robust", segmentation="none").pins[0]
+    assert p.status == "ok" and _err(p, s) < 0.3
+    assert p.quality["rim_covered"] > 0.1
