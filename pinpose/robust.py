@@ -59,8 +59,8 @@ COVER_BELOW_MM = (-5.0, -0.5)
 DETACHED_DEPTH_MM = 6.0
 DETACHED_GAP_SPACINGS = 4.0
 DETACHED_GAP_MM = 1.2
-#: ``rim_outside``: the share of rim samples farther than this (mm) outside the face's circle.
-RIM_OUTSIDE_MM = 1.5
+#: ``face_outside``: the share of the face's points farther than this (mm) outside its circle.
+FACE_OUTSIDE_MM = 1.5
 #: Radial cell (mm) in which a lower point counts as under the face (:func:`under_face`).
 UNDER_FACE_CELL_MM = 0.5
 #: ... and lie inside the face's circle, to this tolerance (mm).
@@ -274,11 +274,11 @@ def detached_rim(rim_uv: np.ndarray, face_uv: np.ndarray, centre_uv: np.ndarray,
     return widest[ks] > limit
 
 
-def rim_outside_share(rim_uv: np.ndarray, fit: dict | None, margin_mm: float = RIM_OUTSIDE_MM) -> float | None:
-    """Share of the rim samples more than ``margin_mm`` outside the circle ``fit`` (None without one)."""
-    if fit is None or len(rim_uv) == 0:
+def outside_share(xy: np.ndarray, fit: dict | None, margin_mm: float = FACE_OUTSIDE_MM) -> float | None:
+    """Share of the points ``xy`` more than ``margin_mm`` outside the circle ``fit`` (None without one)."""
+    if fit is None or len(xy) == 0:
         return None
-    r = np.hypot(*(rim_uv - fit["centre"]).T)
+    r = np.hypot(*(xy - fit["centre"]).T)
     return float(np.mean(r > fit["radius"] + margin_mm))
 
 
@@ -477,9 +477,9 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "pin_span_mm": float(max(2 * radius if np.isfinite(radius) else 0.0, 2 * rmax)),
         "rim_at_view_edge": edge_share,
         "rim_covered": covered_share,
-        # rim samples (not covered) more than RIM_OUTSIDE_MM outside the face's circle: the face goes
-        # on past it there (a square end, grease the cover tests missed); inside it is only damage
-        "rim_outside": rim_outside_share(rim, c_face),
+        # the face's points (chamfer pulled in) more than FACE_OUTSIDE_MM outside the face's circle:
+        # the face goes on past it there (a square end, grease the cover tests missed)
+        "face_outside": outside_share(rim_uv, c_face),
         "end_face_fill": fill,
         "face_beyond_rim": None if beyond is None else float(np.mean(beyond)),  # the whole ring's: its sectors' mean
         "face_beyond_rim_sector": None if beyond is None else float(np.max(beyond)),
