@@ -45,8 +45,8 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     ("end_face_height_mm", "<", 5.0, "NOT_A_PIN"),
     # pins are 24 mm across or more; a bolt's or a rod's end (16-18 mm across, accepted 7 times on a
     # development split, seed 8500, once the circle fits took faces down to 7 mm in radius) is not.
-    # The larger of the fitted diameter and the face's extent: a chamfered face's flat edge alone
-    # is up to 6 mm smaller than its pin (correct small pins on seeds 32000-36000: 24.9 mm or more)
+    # Measured over the pin's top 5 mm (face, chamfer, wall): a chamfered face's flat edge alone is
+    # up to 6 mm smaller than its pin, and a bolt's end on its hex head is its own width there
     ("pin_span_mm", "<", 21.0, "TOO_SMALL"),
     # a filled disc scores about 1 (0.72 was the lowest of 129 correct poses on the calibration
     # split); a washer or retaining ring taken for the end face scores about 0

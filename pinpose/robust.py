@@ -59,6 +59,10 @@ COVER_BELOW_MM = (-5.0, -0.5)
 DETACHED_DEPTH_MM = 6.0
 DETACHED_GAP_SPACINGS = 4.0
 DETACHED_GAP_MM = 1.2
+#: :func:`pin_span_mm` measures the pin over this depth (mm) below its end face.
+SPAN_DEPTH_MM = 5.0
+#: ... over the points within this distance (mm) past the face's extent (its chamfer, its wall).
+SPAN_MARGIN_MM = 8.0
 #: ``face_outside``: the share of the face's points farther than this (mm) outside its circle.
 FACE_OUTSIDE_MM = 1.5
 #: Radial cell (mm) in which a lower point counts as under the face (:func:`under_face`).
@@ -274,6 +278,24 @@ def detached_rim(rim_uv: np.ndarray, face_uv: np.ndarray, centre_uv: np.ndarray,
     return widest[ks] > limit
 
 
+def pin_span_mm(uv: np.ndarray, w: np.ndarray, centre_uv: np.ndarray, w_face: float, half_mm: float,
+                reach_mm: float, depth_mm: float = SPAN_DEPTH_MM) -> float:
+    """The pin's size at its top (mm): twice the 98th percentile of the distance from the axis of
+    its points within ``reach_mm`` of it, from ``depth_mm`` below the end face (or from just above
+    the highest flat layer under the face, :func:`pinpose.pin.lower_layer_height`, if that is
+    higher) up to the face's layer: the face, its chamfer and the top of the side wall. A chamfered
+    face's flat edge alone is smaller than its pin; a bolt's end standing on its hex head is its
+    own width here, not the head's."""
+    r = np.hypot(*(uv - centre_uv).T)
+    near = r < reach_mm
+    layer = pin.lower_layer_height(w[near], w_face)  # a washer's (or a bolt head's) top: not the pin
+    bottom = w_face - depth_mm if layer is None else max(w_face - depth_mm, layer + 0.5)
+    top = (w > bottom) & (w < w_face + half_mm) & near
+    if not np.any(top):
+        return 0.0
+    return float(2.0 * np.percentile(r[top], 98))
+
+
 def outside_share(xy: np.ndarray, fit: dict | None, margin_mm: float = FACE_OUTSIDE_MM) -> float | None:
     """Share of the points ``xy`` more than ``margin_mm`` outside the circle ``fit`` (None without one)."""
     if fit is None or len(xy) == 0:
@@ -448,8 +470,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
             centre_uv, source = (weights[:, None] * cs).sum(0) / weights.sum(), "+".join(n for n, _ in fits)
         best = fits[int(np.argmax(weights))][1]
         rms = best["rms"]
-        if c_side is not None and any(n == "side_wall" for n, _ in fits):
-            radius = c_side["radius"]  # the cylinder itself
+        if "side_wall" in source:
+            radius = c_side["radius"]  # the cylinder itself (not a wall that disagrees with the centre taken)
         else:  # the face's outer edge: the median over sectors of the outermost point
             radius = float(np.median(np.linalg.norm(centre.rim_samples(outer, centre_uv, bins=bins, quantile=1.0) - centre_uv, axis=1)))
         coverage = max(f["coverage"] for _, f in fits)
@@ -472,9 +494,10 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "end_face_points": n_face,
         "end_face_extent_mm": float(rmax),
         # how far the face's points reach from the centre, per rim radius (about 1; a circle fitted
-        # on part of a wider flat: several), and the pin's size by the larger of its two measures
+        # on part of a wider flat: several), and the pin's size at its top
         "end_face_extent_ratio": float(rmax / radius) if np.isfinite(radius) and radius > 0 else None,
-        "pin_span_mm": float(max(2 * radius if np.isfinite(radius) else 0.0, 2 * rmax)),
+        "pin_span_mm": (float(2 * radius) if "side_wall" in source  # the cylinder itself
+                        else pin_span_mm(uv, w, centre_uv, w_face, half, reach_mm=rmax + SPAN_MARGIN_MM)),
         "rim_at_view_edge": edge_share,
         "rim_covered": covered_share,
         # the face's points (chamfer pulled in) more than FACE_OUTSIDE_MM outside the face's circle:

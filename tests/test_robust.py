@@ -633,3 +633,43 @@ def test_grease_over_the_rim_does_not_move_the_centre():
     p = pinpose.locate(np.vstack([s["points"], blob]), method="robust", segmentation="none").pins[0]
     assert p.status == "ok" and _err(p, s) < 0.3
     assert p.quality["rim_covered"] > 0.1
+
+
+def _revolved(profile, step=0.4, seed=0):
+    """Points on surfaces of revolution about the camera's z axis (a pin or a bolt seen end on):
+    ``profile`` lists (r0, z0, r1, z1) segments (mm), sampled at random about one point per
+    ``step``² of area, flat ones included; plus a 160 mm plate at z = 500 around them, and the
+    disc inside the first segment's r0 at its z0 (the end face). 0.05 mm noise."""
+    rng = np.random.default_rng(seed)
+    g = np.mgrid[-80:80:step, -80:80:step].reshape(2, -1).T
+    r_out = max(max(a, c) for a, _, c, _ in profile)
+    plate = g[np.hypot(*g.T) > r_out]
+    face_r, face_z = profile[0][0], profile[0][1]
+    disc = g[np.hypot(*g.T) < face_r]
+    pts = [np.c_[plate, np.full(len(plate), 500.0)], np.c_[disc, np.full(len(disc), face_z)]]
+    for r0, z0, r1, z1 in profile:
+        area = np.pi * (r0 + r1) * np.hypot(r1 - r0, z1 - z0)
+        n = int(area / step**2)
+        t = rng.uniform(0, 1, n)
+        if r1 != r0:  # a flat or a cone: uniform in area
+            t = (np.sqrt(r0**2 + t * (r1**2 - r0**2)) - r0) / (r1 - r0)
+        r, z = r0 + t * (r1 - r0), z0 + t * (z1 - z0)
+        a = rng.uniform(0, 2 * np.pi, n)
+        pts.append(np.c_[r * np.cos(a), r * np.sin(a), z])
+    p = np.vstack(pts)
+    return p + rng.normal(0, 0.05, p.shape)
+
+
+def test_a_bolt_end_on_its_hex_head_is_too_small_but_a_chamfered_small_pin_is_not():
+    """The pin's size is measured at its top: a 17 mm bolt end standing 10 mm on a 26 mm head is
+    17 mm; a 24 mm pin whose chamfered face is 18 mm across is 24 mm."""
+    bolt = _revolved([(8.5, 480.0, 8.5, 490.0),     # the bolt's end, its face at z = 480
+                      (8.5, 490.0, 13.0, 490.0),    # the head's top
+                      (13.0, 490.0, 13.0, 500.0)])  # the head's side
+    p = pinpose.locate(bolt, method="robust", segmentation="none").pins[0]
+    assert p.status == "rejected" and p.reason == "TOO_SMALL"
+    assert p.quality["pin_span_mm"] == pytest.approx(17, abs=1.0)
+    pin = _revolved([(9.0, 480.0, 12.0, 483.0), (12.0, 483.0, 12.0, 500.0)])  # a 3 mm chamfer
+    q = pinpose.locate(pin, method="robust", segmentation="none").pins[0]
+    assert q.status == "ok" and np.linalg.norm(np.subtract(q.center_mm, [0, 0, 480])) < 0.3
+    assert q.quality["pin_span_mm"] == pytest.approx(24, abs=1.0)
