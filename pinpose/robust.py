@@ -202,6 +202,14 @@ def _side_wall_plausible(side: dict, face: dict | None) -> bool:
     return SIDE_MINUS_FACE_MM[0] <= side["radius"] - face["radius"] <= SIDE_MINUS_FACE_MM[1]
 
 
+def polar(xy: np.ndarray, centre_uv: np.ndarray, bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sector index (of ``bins`` equal sectors, as :func:`pinpose.centre.rim_samples` counts them)
+    and radius (mm) of each point of ``xy`` around ``centre_uv``."""
+    d = xy - centre_uv
+    k = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(np.intp) % bins
+    return k, np.hypot(d[:, 0], d[:, 1])
+
+
 def covered_rim(rim_uv: np.ndarray, other_uv: np.ndarray, centre_uv: np.ndarray, bins: int,
                 window_mm: tuple[float, float], min_points: int = COVER_POINTS) -> np.ndarray:
     """Which rim samples have other points (higher, or lower, than the end face) near them.
@@ -223,14 +231,8 @@ def covered_rim(rim_uv: np.ndarray, other_uv: np.ndarray, centre_uv: np.ndarray,
     """
     if len(rim_uv) == 0 or len(other_uv) == 0:
         return np.zeros(len(rim_uv), bool)
-
-    def sector_radius(xy):
-        d = xy - centre_uv
-        k = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(np.intp) % bins
-        return k, np.hypot(d[:, 0], d[:, 1])
-
-    ks, rs = sector_radius(rim_uv)
-    ka, ra = sector_radius(other_uv)
+    ks, rs = polar(rim_uv, centre_uv, bins)
+    ka, ra = polar(other_uv, centre_uv, bins)
     sample_r = np.full(bins, np.nan)
     sample_r[ks] = rs
     with np.errstate(invalid="ignore"):
@@ -239,17 +241,17 @@ def covered_rim(rim_uv: np.ndarray, other_uv: np.ndarray, centre_uv: np.ndarray,
     return np.bincount(ka[near], minlength=bins)[ks] >= min_points
 
 
-def face_spacing_mm(n_face: int, radii: np.ndarray) -> float:
-    """The mean spacing (mm) of ``n_face`` points spread over the disc their ``radii`` reach."""
-    r = float(np.percentile(radii, 98)) if len(radii) else 0.0
-    return float(np.sqrt(np.pi * r * r / max(n_face, 1)))
+def face_spacing_mm(n_face: int, reach_mm: float) -> float:
+    """The mean spacing (mm) of ``n_face`` points spread over a disc ``reach_mm`` in radius."""
+    return float(np.sqrt(np.pi * reach_mm * reach_mm / max(n_face, 1)))
 
 
-def detached_rim(rim_uv: np.ndarray, face_uv: np.ndarray, centre_uv: np.ndarray, bins: int,
-                 spacing_mm: float) -> np.ndarray:
+def detached_rim(rim_uv: np.ndarray, face_polar: tuple[np.ndarray, np.ndarray], centre_uv: np.ndarray,
+                 bins: int, spacing_mm: float) -> np.ndarray:
     """Which rim samples lie on a band of the face's layer cut off from the face by a radial gap.
 
-    In each sample's sector of ``bins`` around ``centre_uv``, the face points ``face_uv`` within
+    In each sample's sector of ``bins`` around ``centre_uv``, the face points (``face_polar``: their
+    :func:`polar` sectors and radii) within
     ``DETACHED_DEPTH_MM`` inside the sample are sorted by radius; a gap wider than
     ``DETACHED_GAP_SPACINGS`` point spacings (at least ``DETACHED_GAP_MM``) flags it. Grease on the
     pin's side that reaches the face's height lies past the chamfer, over a gap; a face's own rim
@@ -258,12 +260,8 @@ def detached_rim(rim_uv: np.ndarray, face_uv: np.ndarray, centre_uv: np.ndarray,
     """
     if len(rim_uv) == 0:
         return np.zeros(0, bool)
-    d = face_uv - centre_uv
-    k = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(np.intp) % bins
-    r = np.hypot(d[:, 0], d[:, 1])
-    ds = rim_uv - centre_uv
-    ks = ((np.arctan2(ds[:, 1], ds[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(np.intp) % bins
-    rs = np.hypot(ds[:, 0], ds[:, 1])
+    k, r = face_polar
+    ks, rs = polar(rim_uv, centre_uv, bins)
     sample_r = np.full(bins, np.nan)
     sample_r[ks] = rs
     with np.errstate(invalid="ignore"):
@@ -300,33 +298,33 @@ def outside_share(xy: np.ndarray, fit: dict | None, margin_mm: float = FACE_OUTS
     """Share of the points ``xy`` more than ``margin_mm`` outside the circle ``fit`` (None without one)."""
     if fit is None or len(xy) == 0:
         return None
+    xy = xy[::max(1, len(xy) // 5000)]  # a share: a regular subset will do
     r = np.hypot(*(xy - fit["centre"]).T)
     return float(np.mean(r > fit["radius"] + margin_mm))
 
 
-def under_face(xy: np.ndarray, face_uv: np.ndarray, centre_uv: np.ndarray, bins: int,
+def under_face(xy: np.ndarray, face_polar: tuple[np.ndarray, np.ndarray], centre_uv: np.ndarray, bins: int,
                cell_mm: float = UNDER_FACE_CELL_MM) -> np.ndarray:
     """Which of the points ``xy`` lie under the end face in the pin frame's projection: a face point
-    in the same sector of ``bins`` around ``centre_uv`` at the same radius, to one ``cell_mm``
-    either side (a mushroomed lip overhangs the shaft, which is lower than the face and seen
-    under it; grease past the rim leaves a gap in the face's layer over the chamfer).
+    (``face_polar``: the face points' :func:`polar` sectors and radii) in the same sector of
+    ``bins`` around ``centre_uv`` at the same radius, to one ``cell_mm`` either side (a mushroomed
+    lip overhangs the shaft, which is lower than the face and seen under it; grease past the rim
+    leaves a gap in the face's layer over the chamfer).
     """
-    if len(xy) == 0 or len(face_uv) == 0:
+    kf, rf = face_polar
+    if len(xy) == 0 or len(kf) == 0:
         return np.zeros(len(xy), bool)
-
-    def cells(p):
-        d = p - centre_uv
-        k = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(np.int64) % bins
-        return k, np.floor(np.hypot(d[:, 0], d[:, 1]) / cell_mm).astype(np.int64)
-
-    kf, rf = cells(face_uv)
-    occupied = np.unique(kf * 100_000 + rf)
-    kx, rx = cells(xy)
+    cf = (rf / cell_mm).astype(np.intp) + 1  # column 0 is the cell below the first
+    face = np.zeros((bins, int(cf.max()) + 2), bool)
+    face[kf, cf] = True
+    near = face.copy()  # a face point in the cell, or in one either side of it
+    near[:, 1:] |= face[:, :-1]
+    near[:, :-1] |= face[:, 1:]
+    kx, rx = polar(xy, centre_uv, bins)
+    cx = (rx / cell_mm).astype(np.intp) + 1
+    inside = cx < near.shape[1]
     hit = np.zeros(len(xy), bool)
-    for step in (-1, 0, 1):
-        code = kx * 100_000 + rx + step
-        pos = np.searchsorted(occupied, code).clip(0, len(occupied) - 1)
-        hit |= occupied[pos] == code
+    hit[inside] = near[kx[inside], cx[inside]]
     return hit
 
 
@@ -412,10 +410,12 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     # a rim sample with grease (or a part) standing on the face at it is no rim: the face's
     # outermost point there is where the grease meets it, or the grease's flank beyond the rim
     below = uv[w < w_face - half - 0.5]
-    below = below[~under_face(below, rim_uv, rough, bins)]  # not under a flared lip: in a gap of the face
+    face_polar = polar(rim_uv, rough, bins)
+    below = below[~under_face(below, face_polar, rough, bins)]  # not under a flared lip: in a gap of the face
     covered = (covered_rim(rim, uv[w > w_face + half], rough, bins, COVER_ABOVE_MM)
                | covered_rim(rim, below, rough, bins, COVER_BELOW_MM)
-               | detached_rim(rim, rim_uv, rough, bins, face_spacing_mm(len(face_uv), r_rough)))
+               | detached_rim(rim, face_polar, rough, bins,
+                              face_spacing_mm(len(face_uv), float(np.percentile(r_rough, 98)))))
     covered_share = float(covered.mean()) if len(covered) else 0.0
     rim = rim[~covered]
     edge_share = None
