@@ -153,7 +153,13 @@ Rows named *light pins* ran on scans of `pinpose synth --camera user-3mp --famil
 calibration or selection split uses (stop 21). Seed 32000 is for development (the first of stop
 21's two end-face height rules was chosen on it). Seed 33000 was held out for that rule, run once
 and looked at after; the second rule (a washer just under a small face) was found there, so it is
-a development split now. Seed 34000 is held out for both, run once after.
+a development split now. Seed 34000 is held out for both, run once after. Stop 22 added greased
+ones (`--conditions grease`, every pin greased): seeds 35000 and 36000 for development (where the
+small-face circle fits, the cover tests on the rim and the shaft-inside-the-lip rule were chosen),
+37000 held out for those three; then seed 38000 (every condition) held out too, where two bolt
+ends on their hex heads turned out accepted (the pin's size at its top, `TOO_SMALL`, was built
+for them, so it is a development split now), and seed 39000 held out for all four, run once
+after. The standard-family rows did not change with stop 22 (no pin's answer moved).
 
 {head}
 {chr(10).join(rows)}
