@@ -250,9 +250,9 @@ def detached_rim(rim_uv: np.ndarray, face_polar: tuple[np.ndarray, np.ndarray], 
                  bins: int, spacing_mm: float) -> np.ndarray:
     """Which rim samples lie on a band of the face's layer cut off from the face by a radial gap.
 
-    In each sample's sector of ``bins`` around ``centre_uv``, the face points (``face_polar``: their
-    :func:`polar` sectors and radii) within
-    ``DETACHED_DEPTH_MM`` inside the sample are sorted by radius; a gap wider than
+    In each sample's sector of ``bins`` around ``centre_uv``, the face points (``face_polar``:
+    their :func:`polar` sectors and radii) within ``DETACHED_DEPTH_MM`` inside the sample are
+    sorted by radius; a gap wider than
     ``DETACHED_GAP_SPACINGS`` point spacings (at least ``DETACHED_GAP_MM``) flags it. Grease on the
     pin's side that reaches the face's height lies past the chamfer, over a gap; a face's own rim
     has no gap inside it. (An oil dropout next to the rim is a gap too: its sample is lost, not
@@ -326,6 +326,34 @@ def under_face(xy: np.ndarray, face_polar: tuple[np.ndarray, np.ndarray], centre
     hit = np.zeros(len(xy), bool)
     hit[inside] = near[kx[inside], cx[inside]]
     return hit
+
+
+def rim_cover(rim: np.ndarray, face_uv: np.ndarray, face_r: np.ndarray, centre_uv: np.ndarray, bins: int,
+              uv: np.ndarray, w: np.ndarray, w_face: float, half_mm: float) -> np.ndarray:
+    """Which rim samples are no rim: covered by something standing on the face, over a lower
+    surface inward of them in a gap of the face's layer, or cut off from the face by a gap.
+
+    Parameters
+    ----------
+    rim : (K, 2) the rim samples (:func:`pinpose.centre.rim_samples` of the face, ``bins``
+        sectors around ``centre_uv``).
+    face_uv, face_r : the face layer's points (chamfer pulled in) and their radii around ``centre_uv``.
+    uv, w : every pin point's frame position and height above the plate (mm).
+    w_face, half_mm : the face's height and the half-thickness of its layer (mm).
+
+    Returns
+    -------
+    (K,) bool: :func:`covered_rim` with the points higher than the layer, or with those lower
+    than it by 0.5 mm more that no face point lies over (:func:`under_face`), or
+    :func:`detached_rim`.
+    """
+    face_polar = polar(face_uv, centre_uv, bins)
+    below = uv[w < w_face - half_mm - 0.5]
+    below = below[~under_face(below, face_polar, centre_uv, bins)]  # not under a flared lip: in a gap
+    spacing = face_spacing_mm(len(face_uv), float(np.percentile(face_r, 98)) if len(face_r) else 0.0)
+    return (covered_rim(rim, uv[w > w_face + half_mm], centre_uv, bins, COVER_ABOVE_MM)
+            | covered_rim(rim, below, centre_uv, bins, COVER_BELOW_MM)
+            | detached_rim(rim, face_polar, centre_uv, bins, spacing))
 
 
 def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.ndarray, rot: np.ndarray,
@@ -409,13 +437,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     rim = centre.rim_samples(outer, rough, bins=bins)
     # a rim sample with grease (or a part) standing on the face at it is no rim: the face's
     # outermost point there is where the grease meets it, or the grease's flank beyond the rim
-    below = uv[w < w_face - half - 0.5]
-    face_polar = polar(rim_uv, rough, bins)
-    below = below[~under_face(below, face_polar, rough, bins)]  # not under a flared lip: in a gap of the face
-    covered = (covered_rim(rim, uv[w > w_face + half], rough, bins, COVER_ABOVE_MM)
-               | covered_rim(rim, below, rough, bins, COVER_BELOW_MM)
-               | detached_rim(rim, face_polar, rough, bins,
-                              face_spacing_mm(len(face_uv), float(np.percentile(r_rough, 98)))))
+    covered = rim_cover(rim, rim_uv, r_rough, rough, bins, uv, w, w_face, half)
     covered_share = float(covered.mean()) if len(covered) else 0.0
     rim = rim[~covered]
     edge_share = None
