@@ -24,8 +24,11 @@ from pinpose.bench.metrics import is_success
 
 def load(run: Path, method: str) -> dict:
     """The run's records by (scene, pin id)."""
+    path = run / f"predictions-{method}.jsonl"
+    if not path.is_file():
+        raise SystemExit(f"error: {path}: no such file (a `pinpose bench --out` folder that ran {method}?)")
     out = {}
-    for line in (run / f"predictions-{method}.jsonl").read_text().splitlines():
+    for line in path.read_text().splitlines():
         r = json.loads(line)
         out[(r["scene"], r.get("pin_id"))] = r
     return out
