@@ -47,6 +47,7 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     # development split, seed 8500, once the circle fits took faces down to 7 mm in radius) is not.
     # Measured over the pin's top 5 mm (face, chamfer, wall): a chamfered face's flat edge alone is
     # up to 6 mm smaller than its pin, and a bolt's end on its hex head is its own width there
+    # (21 mm is the default of ``LocateOptions.min_pin_diameter_mm``, which :func:`score` takes)
     ("pin_span_mm", "<", 21.0, "TOO_SMALL"),
     # a filled disc scores about 1 (0.72 was the lowest of 129 correct poses on the calibration
     # split); a washer or retaining ring taken for the end face scores about 0
@@ -97,7 +98,7 @@ REASON_TEXT: dict[str, str] = {
     "RIM_NOT_SEEN": "too little of the end face's rim was seen (damage, oil or grease, or a steep view)",
     "END_FACE_OUT_OF_FRAME": "the end face runs out of the image: aim the camera at the pin",
     "NOT_A_PIN": "the candidate stands less than 5 mm off the plate",
-    "TOO_SMALL": "the round part found is smaller than any pin (under 21 mm across): a bolt or a rod's end",
+    "TOO_SMALL": "the round part found is smaller than any pin (min_pin_diameter_mm, 21 mm by default): a bolt or a rod's end",
     "END_FACE_IS_A_RING": "the face found is a ring (a washer or a retaining ring), not a pin's end",
     "END_FACE_NOT_A_DISC": "the points lie well inside the fitted circle (a dome inside a washer)",
     "END_FACE_UNBOUNDED": "the flat goes on past the fitted rim: a cut from a larger surface",
@@ -134,10 +135,15 @@ def out_of_frame(quality: dict) -> bool:
     return (quality.get("rim_at_view_edge") or 0.0) >= EDGE_SHARE
 
 
-def score(quality: dict) -> tuple[float, str | None]:
-    """Confidence of one pin and the reason code when it is rejected (``None`` when accepted)."""
+def score(quality: dict, min_pin_diameter_mm: float | None = None) -> tuple[float, str | None]:
+    """Confidence of one pin and the reason code when it is rejected (``None`` when accepted).
+
+    ``min_pin_diameter_mm``: the ``TOO_SMALL`` limit on ``pin_span_mm`` (None: the default in
+    :data:`HARD_LIMITS`)."""
     both = corroborated(quality)
     for key, op, limit, code in HARD_LIMITS:
+        if code == "TOO_SMALL" and min_pin_diameter_mm is not None:
+            limit = min_pin_diameter_mm
         if both and key in RIM_LIMITS:
             continue
         v = quality.get(key)

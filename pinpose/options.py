@@ -59,6 +59,11 @@ class LocateOptions(BaseModel):
         plates geometry finds under the pins the network confirms
         (:func:`pinpose.segment.infer.searched_views`). On by default (every method);
         False: off, faster by about 50 ms (median) plus the crops it adds.
+    min_pin_diameter_mm : float
+        ``robust``: a round part smaller than this across at its top (``quality.pin_span_mm``) is
+        refused ``TOO_SMALL`` (a bolt's or a rod's end). Default 21: pins of 24 mm and more; the
+        circle fits take faces down to 7 mm in radius, so pins under about 18 mm are not located.
+        Raise it to the smallest pin of the cell to refuse larger bolts too.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -78,6 +83,7 @@ class LocateOptions(BaseModel):
     segment_origins: Optional[int] = Field(None, ge=0, le=16)
     further_joints: bool = False
     segment_search: bool = True
+    min_pin_diameter_mm: float = Field(21.0, ge=0.0)
 
     @field_validator("slice_thickness_mm", "ransac_threshold_mm")
     @classmethod

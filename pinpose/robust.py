@@ -820,7 +820,7 @@ def score_pins(found: list[dict], opts: LocateOptions, timer: Timer, search: str
         m["quality"]["reference_axis"] = fr.reference_axis
         m["quality"]["search"] = search
         m["quality"]["rim_in_view"] = rim_in_view(m["center_mm"], z, 0.5 * m["quality"]["diameter_mm"], bounds)
-        conf, reason = confidence.score(m["quality"])
+        conf, reason = confidence.score(m["quality"], opts.min_pin_diameter_mm)
         results.append({"center_mm": m["center_mm"], "rotation": fr.rotation, "quality": m["quality"],
                         "confidence": conf, "status": "ok" if reason is None else "rejected", "reason": reason})
     return results

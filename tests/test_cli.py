@@ -140,3 +140,15 @@ def test_locate_further_joints(tmp_path, scene):
         pins = [p for p in json.loads(r.stdout)["pins"] if p["status"] == "ok"]
         for c in (np.asarray(scene["center_mm"]), second):
             assert min(np.linalg.norm(np.subtract(p["center_mm"], c)) for p in pins) < 0.5
+
+
+def test_locate_min_pin_diameter(files):
+    """``--min-pin-diameter``: the example pin (about 60 mm) refused TOO_SMALL above its size, a bad
+    value a clear error."""
+    r = run("locate", files / "scene.ply", "--segmentation", "none", "--min-pin-diameter", "80", "--json")
+    assert r.returncode == 0, r.stderr
+    pin = json.loads(r.stdout)["pins"][0]
+    assert pin["status"] == "rejected" and pin["reason"] == "TOO_SMALL"
+    bad = run("locate", files / "scene.ply", "--segmentation", "none", "--min-pin-diameter", "-3", "--json")
+    assert bad.returncode != 0 and "Traceback" not in bad.stderr
+    assert bad.returncode == 2 and json.loads(bad.stdout)["code"] == "BAD_ARGUMENT"

@@ -673,3 +673,17 @@ def test_a_bolt_end_on_its_hex_head_is_too_small_but_a_chamfered_small_pin_is_no
     q = pinpose.locate(pin, method="robust", segmentation="none").pins[0]
     assert q.status == "ok" and np.linalg.norm(np.subtract(q.center_mm, [0, 0, 480])) < 0.3
     assert q.quality["pin_span_mm"] == pytest.approx(24, abs=1.0)
+
+
+def test_min_pin_diameter_sets_the_too_small_limit():
+    """A cell with 16 mm pins lowers the limit; one with only large pins can raise it."""
+    s = analytic_scene(seed=4, tilt_deg=(15, 5, 0), diameter_mm=16, protrusion_mm=18, distance_mm=350,
+                       plate_mm=120, width=640, height=480)
+    p = pinpose.locate(s["points"], method="robust", segmentation="none", min_pin_diameter_mm=14).pins[0]
+    assert p.status == "ok" and _err(p, s) < 0.3
+    big = analytic_scene(seed=3, tilt_deg=(15, 5, 0), diameter_mm=22, protrusion_mm=18, distance_mm=350,
+                         plate_mm=120, width=640, height=480)
+    q = pinpose.locate(big["points"], method="robust", segmentation="none", min_pin_diameter_mm=30).pins[0]
+    assert q.status == "rejected" and q.reason == "TOO_SMALL"
+    with pytest.raises(pinpose.PinposeError):
+        pinpose.locate(big["points"], method="robust", segmentation="none", min_pin_diameter_mm=-1)

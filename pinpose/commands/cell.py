@@ -76,6 +76,7 @@ def serve_cmd(
     slice_thickness: float = typer.Option(5.0, "--slice-thickness", help="Default slab thickness, mm."),
     further_joints: bool = typer.Option(False, "--further-joints", help="Default for robust: also search the whole cloud by geometry, a pin found there kept when the network confirms it (about 0.15 s more per shot; see pinpose locate --help)."),
     segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="Default for every method: the segmentation's search by geometry (joints every network pass missed; off: about 30-50 ms faster per shot; see pinpose locate --help)."),
+    min_pin_diameter: float = typer.Option(21.0, "--min-pin-diameter", help="Default for robust: refuse round parts smaller than this across at the top, mm (TOO_SMALL; see pinpose locate --help)."),
 ) -> None:
     """Serve pinpose over HTTP (POST /v1/locate, GET /healthz, GET /v1/info, /docs) and optionally TCP."""
     from ..calib import check_euler, load_hand_eye
@@ -86,7 +87,8 @@ def serve_cmd(
     if euler:
         check_euler(euler)
     defaults = {"segmentation": segmentation, "weights": weights, "method": method, "slice_thickness_mm": slice_thickness,
-                "further_joints": further_joints, "segment_search": segment_search}
+                "further_joints": further_joints, "segment_search": segment_search,
+                "min_pin_diameter_mm": min_pin_diameter}
     if pin_range:
         defaults["pin_range_mm"] = parse_range(pin_range)
     engine = Engine(
