@@ -412,3 +412,12 @@ def test_watcher_takes_only_complete_files(tmp_path, files):
     time.sleep(0.1)
     with pytest.raises(pinpose.PinposeError, match="older than"):
         Watcher(tmp_path, settle_s=0.0, max_age_s=0.05).newest_complete()
+
+
+def test_min_pin_diameter_per_request(client, files):
+    """A request's ``min_pin_diameter_mm`` sets robust's TOO_SMALL limit for that call only."""
+    r = client.post("/v1/locate", content=files["ply"], params={"method": "robust", "min_pin_diameter_mm": 500})
+    assert r.status_code == 200, r.text
+    assert all(p["reason"] == "TOO_SMALL" for p in r.json()["pins"])
+    r = client.post("/v1/locate", content=files["ply"], params={"method": "robust"})
+    assert r.status_code == 200 and r.json()["pins"][0]["status"] == "ok"
