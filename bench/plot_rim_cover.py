@@ -35,14 +35,8 @@ def measure(folder: Path) -> dict:
 
     def cover(rim, face_uv, face_r, c, bins, uv, w, w_face, half):
         out = orig_cover(rim, face_uv, face_r, c, bins, uv, w, w_face, half)
-        face_polar = robust.polar(face_uv, c, bins)
-        below = uv[w < w_face - half - 0.5]
-        below = below[~robust.under_face(below, face_polar, c, bins)]
-        spacing = robust.face_spacing_mm(len(face_uv), float(np.percentile(face_r, 98)))
-        state.update(rim=rim, face=face_uv, centre=c, covered=out,
-                     above=robust.covered_rim(rim, uv[w > w_face + half], c, bins, robust.COVER_ABOVE_MM),
-                     below=robust.covered_rim(rim, below, c, bins, robust.COVER_BELOW_MM),
-                     detached=robust.detached_rim(rim, face_polar, c, bins, spacing))
+        above, below, detached = robust.rim_cover_tests(rim, face_uv, face_r, c, bins, uv, w, w_face, half)
+        state.update(rim=rim, face=face_uv, centre=c, covered=out, above=above, below=below, detached=detached)
         return out
 
     def fit(xy, *a, **k):

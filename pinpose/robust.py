@@ -330,6 +330,14 @@ def under_face(xy: np.ndarray, face_polar: tuple[np.ndarray, np.ndarray], centre
 
 def rim_cover(rim: np.ndarray, face_uv: np.ndarray, face_r: np.ndarray, centre_uv: np.ndarray, bins: int,
               uv: np.ndarray, w: np.ndarray, w_face: float, half_mm: float) -> np.ndarray:
+    """Which rim samples are no rim: any of :func:`rim_cover_tests` (the same parameters)."""
+    above, below, detached = rim_cover_tests(rim, face_uv, face_r, centre_uv, bins, uv, w, w_face, half_mm)
+    return above | below | detached
+
+
+def rim_cover_tests(rim: np.ndarray, face_uv: np.ndarray, face_r: np.ndarray, centre_uv: np.ndarray, bins: int,
+                    uv: np.ndarray, w: np.ndarray, w_face: float, half_mm: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Which rim samples are no rim: covered by something standing on the face, over a lower
     surface inward of them in a gap of the face's layer, or cut off from the face by a gap.
 
@@ -343,17 +351,17 @@ def rim_cover(rim: np.ndarray, face_uv: np.ndarray, face_r: np.ndarray, centre_u
 
     Returns
     -------
-    (K,) bool: :func:`covered_rim` with the points higher than the layer, or with those lower
-    than it by 0.5 mm more that no face point lies over (:func:`under_face`), or
+    Three (K,) bool masks: :func:`covered_rim` with the points higher than the layer; the same
+    with those lower than it by 0.5 mm more that no face point lies over (:func:`under_face`);
     :func:`detached_rim`.
     """
     face_polar = polar(face_uv, centre_uv, bins)
     below = uv[w < w_face - half_mm - 0.5]
     below = below[~under_face(below, face_polar, centre_uv, bins)]  # not under a flared lip: in a gap
     spacing = face_spacing_mm(len(face_uv), float(np.percentile(face_r, 98)) if len(face_r) else 0.0)
-    return (covered_rim(rim, uv[w > w_face + half_mm], centre_uv, bins, COVER_ABOVE_MM)
-            | covered_rim(rim, below, centre_uv, bins, COVER_BELOW_MM)
-            | detached_rim(rim, face_polar, centre_uv, bins, spacing))
+    return (covered_rim(rim, uv[w > w_face + half_mm], centre_uv, bins, COVER_ABOVE_MM),
+            covered_rim(rim, below, centre_uv, bins, COVER_BELOW_MM),
+            detached_rim(rim, face_polar, centre_uv, bins, spacing))
 
 
 def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.ndarray, rot: np.ndarray,
