@@ -134,10 +134,18 @@ def circle_geometric(xy: np.ndarray, centre: np.ndarray, radius: float,
     return p[:2], float(p[2]), rms, cov
 
 
+def polar(xy: np.ndarray, centre: np.ndarray, bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sector index (of ``bins`` equal sectors, the first starting at angle -π) and radius (mm)
+    of each point of ``xy`` around ``centre``: the sectors of :func:`arc_coverage` and
+    :func:`rim_samples`."""
+    d = xy - centre
+    k = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(np.intp) % bins
+    return k, np.hypot(d[:, 0], d[:, 1])
+
+
 def arc_coverage(xy: np.ndarray, centre: np.ndarray, bins: int = 36) -> float:
     """Fraction of ``bins`` equal angular sectors around ``centre`` that hold at least one point."""
-    ang = np.arctan2(xy[:, 1] - centre[1], xy[:, 0] - centre[0])
-    idx = ((ang + np.pi) / (2 * np.pi) * bins).astype(int) % bins
+    idx, _ = polar(xy, centre, bins)
     return float(len(np.unique(idx)) / bins)
 
 
@@ -181,9 +189,7 @@ def rim_samples(xy: np.ndarray, centre: np.ndarray, bins: int = 180, quantile: f
     """The face's rim: in each of ``bins`` angular sectors around ``centre``, the point at the
     ``quantile`` of the sector's radii (the outermost point when the sector holds few points; a
     high quantile rather than the maximum keeps single flying pixels off the rim)."""
-    d = xy - centre
-    rad = np.hypot(d[:, 0], d[:, 1])
-    idx = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(int) % bins
+    idx, rad = polar(xy, centre, bins)
     order = np.lexsort((rad, idx))
     sorted_idx = idx[order]
     starts = np.flatnonzero(np.r_[True, sorted_idx[1:] != sorted_idx[:-1]])

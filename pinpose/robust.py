@@ -202,12 +202,13 @@ def _side_wall_plausible(side: dict, face: dict | None) -> bool:
     return SIDE_MINUS_FACE_MM[0] <= side["radius"] - face["radius"] <= SIDE_MINUS_FACE_MM[1]
 
 
-def polar(xy: np.ndarray, centre_uv: np.ndarray, bins: int) -> tuple[np.ndarray, np.ndarray]:
-    """Sector index (of ``bins`` equal sectors, as :func:`pinpose.centre.rim_samples` counts them)
-    and radius (mm) of each point of ``xy`` around ``centre_uv``."""
-    d = xy - centre_uv
-    k = ((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(np.intp) % bins
-    return k, np.hypot(d[:, 0], d[:, 1])
+def sample_radius(rim_uv: np.ndarray, centre_uv: np.ndarray, bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """The sector of each rim sample (at most one per sector, :func:`pinpose.centre.polar`) and,
+    per sector of ``bins``, its sample's radius (NaN where the sector has none)."""
+    ks, rs = centre.polar(rim_uv, centre_uv, bins)
+    sample_r = np.full(bins, np.nan)
+    sample_r[ks] = rs
+    return ks, sample_r
 
 
 def covered_rim(rim_uv: np.ndarray, other_uv: np.ndarray, centre_uv: np.ndarray, bins: int,
@@ -231,10 +232,8 @@ def covered_rim(rim_uv: np.ndarray, other_uv: np.ndarray, centre_uv: np.ndarray,
     """
     if len(rim_uv) == 0 or len(other_uv) == 0:
         return np.zeros(len(rim_uv), bool)
-    ks, rs = polar(rim_uv, centre_uv, bins)
-    ka, ra = polar(other_uv, centre_uv, bins)
-    sample_r = np.full(bins, np.nan)
-    sample_r[ks] = rs
+    ks, sample_r = sample_radius(rim_uv, centre_uv, bins)
+    ka, ra = centre.polar(other_uv, centre_uv, bins)
     with np.errstate(invalid="ignore"):
         dr = ra - sample_r[ka]
         near = (dr >= window_mm[0]) & (dr <= window_mm[1])
@@ -251,7 +250,7 @@ def detached_rim(rim_uv: np.ndarray, face_polar: tuple[np.ndarray, np.ndarray], 
     """Which rim samples lie on a band of the face's layer cut off from the face by a radial gap.
 
     In each sample's sector of ``bins`` around ``centre_uv``, the face points (``face_polar``:
-    their :func:`polar` sectors and radii) within ``DETACHED_DEPTH_MM`` inside the sample are
+    their :func:`pinpose.centre.polar` sectors and radii) within ``DETACHED_DEPTH_MM`` inside the sample are
     sorted by radius; a gap wider than
     ``DETACHED_GAP_SPACINGS`` point spacings (at least ``DETACHED_GAP_MM``) flags it. Grease on the
     pin's side that reaches the face's height lies past the chamfer, over a gap; a face's own rim
@@ -261,9 +260,7 @@ def detached_rim(rim_uv: np.ndarray, face_polar: tuple[np.ndarray, np.ndarray], 
     if len(rim_uv) == 0:
         return np.zeros(0, bool)
     k, r = face_polar
-    ks, rs = polar(rim_uv, centre_uv, bins)
-    sample_r = np.full(bins, np.nan)
-    sample_r[ks] = rs
+    ks, sample_r = sample_radius(rim_uv, centre_uv, bins)
     with np.errstate(invalid="ignore"):
         keep = r >= sample_r[k] - DETACHED_DEPTH_MM
     order = np.lexsort((r[keep], k[keep]))
@@ -306,7 +303,7 @@ def outside_share(xy: np.ndarray, fit: dict | None, margin_mm: float = FACE_OUTS
 def under_face(xy: np.ndarray, face_polar: tuple[np.ndarray, np.ndarray], centre_uv: np.ndarray, bins: int,
                cell_mm: float = UNDER_FACE_CELL_MM) -> np.ndarray:
     """Which of the points ``xy`` lie under the end face in the pin frame's projection: a face point
-    (``face_polar``: the face points' :func:`polar` sectors and radii) in the same sector of
+    (``face_polar``: the face points' :func:`pinpose.centre.polar` sectors and radii) in the same sector of
     ``bins`` around ``centre_uv`` at the same radius, to one ``cell_mm`` either side (a mushroomed
     lip overhangs the shaft, which is lower than the face and seen under it; grease past the rim
     leaves a gap in the face's layer over the chamfer).
@@ -320,7 +317,7 @@ def under_face(xy: np.ndarray, face_polar: tuple[np.ndarray, np.ndarray], centre
     near = face.copy()  # a face point in the cell, or in one either side of it
     near[:, 1:] |= face[:, :-1]
     near[:, :-1] |= face[:, 1:]
-    kx, rx = polar(xy, centre_uv, bins)
+    kx, rx = centre.polar(xy, centre_uv, bins)
     cx = (rx / cell_mm).astype(np.intp) + 1
     inside = cx < near.shape[1]
     hit = np.zeros(len(xy), bool)
@@ -355,7 +352,7 @@ def rim_cover_tests(rim: np.ndarray, face_uv: np.ndarray, face_r: np.ndarray, ce
     with those lower than it by 0.5 mm more that no face point lies over (:func:`under_face`);
     :func:`detached_rim`.
     """
-    face_polar = polar(face_uv, centre_uv, bins)
+    face_polar = centre.polar(face_uv, centre_uv, bins)
     below = uv[w < w_face - half_mm - 0.5]
     below = below[~under_face(below, face_polar, centre_uv, bins)]  # not under a flared lip: in a gap
     spacing = face_spacing_mm(len(face_uv), float(np.percentile(face_r, 98)) if len(face_r) else 0.0)

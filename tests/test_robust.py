@@ -3,6 +3,7 @@ import pytest
 
 import pinpose
 from pinpose import robust
+from pinpose.centre import polar
 from pinpose.pin import find_end_face_height
 from pinpose.testing import analytic_scene, plate_pose
 
@@ -603,7 +604,7 @@ def test_detached_rim_flags_a_band_cut_off_from_the_face_by_a_gap():
     face = g[(r < 12.0) | ((r > 14.5) & (r < 16.0) & (ang < 60))]  # a band past a 2.5 mm gap, over 60°
     from pinpose import centre as ctr
     rim = ctr.rim_samples(face, np.zeros(2), bins=90)
-    flagged = robust.detached_rim(rim, robust.polar(face, np.zeros(2), 90), np.zeros(2), 90, 0.3)
+    flagged = robust.detached_rim(rim, polar(face, np.zeros(2), 90), np.zeros(2), 90, 0.3)
     ra = np.degrees(np.arctan2(rim[:, 1], rim[:, 0])) % 360
     assert flagged[(ra > 5) & (ra < 55)].all() and not flagged[(ra > 65) & (ra < 355)].any()
 
@@ -612,9 +613,9 @@ def test_under_face_tells_a_shaft_under_a_lip_from_a_gap():
     g = np.mgrid[-17:17:0.3, -17:17:0.3].reshape(2, -1).T
     face = g[np.hypot(*g.T) < 16.5]  # a face flared to 16.5 mm over a 15 mm shaft
     shaft = _ring(15.0, 200)
-    assert robust.under_face(shaft, robust.polar(face, np.zeros(2), 90), np.zeros(2), 90).all()
+    assert robust.under_face(shaft, polar(face, np.zeros(2), 90), np.zeros(2), 90).all()
     ring_face = g[(np.hypot(*g.T) < 12.0)]  # a face that ends at 12 mm: the same points lie in its gap
-    assert not robust.under_face(shaft, robust.polar(ring_face, np.zeros(2), 90), np.zeros(2), 90).any()
+    assert not robust.under_face(shaft, polar(ring_face, np.zeros(2), 90), np.zeros(2), 90).any()
 
 
 def test_grease_over_the_rim_does_not_move_the_centre():
