@@ -31,12 +31,12 @@ def measure(folder: Path) -> dict:
     scene = load_scene(folder)
     truth = scene["truth"]["pins"][0]
     calls, state = [], {}
-    orig_measure, orig_cover, orig_fit = robust.measure_pin, robust.rim_cover, centre.fit_circle
+    orig_measure, orig_cover, orig_fit = robust.measure_pin, robust.rim_cover_tests, centre.fit_circle
 
-    def cover(rim, face_uv, face_r, c, bins, uv, w, w_face, half):
-        out = orig_cover(rim, face_uv, face_r, c, bins, uv, w, w_face, half)
-        above, below, detached = robust.rim_cover_tests(rim, face_uv, face_r, c, bins, uv, w, w_face, half)
-        state.update(rim=rim, face=face_uv, centre=c, covered=out, above=above, below=below, detached=detached)
+    def cover(rim, face_uv, *args):
+        above, below, detached = out = orig_cover(rim, face_uv, *args)
+        state.update(rim=rim, face=face_uv, covered=above | below | detached, above=above, below=below,
+                     detached=detached)
         return out
 
     def fit(xy, *a, **k):
@@ -50,11 +50,11 @@ def measure(folder: Path) -> dict:
         calls.append((pl, r, dict(state)))
         return r
 
-    robust.measure_pin, robust.rim_cover, centre.fit_circle = spy, cover, fit
+    robust.measure_pin, robust.rim_cover_tests, centre.fit_circle = spy, cover, fit
     try:
         res = locate(scene["points"], method="robust", segmentation="auto", seed=0)
     finally:
-        robust.measure_pin, robust.rim_cover, centre.fit_circle = orig_measure, orig_cover, orig_fit
+        robust.measure_pin, robust.rim_cover_tests, centre.fit_circle = orig_measure, orig_cover, orig_fit
     t = np.asarray(truth["center_mm"])
     pose = min(res.pins, key=lambda p: np.linalg.norm(np.subtract(p.center_mm, t)))
     pl, r, st = min(calls, key=lambda c: np.linalg.norm(c[1]["center_mm"] - np.asarray(pose.center_mm)))

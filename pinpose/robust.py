@@ -325,14 +325,7 @@ def under_face(xy: np.ndarray, face_polar: tuple[np.ndarray, np.ndarray], centre
     return hit
 
 
-def rim_cover(rim: np.ndarray, face_uv: np.ndarray, face_r: np.ndarray, centre_uv: np.ndarray, bins: int,
-              uv: np.ndarray, w: np.ndarray, w_face: float, half_mm: float) -> np.ndarray:
-    """Which rim samples are no rim: any of :func:`rim_cover_tests` (the same parameters)."""
-    above, below, detached = rim_cover_tests(rim, face_uv, face_r, centre_uv, bins, uv, w, w_face, half_mm)
-    return above | below | detached
-
-
-def rim_cover_tests(rim: np.ndarray, face_uv: np.ndarray, face_r: np.ndarray, centre_uv: np.ndarray, bins: int,
+def rim_cover_tests(rim: np.ndarray, face_uv: np.ndarray, face_reach_mm: float, centre_uv: np.ndarray, bins: int,
                     uv: np.ndarray, w: np.ndarray, w_face: float, half_mm: float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Which rim samples are no rim: covered by something standing on the face, over a lower
@@ -342,7 +335,9 @@ def rim_cover_tests(rim: np.ndarray, face_uv: np.ndarray, face_r: np.ndarray, ce
     ----------
     rim : (K, 2) the rim samples (:func:`pinpose.centre.rim_samples` of the face, ``bins``
         sectors around ``centre_uv``).
-    face_uv, face_r : the face layer's points (chamfer pulled in) and their radii around ``centre_uv``.
+    face_uv : the face layer's points (chamfer pulled in).
+    face_reach_mm : how far they reach from ``centre_uv`` (the 98th percentile of their radii),
+        for their spacing (:func:`face_spacing_mm`).
     uv, w : every pin point's frame position and height above the plate (mm).
     w_face, half_mm : the face's height and the half-thickness of its layer (mm).
 
@@ -350,12 +345,12 @@ def rim_cover_tests(rim: np.ndarray, face_uv: np.ndarray, face_r: np.ndarray, ce
     -------
     Three (K,) bool masks: :func:`covered_rim` with the points higher than the layer; the same
     with those lower than it by 0.5 mm more that no face point lies over (:func:`under_face`);
-    :func:`detached_rim`.
+    :func:`detached_rim`. A sample flagged by any of them is no rim.
     """
     face_polar = centre.polar(face_uv, centre_uv, bins)
     below = uv[w < w_face - half_mm - 0.5]
     below = below[~under_face(below, face_polar, centre_uv, bins)]  # not under a flared lip: in a gap
-    spacing = face_spacing_mm(len(face_uv), float(np.percentile(face_r, 98)) if len(face_r) else 0.0)
+    spacing = face_spacing_mm(len(face_uv), face_reach_mm)
     return (covered_rim(rim, uv[w > w_face + half_mm], centre_uv, bins, COVER_ABOVE_MM),
             covered_rim(rim, below, centre_uv, bins, COVER_BELOW_MM),
             detached_rim(rim, face_polar, centre_uv, bins, spacing))
@@ -438,11 +433,12 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     w_face = float(np.median(w[face]))
     rim_uv = centre.pull_in(face_uv, rough, CHAMFER_SLOPE * np.clip(w_face - w[face], 0.0, None))
     r_rough = np.hypot(*(rim_uv - rough).T)
-    outer = rim_uv[r_rough >= 0.5 * np.percentile(r_rough, 99)]  # the rim is among the outer points
+    r98, r99 = np.percentile(r_rough, [98, 99])
+    outer = rim_uv[r_rough >= 0.5 * r99]  # the rim is among the outer points
     rim = centre.rim_samples(outer, rough, bins=bins)
     # a rim sample with grease (or a part) standing on the face at it is no rim: the face's
     # outermost point there is where the grease meets it, or the grease's flank beyond the rim
-    covered = rim_cover(rim, rim_uv, r_rough, rough, bins, uv, w, w_face, half)
+    covered = np.any(rim_cover_tests(rim, rim_uv, float(r98), rough, bins, uv, w, w_face, half), axis=0)
     covered_share = float(covered.mean()) if len(covered) else 0.0
     rim = rim[~covered]
     edge_share = None
