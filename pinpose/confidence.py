@@ -26,6 +26,8 @@ IN_VIEW_SHARE = 0.9
 #: ... and so is one without a rim circle (``rim_in_view`` unknown) whose face's outermost points
 #: lie at the view's edge for at least this share of its sectors (``rim_at_view_edge``)
 EDGE_SHARE = 0.1
+#: The default ``TOO_SMALL`` limit on ``pin_span_mm`` (mm; ``LocateOptions.min_pin_diameter_mm``).
+MIN_PIN_DIAMETER_MM = 21.0
 #: Reject below this confidence.
 THRESHOLD = 0.5
 #: Hard limits: (figure, comparison, limit, reason code).
@@ -47,8 +49,8 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     # development split, seed 8500, once the circle fits took faces down to 7 mm in radius) is not.
     # Measured over the pin's top 5 mm (face, chamfer, wall): a chamfered face's flat edge alone is
     # up to 6 mm smaller than its pin, and a bolt's end on its hex head is its own width there
-    # (21 mm is the default of ``LocateOptions.min_pin_diameter_mm``, which :func:`score` takes)
-    ("pin_span_mm", "<", 21.0, "TOO_SMALL"),
+    # (:func:`score` takes the limit from ``LocateOptions.min_pin_diameter_mm``)
+    ("pin_span_mm", "<", MIN_PIN_DIAMETER_MM, "TOO_SMALL"),
     # a filled disc scores about 1 (0.72 was the lowest of 129 correct poses on the calibration
     # split); a washer or retaining ring taken for the end face scores about 0
     ("end_face_fill", "<", 0.35, "END_FACE_IS_A_RING"),

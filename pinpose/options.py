@@ -9,6 +9,7 @@ from typing import Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from .confidence import MIN_PIN_DIAMETER_MM
 from .errors import PinposeError
 
 
@@ -83,7 +84,7 @@ class LocateOptions(BaseModel):
     segment_origins: Optional[int] = Field(None, ge=0, le=16)
     further_joints: bool = False
     segment_search: bool = True
-    min_pin_diameter_mm: float = Field(21.0, ge=0.0)
+    min_pin_diameter_mm: float = Field(MIN_PIN_DIAMETER_MM, ge=0.0)
 
     @field_validator("slice_thickness_mm", "ransac_threshold_mm")
     @classmethod

@@ -89,8 +89,8 @@ FACE_MIN_FRACTION = 0.1
 #: sharp peak over the thin side wall. Without this, a washer whose top lay less than 6 mm under a
 #: small pin's face was taken for the face (stop 21: 12 of the 186 searches on a pin of the light
 #: scans of seed 33000, looked at after their first run, and none of the 1,011 searches on a pin of
-#: the calibration, tuning and development splits changed). The same ratio as
-#: :func:`lower_layer_height`'s layer test.
+#: the calibration, tuning and development splits changed). :func:`lower_layer_height`'s layer
+#: test uses the same ratio.
 FACE_SHARP_RATIO = 4.0
 
 
@@ -131,7 +131,7 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
 
 
 def lower_layer_height(height_mm: np.ndarray, face_mm: float, bin_mm: float = 0.5, min_gap_mm: float = 2.0,
-                       peak_ratio: float = 4.0) -> float | None:
+                       peak_ratio: float = FACE_SHARP_RATIO) -> float | None:
     """Height of the highest flat layer below the end face (a washer's or a ring's top), or None.
 
     Between the plate and the end face a pin's side wall spreads thinly over all heights; the

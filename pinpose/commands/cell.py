@@ -8,6 +8,7 @@ from typing import Optional
 
 import typer
 
+from ..confidence import MIN_PIN_DIAMETER_MM
 from ..errors import PinposeError
 
 
@@ -76,7 +77,7 @@ def serve_cmd(
     slice_thickness: float = typer.Option(5.0, "--slice-thickness", help="Default slab thickness, mm."),
     further_joints: bool = typer.Option(False, "--further-joints", help="Default for robust: also search the whole cloud by geometry, a pin found there kept when the network confirms it (about 0.15 s more per shot; see pinpose locate --help)."),
     segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="Default for every method: the segmentation's search by geometry (joints every network pass missed; off: about 30-50 ms faster per shot; see pinpose locate --help)."),
-    min_pin_diameter: float = typer.Option(21.0, "--min-pin-diameter", help="Default for robust: refuse round parts smaller than this across at the top, mm (TOO_SMALL; see pinpose locate --help)."),
+    min_pin_diameter: float = typer.Option(MIN_PIN_DIAMETER_MM, "--min-pin-diameter", help="Default for robust: refuse round parts smaller than this across at the top, mm (TOO_SMALL; see pinpose locate --help)."),
 ) -> None:
     """Serve pinpose over HTTP (POST /v1/locate, GET /healthz, GET /v1/info, /docs) and optionally TCP."""
     from ..calib import check_euler, load_hand_eye

@@ -10,6 +10,7 @@ from typing import Optional
 
 import typer
 
+from ..confidence import MIN_PIN_DIAMETER_MM
 from ..errors import PinposeError
 
 
@@ -31,7 +32,7 @@ def locate_cmd(
     segment_origins: Optional[int] = typer.Option(None, "--segment-origins", help="More network passes with the origin moved over the scene, to find joints far from the image centre (default 4 for every method; 0: off, faster by about 65 ms plus the fine crops of the joints they add)."),
     further_joints: bool = typer.Option(False, "--further-joints", help="robust with the network: also search the whole cloud by geometry and keep a pin found there when a network pass centred on it calls it pin (joints the network's passes missed; about 0.2 s more)."),
     segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="With the network: also search the scene for pins by geometry, give a joint every network pass missed a fine crop centred on its pin (kept when the network calls its face pin there), and refine the plate labels on the plates found under confirmed pins (default on; off: about 50 ms faster)."),
-    min_pin_diameter: float = typer.Option(21.0, "--min-pin-diameter", help="robust: refuse round parts smaller than this across at the top, mm (TOO_SMALL: a bolt's end; default 21 for pins of 24 mm and more; raise it to your smallest pin to refuse larger bolts too)."),
+    min_pin_diameter: float = typer.Option(MIN_PIN_DIAMETER_MM, "--min-pin-diameter", help="robust: refuse round parts smaller than this across at the top, mm (TOO_SMALL: a bolt's end; default 21 for pins of 24 mm and more; raise it to your smallest pin to refuse larger bolts too)."),
     orientation: str = typer.Option("plate", "--orientation", help="robust: pose orientation from the plate normal or the end-face normal (plate|end-face)."),
     model_dims: Optional[str] = typer.Option(None, "--model-dims", help="fpfh-ransac, fpfh-icp, ppf: the model pin's DIAMETER:PROTRUSION, mm (default 60:35)."),
     base_from_camera: Optional[Path] = typer.Option(None, "--base-from-camera", help='JSON {"matrix": 4x4} camera -> robot base, mm.'),
@@ -70,7 +71,7 @@ def locate_cmd(
 def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations, seed,
          base_from_camera, truth, orientation="plate", robot_pose=None, euler=None, intrinsics=None, topic=None, index=0,
          weights=None, model_dims=None, segment_origins=None, further_joints=False, segment_search=True,
-         min_pin_diameter=21.0):
+         min_pin_diameter=MIN_PIN_DIAMETER_MM):
     from ..calib import load_hand_eye, resolve_base_from_camera
     from ..io_cell import load_any
     from ..options import make_options, parse_range
