@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pinpose.bench.metrics import is_success
+from pinpose.bench.metrics import is_success, summarize
 
 
 def load(run: Path, method: str) -> dict:
@@ -41,18 +41,6 @@ def outcome(r: dict) -> str:
     return r.get("code") or r.get("status")
 
 
-def at_no_pin(records: dict) -> int:
-    """Accepted poses matching no true pin (counted once per scene, on its first record)."""
-    first = {}
-    for (scene, pid), r in sorted(records.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0)):
-        first.setdefault(scene, r)
-    total = 0
-    for r in first.values():
-        u = r.get("unmatched_accepted")
-        total += len(u) if isinstance(u, list) else int(u or 0)
-    return total
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("before", type=Path)
@@ -69,7 +57,8 @@ def main() -> None:
     print(dict(moves))
     for name, d in (("before", b), ("after", c)):
         n = collections.Counter(outcome(r) for r in d.values())
-        print(f"{name}: correct {n['correct']}, wrong {n['wrong']}, accepted at no pin {at_no_pin(d)}")
+        print(f"{name}: correct {n['correct']}, wrong {n['wrong']}, "
+              f"accepted at no pin {summarize(list(d.values()))['accepted_no_pin']}")
     run = json.loads((a.after / "run.json").read_text()) if (a.after / "run.json").is_file() else {}
     data = Path(run["config"]["data"]) if run.get("config", {}).get("data") else None
     for (scene, pid), r in sorted(c.items()):
