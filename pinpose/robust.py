@@ -392,16 +392,28 @@ def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.nda
     return (n_sector / (np.pi * (r1 * r1 - r0 * r0) / sectors)) / face_density
 
 
-def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int,
-                context: np.ndarray | None = None, bounds: np.ndarray | None = None) -> dict:
-    """Centre, axis and quality figures of one pin from its points and its plate plane.
+def end_face_layer(pts: np.ndarray, h: np.ndarray, pl: plane.Plane, opts: LocateOptions
+                   ) -> tuple[np.ndarray, float, np.ndarray, float, np.ndarray, float]:
+    """The end face's points among a pin's: the face height from the height histogram (within
+    ``opts.pin_range_mm`` when given), a thin layer around it, refined by a plane fit of the layer
+    (a tilted pin).
 
-    ``context``: points around the candidate (its off-plate neighbours) for ``face_beyond_rim``.
-    ``bounds``: the view's extent (:func:`view_bounds`); where the face runs out of it, the
-    outermost face points are the image's edge, not the rim, and are no rim samples.
-    Raises ``NO_PIN`` when no end face can be found.
+    Parameters
+    ----------
+    pts : (N, 3) the pin's points (mm); ``h`` their heights above the plate ``pl`` (mm).
+
+    Returns
+    -------
+    face : (N,) bool, the face layer's points.
+    face_h : the face's height above the plate in the histogram (mm).
+    face_normal : (3,) the face plane's normal (the plate's without a fit).
+    tilt_deg : the angle between it and the plate normal.
+    axis : (3,) the pin axis: the face normal, or the plate's when the tilt exceeds
+        ``MAX_AXIS_TILT_DEG`` (a damaged face).
+    half_mm : the layer's half-thickness.
+
+    Raises ``NO_PIN`` when the histogram shows no end face.
     """
-    h = pin.height_above_plate(pts, pl)
     if opts.pin_range_mm is not None:
         a, b = opts.pin_range_mm
         sel = (h > a) & (h < b)
@@ -410,7 +422,6 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         face_h = pin.find_end_face_height(h[h > 2.5 * opts.ransac_threshold_mm])
     if face_h is None:
         raise PinposeError("NO_PIN", "no end face in the height histogram of the pin points")
-    # end face points: a thin layer around the face height, refined by a plane fit (tilted pins)
     half = max(1.2, 3.0 * pl.rmse_mm)
     face = np.abs(h - face_h) < half
     fit = _fit_face_plane(pts[face])
@@ -418,40 +429,70 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     tilt = float(np.degrees(np.arccos(np.clip(face_normal @ pl.normal, -1, 1))))
     axis = face_normal if tilt < MAX_AXIS_TILT_DEG else pl.normal
     if fit is not None:
-        d_face = np.abs((pts - fit[1]) @ fit[0])
-        face = d_face < half
-    uv, w, rot = pin_coordinates(pts, pl.point, axis)
-    face_uv = uv[face]
-    if len(face_uv) < 20:
-        raise PinposeError("NO_PIN", f"only {len(face_uv)} points on the end face")
-    fits = []
-    # 1. the rim of the end face (outermost face points per sector)
+        face = np.abs((pts - fit[1]) @ fit[0]) < half
+    return face, face_h, face_normal, tilt, axis, half
+
+
+def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: np.ndarray, half_mm: float,
+                    rng_seed: int, to_camera=None, bounds: np.ndarray | None = None) -> dict:
+    """The circle of the end face's rim: the outermost face point per sector, less the samples
+    something covers (:func:`rim_cover_tests`) or the image's edge cuts (:func:`at_view_edge`).
+
+    Parameters
+    ----------
+    face_uv, face_w : the face layer's points in the pin frame and their heights (mm).
+    uv, w : every pin point's, for the cover tests.
+    half_mm : the face layer's half-thickness (mm).
+    rng_seed : the circle fit's seed.
+    to_camera, bounds : ``to_camera(uv, w)`` maps pin-frame points back to the camera frame, and
+        ``bounds`` is the view's extent (:func:`view_bounds`); without them no sample is taken for
+        the image's edge.
+
+    Returns
+    -------
+    dict with ``fit`` (:func:`pinpose.centre.fit_circle`'s result, or None), ``rough`` (the
+    face's median, the sectors' centre), ``outer`` (the outer face points, the rim among them),
+    ``bins`` (the sectors), ``samples`` (the rim samples kept, the fit's input), ``w_face`` (the
+    face's median height), ``covered_share`` and
+    ``edge_share`` (None without ``bounds``): the shares of rim samples dropped as covered and at
+    the image's edge.
+    """
     rough = np.median(face_uv, axis=0)
     bins = int(np.clip(len(face_uv) / 25, 24, 180))  # ~25 face points a sector, so its outer end is the rim
     # the chamfer's upper part lies in the face layer, but only on the side the camera sees: pull
     # each point in by its depth below the face (a 45° chamfer), so every side shows the same edge
-    w_face = float(np.median(w[face]))
-    rim_uv = centre.pull_in(face_uv, rough, CHAMFER_SLOPE * np.clip(w_face - w[face], 0.0, None))
+    w_face = float(np.median(face_w))
+    rim_uv = centre.pull_in(face_uv, rough, CHAMFER_SLOPE * np.clip(w_face - face_w, 0.0, None))
     r_rough = np.hypot(*(rim_uv - rough).T)
     r98, r99 = np.percentile(r_rough, [98, 99])
     outer = rim_uv[r_rough >= 0.5 * r99]  # the rim is among the outer points
     rim = centre.rim_samples(outer, rough, bins=bins)
     # a rim sample with grease (or a part) standing on the face at it is no rim: the face's
     # outermost point there is where the grease meets it, or the grease's flank beyond the rim
-    covered = np.any(rim_cover_tests(rim, rim_uv, float(r98), rough, bins, uv, w, w_face, half), axis=0)
+    covered = np.any(rim_cover_tests(rim, rim_uv, float(r98), rough, bins, uv, w, w_face, half_mm), axis=0)
     covered_share = float(covered.mean()) if len(covered) else 0.0
     rim = rim[~covered]
     edge_share = None
-    if bounds is not None:
-        edge = at_view_edge(_uv_to_camera(rim, pl.point, rot, axis, w_face), bounds)
+    if bounds is not None and to_camera is not None:
+        edge = at_view_edge(to_camera(rim, w_face), bounds)
         edge_share = float(edge.mean()) if len(edge) else 0.0
         rim = rim[~edge]
     # one rim sample per sector: with fewer than 36 sectors (a sparse face) the coverage is counted
     # in those, or a whole rim could never show more than bins / 36 of itself
-    c_face = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed, coverage_bins=min(36, bins))
-    if c_face is not None:
-        fits.append(("face_rim", c_face))
-    # 2. the side wall between the washer zone and the lip (its projection is the pin's circle)
+    fit = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed, coverage_bins=min(36, bins))
+    return {"fit": fit, "samples": rim, "rough": rough, "outer": outer, "bins": bins, "w_face": w_face,
+            "rim_uv": rim_uv, "covered_share": covered_share, "edge_share": edge_share}
+
+
+def side_wall_circle(uv: np.ndarray, w: np.ndarray, w_face: float, face_fit: dict | None,
+                     rng_seed: int) -> tuple[dict | None, bool, np.ndarray]:
+    """The circle of the pin's side wall, between the washer zone and the hammered lip (its
+    projection along the axis is the pin's cross-section).
+
+    Returns the fit (None when too few wall points or none fits), whether it is plausibly the
+    pin's (:func:`_side_wall_plausible` against the face rim's circle ``face_fit``) and the wall's
+    points (pin frame, mm).
+    """
     washer_zone = max(0.35 * w_face, 9.0)
     bottom, top = washer_zone, w_face - LIP_ZONE_MM
     if top - bottom < 5.0:
@@ -461,43 +502,80 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         bottom = max(SIDE_WALL_FLOOR_MM, (layer + SIDE_WALL_FLOOR_MM) if layer is not None else 0.0)
         if top - bottom < 3.0:
             bottom, top = washer_zone, w_face - 3.0
-    side = (w > bottom) & (w < top)
-    c_side = None
-    if side.sum() >= 30:
-        c_side = centre.fit_circle(uv[side], 0.6, RADIUS_RANGE_MM, seed=rng_seed + 1)
-        if c_side is not None and _side_wall_plausible(c_side, c_face):
-            fits.append(("side_wall", c_side))
-    centroid_uv = col_mean(face_uv)
-    disagreement = 0.0
+    wall = uv[(w > bottom) & (w < top)]
+    if len(wall) < 30:
+        return None, False, wall
+    fit = centre.fit_circle(wall, 0.6, RADIUS_RANGE_MM, seed=rng_seed + 1)
+    return fit, fit is not None and _side_wall_plausible(fit, face_fit), wall
+
+
+def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: np.ndarray,
+                 bins: int) -> tuple[np.ndarray, str, float, float, float, float]:
+    """The axis point from the face rim's and the side wall's circles (in that order, either may be
+    missing), weighted by their covariances, or one of them when they cannot both be right.
+
+    Returns
+    -------
+    centre_uv, source (``face_rim``, ``side_wall``, ``face_rim+side_wall`` or ``centroid`` without
+    a circle), radius (the side wall's when it takes part, else the face's outer edge around the
+    centre; NaN without a circle), rms (the best-weighted fit's), coverage (the larger of the
+    fits' rim coverages) and the two centres' disagreement (mm; 0 with fewer than two).
+    """
     if not fits:
-        centre_uv, source, radius, rms, coverage = centroid_uv, "centroid", float("nan"), float("nan"), 0.0
+        return centroid_uv, "centroid", float("nan"), float("nan"), 0.0, 0.0
+    # inverse-variance weights from each fit's covariance (a short or ragged arc counts less)
+    sds = np.array([max(f["centre_sd_mm"], 0.01) for _, f in fits])
+    weights = 1.0 / sds**2
+    cs = np.array([f["centre"] for _, f in fits])
+    disagreement = float(np.linalg.norm(cs[0] - cs[-1]))
+    if len(fits) == 2 and disagreement > 1.0 + 3.0 * np.hypot(*sds):
+        # they cannot both be right. A face wider than its shaft has been beaten out (mushroomed):
+        # its rim is not concentric with the axis, the shaft below the lip is. Otherwise trust
+        # the face's rim when most of it is seen.
+        rim_fit, wall_fit = fits[0][1], fits[1][1]  # two fits: the face rim's first, then the side wall's
+        # the shaft of a mushroomed pin lies inside its flared face: a "wall" circle that pokes
+        # out of the face's is something else (grease on the side, a washer's bore)
+        mushroomed = (wall_fit["radius"] < rim_fit["radius"] - MUSHROOM_MM
+                      and wall_fit["coverage"] >= MUSHROOM_WALL_SEEN
+                      and disagreement + wall_fit["radius"] <= rim_fit["radius"] + MUSHROOM_INSIDE_MM)
+        k = 1 if mushroomed else 0 if rim_fit["coverage"] >= 0.5 else int(np.argmax(weights))
+        centre_uv, source = cs[k], fits[k][0]
     else:
-        # inverse-variance weights from each fit's covariance (a short or ragged arc counts less)
-        sds = np.array([max(f["centre_sd_mm"], 0.01) for _, f in fits])
-        weights = 1.0 / sds**2
-        cs = np.array([f["centre"] for _, f in fits])
-        disagreement = float(np.linalg.norm(cs[0] - cs[-1]))
-        if len(fits) == 2 and disagreement > 1.0 + 3.0 * np.hypot(*sds):
-            # they cannot both be right. A face wider than its shaft has been beaten out (mushroomed):
-            # its rim is not concentric with the axis, the shaft below the lip is. Otherwise trust
-            # the face's rim when most of it is seen.
-            rim_fit, wall_fit = fits[0][1], fits[1][1]  # two fits: the face rim's first, then the side wall's
-            # the shaft of a mushroomed pin lies inside its flared face: a "wall" circle that pokes
-            # out of the face's is something else (grease on the side, a washer's bore)
-            mushroomed = (wall_fit["radius"] < rim_fit["radius"] - MUSHROOM_MM
-                          and wall_fit["coverage"] >= MUSHROOM_WALL_SEEN
-                          and disagreement + wall_fit["radius"] <= rim_fit["radius"] + MUSHROOM_INSIDE_MM)
-            k = 1 if mushroomed else 0 if rim_fit["coverage"] >= 0.5 else int(np.argmax(weights))
-            centre_uv, source = cs[k], fits[k][0]
-        else:
-            centre_uv, source = (weights[:, None] * cs).sum(0) / weights.sum(), "+".join(n for n, _ in fits)
-        best = fits[int(np.argmax(weights))][1]
-        rms = best["rms"]
-        if "side_wall" in source:
-            radius = c_side["radius"]  # the cylinder itself (not a wall that disagrees with the centre taken)
-        else:  # the face's outer edge: the median over sectors of the outermost point
-            radius = float(np.median(np.linalg.norm(centre.rim_samples(outer, centre_uv, bins=bins, quantile=1.0) - centre_uv, axis=1)))
-        coverage = max(f["coverage"] for _, f in fits)
+        centre_uv, source = (weights[:, None] * cs).sum(0) / weights.sum(), "+".join(n for n, _ in fits)
+    rms = fits[int(np.argmax(weights))][1]["rms"]
+    wall = dict(fits).get("side_wall")
+    if "side_wall" in source:
+        radius = wall["radius"]  # the cylinder itself (not a wall that disagrees with the centre taken)
+    else:  # the face's outer edge: the median over sectors of the outermost point
+        radius = float(np.median(np.linalg.norm(centre.rim_samples(outer, centre_uv, bins=bins, quantile=1.0) - centre_uv, axis=1)))
+    coverage = max(f["coverage"] for _, f in fits)
+    return centre_uv, source, radius, rms, coverage, disagreement
+
+
+def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int,
+                context: np.ndarray | None = None, bounds: np.ndarray | None = None) -> dict:
+    """Centre, axis and quality figures of one pin from its points and its plate plane.
+
+    The stages: :func:`end_face_layer`, :func:`face_rim_circle`, :func:`side_wall_circle`,
+    :func:`fuse_centres`, then the figures the confidence scores.
+    ``context``: points around the candidate (its off-plate neighbours) for ``face_beyond_rim``.
+    ``bounds``: the view's extent (:func:`view_bounds`); where the face runs out of it, the
+    outermost face points are the image's edge, not the rim, and are no rim samples.
+    Raises ``NO_PIN`` when no end face can be found.
+    """
+    h = pin.height_above_plate(pts, pl)
+    face, face_h, face_normal, tilt, axis, half = end_face_layer(pts, h, pl, opts)
+    uv, w, rot = pin_coordinates(pts, pl.point, axis)
+    face_uv = uv[face]
+    if len(face_uv) < 20:
+        raise PinposeError("NO_PIN", f"only {len(face_uv)} points on the end face")
+    rim = face_rim_circle(face_uv, w[face], uv, w, half, rng_seed,
+                          to_camera=lambda q, wq: _uv_to_camera(q, pl.point, rot, axis, wq), bounds=bounds)
+    c_face, w_face = rim["fit"], rim["w_face"]
+    c_side, side_ok, wall_uv = side_wall_circle(uv, w, w_face, c_face, rng_seed)
+    fits = [f for f in (("face_rim", c_face), ("side_wall", c_side if side_ok else None)) if f[1] is not None]
+    centroid_uv = col_mean(face_uv)
+    centre_uv, source, radius, rms, coverage, disagreement = fuse_centres(fits, centroid_uv, rim["outer"], rim["bins"])
     # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
     n_face = int(len(face_uv))
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
@@ -521,11 +599,11 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "end_face_extent_ratio": float(rmax / radius) if np.isfinite(radius) and radius > 0 else None,
         "pin_span_mm": (float(2 * radius) if "side_wall" in source  # the cylinder itself
                         else pin_span_mm(uv, w, centre_uv, w_face, half, reach_mm=rmax + SPAN_MARGIN_MM)),
-        "rim_at_view_edge": edge_share,
-        "rim_covered": covered_share,
+        "rim_at_view_edge": rim["edge_share"],
+        "rim_covered": rim["covered_share"],
         # the face's points (chamfer pulled in) more than FACE_OUTSIDE_MM outside the face's circle:
         # the face goes on past it there (a square end, grease the cover tests missed)
-        "face_outside": outside_share(rim_uv, c_face),
+        "face_outside": outside_share(rim["rim_uv"], c_face),
         "end_face_fill": fill,
         "face_beyond_rim": None if beyond is None else float(np.mean(beyond)),  # the whole ring's: its sectors' mean
         "face_beyond_rim_sector": None if beyond is None else float(np.max(beyond)),
