@@ -30,14 +30,18 @@ import os
 import threading
 import time
 from contextlib import contextmanager
+from functools import partial
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from .. import robust
 from ..errors import PinposeError
+from ..options import make_options
 from ..pin import linked_components
+from ..pipeline import Timer
 from . import data as D
 from .model import PointNet2Seg, load_weights
 from .refine import refine_labels
@@ -364,8 +368,8 @@ def segment(
         plates: list = []
         if search and fine:
             t6 = time.perf_counter()
-            more, plates = searched_views(model, pts, pool, pool_lab, views, fine_pool, n_points, rng, seed,
-                                          fine_tta, SEARCH_MAX_CROPS)
+            look = fine_looker(model, pts, n_points, rng, candidates=fine_pool, tta=fine_tta)
+            more, plates = searched_views(look, pool, pool_lab, views, seed, SEARCH_MAX_CROPS)
             t["search"] = time.perf_counter() - t6
             if more:
                 t3 = time.perf_counter()
@@ -422,8 +426,7 @@ def carry_back(pts: np.ndarray, pool: np.ndarray, views: list, flabs: list, cidx
     return pool_lab
 
 
-def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarray, views: list, fine_pool: np.ndarray,
-                   n_points: int, rng: np.random.Generator, seed: int, fine_tta: int, k: int) -> tuple[list, list]:
+def searched_views(look, pool: np.ndarray, pool_lab: np.ndarray, views: list, seed: int, k: int) -> tuple[list, list]:
     """Fine crops on joints that the network's passes missed and geometry finds, and the plates
     that geometry finds under the pins the network confirms.
 
@@ -435,16 +438,20 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
     face (the view the network knows best), kept when the network, seeing it there, calls the
     face pin (``SEARCH_REFUSED_MIN_SHARE`` of it for a refused pin).
 
+    Parameters
+    ----------
+    look : ``look(center_mm, normal, radius_mm)``, one fine pass centred on a pin
+        (:func:`centred_pass` with the model, the scene and the sampling bound: :func:`fine_looker`).
+    pool, pool_lab : the scene's 2 mm pool and its labels so far.
+    views : the fine crops made so far (their centres).
+    seed : the geometric search's seed.
+    k : at most this many new crops.
+
     Returns
     -------
     (crops, plates): up to ``k`` ``(view, labels)`` pairs, and the local plate plane
     ``(normal, point)`` of every confirmed pin (for :func:`pinpose.segment.refine.refine_labels`).
     """
-    from .. import robust  # noqa: PLC0415
-    from ..errors import PinposeError  # noqa: PLC0415
-    from ..options import make_options  # noqa: PLC0415
-    from ..pipeline import Timer  # noqa: PLC0415
-
     opts = make_options(method="robust", seed=seed)
     tm = Timer()
     bounds = robust.view_bounds(pool)
@@ -469,7 +476,7 @@ def searched_views(model, pts: np.ndarray, pool: np.ndarray, pool_lab: np.ndarra
             continue
         if len(out) >= k:
             continue
-        seen = centred_pass(model, pts, c, n, rad, n_points, rng, candidates=fine_pool, tta=fine_tta)
+        seen = look(c, n, rad)
         need = CONFIRM_MIN_PIN_SHARE if r["status"] == "ok" else SEARCH_REFUSED_MIN_SHARE
         if seen is not None and network_confirms(*seen[2:], min_share=need):
             out.append(seen[:2])
@@ -504,6 +511,13 @@ def pin_share_at(points_mm: np.ndarray, center_mm, normal, radius_mm: float, wei
         seen = centred_pass(model, np.asarray(points_mm, dtype=np.float64), center_mm, normal, radius_mm, D.N_POINTS,
                             np.random.default_rng(seed))
     return (0.0, 0) if seen is None else seen[2:]
+
+
+def fine_looker(model, pts: np.ndarray, n_points: int, rng: np.random.Generator,
+                candidates: np.ndarray | None = None, tta: int = 1):
+    """:func:`centred_pass` on the scene ``pts`` with this model and sampling, as a function of
+    the pin alone: ``look(center_mm, normal, radius_mm)``."""
+    return partial(centred_pass, model, pts, n_points=n_points, rng=rng, candidates=candidates, tta=tta)
 
 
 def centred_pass(model, pts: np.ndarray, center_mm, normal, radius_mm: float, n_points: int, rng: np.random.Generator,
