@@ -128,26 +128,13 @@ FRAME_BINS = (("whole rim in the image", 1.0, 1.01), ("rim cut by the image edge
               ("rim mostly outside the image (< 50 % inside)", 0.0, 0.5))
 
 
-def frame_shares(truths: dict[str, dict]) -> dict[tuple[str, int], float]:
-    """Per ``(scene, pin id)`` the share of the pin's end-face rim inside the image (truth camera)."""
-    from .metrics import rim_in_frame
-
-    out = {}
-    for name, truth in truths.items():
-        cam = truth.get("camera")
-        for pin in truth.get("pins", []) if cam else []:
-            share = rim_in_frame(pin, cam)
-            if share is not None:
-                out[(name, int(pin.get("id", 0)))] = share
-    return out
-
-
-def frame_table(records: dict[str, list[dict]], shares: dict[tuple[str, int], float], methods: list[str]) -> str:
-    """Success at both tolerances and the reported failures by how much of the end face's rim is in the image."""
+def frame_table(records: dict[str, list[dict]], methods: list[str]) -> str:
+    """Success at both tolerances and the reported failures by how much of the end face's rim is in
+    the image (each record's ``end_face_in_image``, :func:`pinpose.bench.runner.end_face_in_image`)."""
     rows = [[label, f"`{m}`", str(s["n"]), *(_pct(s["success"][f"{a:g}/{b:g}"]["rate"]) for a, b in TOLERANCES),
              ", ".join(f"{c} {k}" for c, k in sorted(s["failure_codes"].items())) or "none"]
             for label, m, s in _binned(records, methods, FRAME_BINS,
-                                       lambda r: shares.get((r["scene"], int(r.get("pin_id", -1)))))]
+                                       lambda r: r.get("end_face_in_image"))]
     return _table(["end face in the image", "method", "pins", "success 1.5/1.5", "success 0.5/0.5",
                    "reported failures"], rows)
 
@@ -259,8 +246,8 @@ def write_report(out: str | Path, run: Optional[dict] = None, records: Optional[
     angles = view_angles(truths)
     t["view"] = view_table(records, angles, methods) if angles else "(no view angles in the truth)"
     (out / "view_table.md").write_text(t["view"] + "\n")
-    shares = frame_shares(truths)
-    t["frame"] = frame_table(records, shares, methods) if shares else "(no camera in the truth)"
+    has_share = any(r.get("end_face_in_image") is not None for rs in records.values() for r in rs)
+    t["frame"] = frame_table(records, methods) if has_share else "(no camera in the truth)"
     (out / "frame_table.md").write_text(t["frame"] + "\n")
     n_scenes = len(run["scenes"])
     text = f"""# pinpose bench report
