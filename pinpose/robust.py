@@ -59,6 +59,10 @@ COVER_BELOW_MM = (-5.0, -0.5)
 DETACHED_DEPTH_MM = 6.0
 DETACHED_GAP_SPACINGS = 4.0
 DETACHED_GAP_MM = 1.2
+#: :func:`end_face_fill` counts what stands on the face up to this far (mm) above its layer as
+#: face: grease (:func:`pinpose.pin.find_end_face_height` takes a peak up to 6 mm under a spread
+#: top for the face under grease, too).
+ON_FACE_MM = 6.0
 #: :func:`pin_span_mm` measures the pin over this depth (mm) below its end face.
 SPAN_DEPTH_MM = 5.0
 #: ... over the points within this distance (mm) past the face's extent (its chamfer, its wall).
@@ -356,6 +360,30 @@ def rim_cover_tests(rim: np.ndarray, face_uv: np.ndarray, face_reach_mm: float, 
             detached_rim(rim, face_polar, centre_uv, bins, spacing))
 
 
+def end_face_fill(r_face: np.ndarray, uv: np.ndarray, w: np.ndarray, centre_uv: np.ndarray, radius: float,
+                  w_face: float, half_mm: float, on_face_mm: float = ON_FACE_MM) -> float | None:
+    """How filled the end face is: the share of its points within 0.6 of the rim's radius of the
+    centre, per a filled disc's share (0.36), so about 1 for a pin's end face and about 0 for a
+    washer or a retaining ring taken for it. What stands on the face inside the rim, up to
+    ``on_face_mm`` above its layer (grease, dirt), counts as face: it hides the face under it,
+    and grease over the face's middle is no ring. (A pin's top inside a washer is a face of its
+    own, taken for the end face when seen: :func:`pinpose.pin.find_end_face_height`.)
+
+    Parameters
+    ----------
+    r_face : the face layer's points' distances from ``centre_uv`` (mm).
+    uv, w : every pin point's frame position and height above the plate (mm).
+    radius : the rim's radius (mm); None is returned when it is not finite or not positive.
+    w_face, half_mm : the face's height and its layer's half-thickness (mm).
+    """
+    if not np.isfinite(radius) or radius <= 0:
+        return None
+    on = (w > w_face + half_mm) & (w < w_face + on_face_mm)
+    r_on = np.hypot(*(uv[on] - centre_uv).T)
+    r_all = np.concatenate([r_face, r_on[r_on < radius]])
+    return float(np.mean(r_all < 0.6 * radius) / 0.36) if len(r_all) else None
+
+
 def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.ndarray, rot: np.ndarray,
                     centre_uv: np.ndarray, radius: float, w_face: float, half_mm: float, n_face: int,
                     sectors: int = 1) -> float | np.ndarray | None:
@@ -579,9 +607,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
     n_face = int(len(face_uv))
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
-    # a pin's end face is a filled disc: about 36 % of its points lie within 0.6 R of the centre;
-    # a washer or a retaining ring taken for the face is a ring with (almost) none there
-    fill = float(np.mean(r_face < 0.6 * radius) / 0.36) if np.isfinite(radius) and radius > 0 else None
+    fill = end_face_fill(r_face, uv, w, centre_uv, radius, w_face, half)
     rmax = np.percentile(r_face, 98) if len(r_face) else 0.0
     ring = (r_face > 0.55 * rmax) & (r_face < 0.95 * rmax)
     w_c = float(np.median(w[face][ring])) if ring.sum() >= 20 else w_face

@@ -191,6 +191,45 @@ def test_end_face_fill_of_a_real_face(scene):
     assert p.quality["face_beyond_rim"] < 0.05  # nothing at the face's height outside its rim
 
 
+def test_end_face_fill_counts_what_stands_on_the_face():
+    """Grease over the face's middle hides the face: no ring. A washer's bore holds nothing at the
+    face's height and a pin's shaft there stands far higher: still a ring."""
+    g = np.mgrid[-20:20:0.4, -20:20:0.4].reshape(2, -1).T
+    r = np.hypot(*g.T)
+    w_face, half = 30.0, 1.2
+    disc, ring = g[r < 15], g[(r > 9.5) & (r < 15)]
+    blob = g[r <= 9.5]  # a cap of grease over the face's middle, 1.5-4 mm high
+    blob_w = w_face + 1.5 + 2.5 * np.sqrt(np.clip(1 - (np.hypot(*blob.T) / 9.5) ** 2, 0, 1))
+    fill = lambda face, uv, w: robust.end_face_fill(np.hypot(*face.T), uv, w, np.zeros(2), 15.0, w_face, half)
+    assert fill(disc, disc, np.full(len(disc), w_face)) == pytest.approx(1.0, abs=0.05)
+    assert fill(ring, ring, np.full(len(ring), w_face)) < 0.1  # an empty bore
+    uv, w = np.vstack([ring, blob]), np.r_[np.full(len(ring), w_face), blob_w]
+    assert fill(ring, uv, w) == pytest.approx(1.0, abs=0.05)  # grease on the face
+    shaft_w = np.full(len(blob), w_face + 12.0)  # what the bore holds stands 12 mm higher
+    assert fill(ring, uv, np.r_[np.full(len(ring), w_face), shaft_w]) < 0.1
+
+
+def test_grease_over_the_middle_of_the_face_is_no_ring():
+    """Grease blobs 1.5-4 mm high over the face's middle (the face under them unseen): located, and
+    not refused as a washer (END_FACE_IS_A_RING)."""
+    s = analytic_scene(seed=8, tilt_deg=(15, 5, 0), diameter_mm=32, protrusion_mm=22, distance_mm=400,
+                       plate_mm=140, width=640, height=480)
+    n, c = s["normal"], s["center_mm"]
+    u = np.cross(n, [1.0, 0, 0]); u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    d = s["points"] - c
+    covered = (np.abs(d @ n) < 1.0) & (np.hypot(d @ u, d @ v) < 10.0)
+    rng = np.random.default_rng(2)
+    k = int(covered.sum())
+    rad = 10.0 * np.sqrt(rng.uniform(0, 1, k))
+    a = rng.uniform(0, 2 * np.pi, k)
+    hgt = 1.5 + 2.5 * np.sqrt(1 - (rad / 10.0) ** 2)
+    blob = c + (rad * np.cos(a))[:, None] * u + (rad * np.sin(a))[:, None] * v - hgt[:, None] * n
+    p = pinpose.locate(np.vstack([s["points"][~covered], blob]), method="robust", segmentation="none").pins[0]
+    assert p.status == "ok" and _err(p, s) < 0.3
+    assert 0.7 < p.quality["end_face_fill"] < 1.4
+
+
 def test_a_disc_cut_from_a_larger_flat_is_not_an_end_face():
     """face_beyond_rim: about 0 when the face ends at its rim, about 1 when the flat goes on."""
     from pinpose import confidence
