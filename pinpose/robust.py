@@ -63,6 +63,10 @@ DETACHED_GAP_MM = 1.2
 #: face: grease (:func:`pinpose.pin.find_end_face_height` takes a peak up to 6 mm under a spread
 #: top for the face under grease, too).
 ON_FACE_MM = 6.0
+#: ... unless it is a flat layer of its own: at least this share of it within ``ON_FACE_FLAT_MM``
+#: of its median height (a bolt's end through a nut, 0.97 on a development scan; grease 0.36-0.49).
+ON_FACE_FLAT_SHARE = 0.75
+ON_FACE_FLAT_MM = 0.5
 #: :func:`pin_span_mm` measures the pin over this depth (mm) below its end face.
 SPAN_DEPTH_MM = 5.0
 #: ... over the points within this distance (mm) past the face's extent (its chamfer, its wall).
@@ -366,8 +370,11 @@ def end_face_fill(r_face: np.ndarray, uv: np.ndarray, w: np.ndarray, centre_uv: 
     centre, per a filled disc's share (0.36), so about 1 for a pin's end face and about 0 for a
     washer or a retaining ring taken for it. What stands on the face inside the rim, up to
     ``on_face_mm`` above its layer (grease, dirt), counts as face: it hides the face under it,
-    and grease over the face's middle is no ring. (A pin's top inside a washer is a face of its
-    own, taken for the end face when seen: :func:`pinpose.pin.find_end_face_height`.)
+    and grease over the face's middle is no ring. Not when it is a flat layer of its own
+    (``ON_FACE_FLAT_SHARE`` of it within ``ON_FACE_FLAT_MM`` of its median height): a bolt's end
+    standing out of a nut, a pin's top inside a washer, is no grease, and the ring under it stays
+    a ring (:func:`pinpose.pin.find_end_face_height` takes such a top for the end face when it is
+    seen well enough).
 
     Parameters
     ----------
@@ -380,7 +387,11 @@ def end_face_fill(r_face: np.ndarray, uv: np.ndarray, w: np.ndarray, centre_uv: 
         return None
     on = (w > w_face + half_mm) & (w < w_face + on_face_mm)
     r_on = np.hypot(*(uv[on] - centre_uv).T)
-    r_all = np.concatenate([r_face, r_on[r_on < radius]])
+    inside = r_on < radius
+    h = w[on][inside]
+    if len(h) and np.mean(np.abs(h - np.median(h)) < ON_FACE_FLAT_MM) >= ON_FACE_FLAT_SHARE:
+        inside[:] = False  # a flat top of its own, not grease
+    r_all = np.concatenate([r_face, r_on[inside]])
     return float(np.mean(r_all < 0.6 * radius) / 0.36) if len(r_all) else None
 
 

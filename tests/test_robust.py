@@ -207,6 +207,8 @@ def test_end_face_fill_counts_what_stands_on_the_face():
     assert fill(ring, uv, w) == pytest.approx(1.0, abs=0.05)  # grease on the face
     shaft_w = np.full(len(blob), w_face + 12.0)  # what the bore holds stands 12 mm higher
     assert fill(ring, uv, np.r_[np.full(len(ring), w_face), shaft_w]) < 0.1
+    bolt_w = w_face + 5.3 + np.random.default_rng(0).normal(0, 0.15, len(blob))  # a bolt's flat end
+    assert fill(ring, uv, np.r_[np.full(len(ring), w_face), bolt_w]) < 0.1  # through a nut: a ring
 
 
 def test_grease_over_the_middle_of_the_face_is_no_ring():
