@@ -159,7 +159,14 @@ small-face circle fits, the cover tests on the rim and the shaft-inside-the-lip 
 37000 held out for those three; then seed 38000 (every condition) held out too, where two bolt
 ends on their hex heads turned out accepted (the pin's size at its top, `TOO_SMALL`, was built
 for them, so it is a development split now), and seed 39000 held out for all four, run once
-after. The standard-family rows did not change with stop 22 (no pin's answer moved).
+after. Stop 23 counts what stands on the face inside the rim (grease, up to 6 mm above the face's
+layer) as face in the end-face fill, so grease over a face's middle is no longer refused as a ring
+(chosen on 35000 and 36000), unless it is a flat layer of its own (seed 34000 showed a bolt's end
+standing out of a nut accepted as a pin without that rule), and made two more splits after that
+choice, held out: seed 40000 (greased; run with the fill, then again with the flat-layer rule,
+the same outcomes) and 41000 (every condition; run once, with the final code). No outcome moved
+on the standard family with stop 23 (test set, oracle and network; calibration, tuning and
+development splits).
 
 {head}
 {chr(10).join(rows)}
