@@ -382,6 +382,12 @@ def end_face_fill(r_face: np.ndarray, uv: np.ndarray, w: np.ndarray, centre_uv: 
     uv, w : every pin point's frame position and height above the plate (mm).
     radius : the rim's radius (mm); None is returned when it is not finite or not positive.
     w_face, half_mm : the face's height and its layer's half-thickness (mm).
+    on_face_mm : how far above the face's layer what stands on it still counts (mm).
+
+    Returns
+    -------
+    float or None
+        The fill (``quality.end_face_fill``); None without a rim or without face points.
     """
     if not np.isfinite(radius) or radius <= 0:
         return None
