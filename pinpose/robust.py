@@ -495,12 +495,11 @@ def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: 
 
     Returns
     -------
-    dict with ``fit`` (:func:`pinpose.centre.fit_circle`'s result, or None), ``rough`` (the
-    face's median, the sectors' centre), ``outer`` (the outer face points, the rim among them),
-    ``bins`` (the sectors), ``samples`` (the rim samples kept, the fit's input), ``w_face`` (the
-    face's median height), ``covered_share`` and
-    ``edge_share`` (None without ``bounds``): the shares of rim samples dropped as covered and at
-    the image's edge.
+    dict with ``fit`` (:func:`pinpose.centre.fit_circle`'s result on the rim samples kept, or
+    None), ``outer`` (the outer face points, the rim among them), ``bins`` (the sectors),
+    ``w_face`` (the face's median height), ``rim_uv`` (the face's points, the chamfer's pulled in),
+    ``covered_share`` and ``edge_share`` (None without ``bounds``): the shares of rim samples
+    dropped as covered and at the image's edge.
     """
     rough = np.median(face_uv, axis=0)
     bins = int(np.clip(len(face_uv) / 25, 24, 180))  # ~25 face points a sector, so its outer end is the rim
@@ -525,18 +524,17 @@ def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: 
     # one rim sample per sector: with fewer than 36 sectors (a sparse face) the coverage is counted
     # in those, or a whole rim could never show more than bins / 36 of itself
     fit = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed, coverage_bins=min(36, bins))
-    return {"fit": fit, "samples": rim, "rough": rough, "outer": outer, "bins": bins, "w_face": w_face,
-            "rim_uv": rim_uv, "covered_share": covered_share, "edge_share": edge_share}
+    return {"fit": fit, "outer": outer, "bins": bins, "w_face": w_face, "rim_uv": rim_uv,
+            "covered_share": covered_share, "edge_share": edge_share}
 
 
 def side_wall_circle(uv: np.ndarray, w: np.ndarray, w_face: float, face_fit: dict | None,
-                     rng_seed: int) -> tuple[dict | None, bool, np.ndarray]:
+                     rng_seed: int) -> tuple[dict | None, bool]:
     """The circle of the pin's side wall, between the washer zone and the hammered lip (its
     projection along the axis is the pin's cross-section).
 
-    Returns the fit (None when too few wall points or none fits), whether it is plausibly the
-    pin's (:func:`_side_wall_plausible` against the face rim's circle ``face_fit``) and the wall's
-    points (pin frame, mm).
+    Returns the fit (None when too few wall points or none fits) and whether it is plausibly the
+    pin's (:func:`_side_wall_plausible` against the face rim's circle ``face_fit``).
     """
     washer_zone = max(0.35 * w_face, 9.0)
     bottom, top = washer_zone, w_face - LIP_ZONE_MM
@@ -549,9 +547,9 @@ def side_wall_circle(uv: np.ndarray, w: np.ndarray, w_face: float, face_fit: dic
             bottom, top = washer_zone, w_face - 3.0
     wall = uv[(w > bottom) & (w < top)]
     if len(wall) < 30:
-        return None, False, wall
+        return None, False
     fit = centre.fit_circle(wall, 0.6, RADIUS_RANGE_MM, seed=rng_seed + 1)
-    return fit, fit is not None and _side_wall_plausible(fit, face_fit), wall
+    return fit, fit is not None and _side_wall_plausible(fit, face_fit)
 
 
 def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: np.ndarray,
@@ -617,7 +615,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     rim = face_rim_circle(face_uv, w[face], uv, w, half, rng_seed,
                           to_camera=lambda q, wq: _uv_to_camera(q, pl.point, rot, axis, wq), bounds=bounds)
     c_face, w_face = rim["fit"], rim["w_face"]
-    c_side, side_ok, wall_uv = side_wall_circle(uv, w, w_face, c_face, rng_seed)
+    c_side, side_ok = side_wall_circle(uv, w, w_face, c_face, rng_seed)
     fits = [f for f in (("face_rim", c_face), ("side_wall", c_side if side_ok else None)) if f[1] is not None]
     centroid_uv = col_mean(face_uv)
     centre_uv, source, radius, rms, coverage, disagreement = fuse_centres(fits, centroid_uv, rim["outer"], rim["bins"])

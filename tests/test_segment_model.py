@@ -259,19 +259,20 @@ def test_the_segmentation_search_gives_a_missed_joint_a_crop_and_its_plate():
     model, _ = get_model()
     fine = D.voxel_downsample(pts, D.FINE_VOXEL_MM)
     pool = pts[fine]
-    crops, plates = searched_views(fine_looker(model, pts, D.N_POINTS, np.random.default_rng(0), candidates=fine), pool,
-                                   np.zeros(len(pool), np.uint8), [], 0, 2)
+
+    def look():  # one fine pass per call, each from a fresh seed-0 sampling
+        return fine_looker(model, pts, D.N_POINTS, np.random.default_rng(0), candidates=fine)
+
+    crops, plates = searched_views(look(), pool, np.zeros(len(pool), np.uint8), [], 0, 2)
     assert len(crops) == 1 and len(plates) == 1
     view, lab = crops[0]
     assert np.linalg.norm(view.center_mm - c) < 1.0 and len(lab) == len(view.index)
     assert angle_deg(plates[0][0], normal) < 0.5
     assert abs((np.asarray(plates[0][1]) - c) @ normal - s["protrusion_mm"]) < 1.0  # the plate's face
     covered = D.fine_view(pts, c, D.N_POINTS, np.random.default_rng(0), candidates=fine)
-    crops, plates = searched_views(fine_looker(model, pts, D.N_POINTS, np.random.default_rng(0), candidates=fine), pool,
-                                   s["labels"][fine], [covered], 0, 2)
+    crops, plates = searched_views(look(), pool, s["labels"][fine], [covered], 0, 2)
     assert crops == [] and len(plates) == 1
-    assert searched_views(fine_looker(model, pts, D.N_POINTS, np.random.default_rng(0), candidates=fine), pool,
-                          np.zeros(len(pool), np.uint8), [], 0, 0) == ([], [])
+    assert searched_views(look(), pool, np.zeros(len(pool), np.uint8), [], 0, 0) == ([], [])
 
 
 def test_segment_info_gives_what_the_refinement_got():
@@ -302,13 +303,16 @@ def test_the_segmentation_search_crops_a_pin_refused_only_for_running_out_of_the
     model, _ = get_model()
     fine = D.voxel_downsample(pts, D.FINE_VOXEL_MM)
     pool = pts[fine]
+
+    def look():  # one fine pass per call, each from a fresh seed-0 sampling
+        return fine_looker(model, pts, D.N_POINTS, np.random.default_rng(0), candidates=fine)
+
     score = robust.score_pins
     for reason, crops_expected in (("END_FACE_OUT_OF_FRAME", 1), ("RIM_NOT_SEEN", 0)):
         def refused(found, *a, _reason=reason, **k):
             return [{**r, "status": "rejected", "reason": _reason, "confidence": 0.0} for r in score(found, *a, **k)]
         monkeypatch.setattr(robust, "score_pins", refused)
-        crops, plates = searched_views(fine_looker(model, pts, D.N_POINTS, np.random.default_rng(0), candidates=fine), pool,
-                                       np.zeros(len(pool), np.uint8), [], 0, 2)
+        crops, plates = searched_views(look(), pool, np.zeros(len(pool), np.uint8), [], 0, 2)
         assert len(crops) == crops_expected and len(plates) == crops_expected, reason
         if crops:
             assert np.linalg.norm(crops[0][0].center_mm - c) < 1.0
@@ -318,5 +322,4 @@ def test_the_segmentation_search_crops_a_pin_refused_only_for_running_out_of_the
     monkeypatch.setattr(robust, "score_pins", lambda found, *a, **k: [
         {**r, "status": "rejected", "reason": "END_FACE_OUT_OF_FRAME", "confidence": 0.0} for r in score(found, *a, **k)])
     monkeypatch.setattr(infer, "SEARCH_REFUSED_MIN_SHARE", 1.01)
-    assert searched_views(fine_looker(model, pts, D.N_POINTS, np.random.default_rng(0), candidates=fine), pool,
-                          np.zeros(len(pool), np.uint8), [], 0, 2) == ([], [])
+    assert searched_views(look(), pool, np.zeros(len(pool), np.uint8), [], 0, 2) == ([], [])
