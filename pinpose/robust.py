@@ -67,6 +67,13 @@ ON_FACE_MM = 6.0
 #: of its median height (a bolt's end through a nut, 0.97 on a development scan; grease 0.36-0.49).
 ON_FACE_FLAT_SHARE = 0.75
 ON_FACE_FLAT_MM = 0.5
+#: A rim sample this far inside the fitted face circle (mm; from the circle fit's inlier band to a
+#: missing part of the face, whose samples lie deeper) is a face that ends short of the circle:
+#: ``rim_short_share``
+RIM_SHORT_MM = (0.8, 3.0)
+#: ... seen to end there when points below the face's layer, within this depth of it (its chamfer,
+#: the wall's top), lie outward of the sample before the circle's edge
+SHORT_EDGE_DEPTH_MM = 8.0
 #: :func:`pin_span_mm` measures the pin over this depth (mm) below its end face.
 SPAN_DEPTH_MM = 5.0
 #: ... over the points within this distance (mm) past the face's extent (its chamfer, its wall).
@@ -525,7 +532,56 @@ def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: 
     # in those, or a whole rim could never show more than bins / 36 of itself
     fit = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed, coverage_bins=min(36, bins))
     return {"fit": fit, "outer": outer, "bins": bins, "w_face": w_face, "rim_uv": rim_uv,
-            "covered_share": covered_share, "edge_share": edge_share}
+            "covered_share": covered_share, "edge_share": edge_share, "short_share": rim_short_share(rim, fit, uv, w, w_face, half_mm)}
+
+
+def rim_short_share(rim: np.ndarray, fit: dict | None, uv: np.ndarray | None = None, w: np.ndarray | None = None,
+                    w_face: float = 0.0, half_mm: float = 0.0, band_mm: tuple[float, float] = RIM_SHORT_MM) -> float | None:
+    """Share of the rim samples ``rim`` that lie ``band_mm`` inside the circle ``fit`` where the
+    face is seen to end there (its edge drops away), and no part of the face is missing.
+
+    A circle pulled off the face (grease beside the rim that merges with the chamfer, taken for
+    rim) runs past the face's true edge on the side away from the grease, and the rim samples there
+    lie 1-3 mm inside it, with the chamfer or the wall below the face between them and the circle.
+    Samples inside a right circle come from a part of the face missing, whose cut reaches deeper:
+    a run of samples inside the circle (in their order round it) that goes deeper than
+    ``band_mm[1]`` anywhere counts not at all (a chord's ends lie in the band); or from a dropout
+    (oil) over the rim, where nothing returned between the sample and the circle. With ``uv`` and
+    ``w`` (every pin point in the pin frame, its height; ``w_face`` and ``half_mm`` the face
+    layer's height and half-thickness) a sample counts only when at least ``COVER_POINTS`` points
+    below the face's layer, within ``SHORT_EDGE_DEPTH_MM`` of it, lie radially outward of it
+    before the circle's edge (1.5 mm either side of its ray); without them every sample in the band
+    counts. :mod:`pinpose.confidence` reads the figure only with part of the rim seen
+    (``AMBIGUOUS_RIM_SEEN``). None without a fit.
+    """
+    if fit is None or not len(rim):
+        return None
+    d = rim - fit["centre"]
+    order = np.argsort(np.arctan2(d[:, 1], d[:, 0]))
+    r_s = np.hypot(d[order, 0], d[order, 1])
+    short = fit["radius"] - r_s
+    inside = short > band_mm[0]
+    if inside.all():
+        counted = np.full(len(short), short.max() < band_mm[1])
+    else:  # runs of samples inside the circle, round the circle (a run may wrap past the first sample)
+        start = int(np.argmin(inside))  # an outside sample: no run crosses it
+        inside_r, short_r = np.roll(inside, -start), np.roll(short, -start)
+        run_id = np.cumsum(inside_r & ~np.r_[False, inside_r[:-1]])
+        deep = np.zeros(run_id.max() + 1, bool)
+        np.logical_or.at(deep, run_id[inside_r], short_r[inside_r] >= band_mm[1])
+        counted = np.roll(inside_r & ~deep[run_id], start)
+    if uv is not None and w is not None and counted.any():
+        below = (w < w_face - half_mm) & (w > w_face - SHORT_EDGE_DEPTH_MM)
+        q = uv[below] - fit["centre"]
+        q_r = np.hypot(q[:, 0], q[:, 1])
+        near = q_r < fit["radius"] + 1.0
+        q, q_r = q[near], q_r[near]
+        for i in np.flatnonzero(counted):
+            ray = d[order[i]] / max(r_s[i], 1e-9)
+            along = q @ ray
+            across = np.abs(q[:, 0] * ray[1] - q[:, 1] * ray[0])
+            counted[i] = np.count_nonzero((along > r_s[i] + 0.3) & (across < 1.5) & (q_r < fit["radius"] + 1.0)) >= COVER_POINTS
+    return float(np.mean(counted))
 
 
 def side_wall_circle(uv: np.ndarray, w: np.ndarray, w_face: float, face_fit: dict | None,
@@ -645,6 +701,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         # the face's points (chamfer pulled in) more than FACE_OUTSIDE_MM outside the face's circle:
         # the face goes on past it there (a square end, grease the cover tests missed)
         "face_outside": outside_share(rim["rim_uv"], c_face),
+        "rim_short_share": rim["short_share"],
         "end_face_fill": fill,
         "face_beyond_rim": None if beyond is None else float(np.mean(beyond)),  # the whole ring's: its sectors' mean
         "face_beyond_rim_sector": None if beyond is None else float(np.max(beyond)),

@@ -499,7 +499,7 @@ def test_every_reason_code_is_explained_and_the_summary_says_it(tmp_path):
     from pinpose import confidence
     from pinpose.io import write_ply
 
-    codes = {c for *_, c in confidence.HARD_LIMITS} | {"END_FACE_OUT_OF_FRAME", "NO_RIM_CIRCLE", "LOW_CONFIDENCE"}
+    codes = {c for *_, c in confidence.HARD_LIMITS} | {"END_FACE_OUT_OF_FRAME", "NO_RIM_CIRCLE", "RIM_AMBIGUOUS", "LOW_CONFIDENCE"}
     assert codes <= set(confidence.REASON_TEXT)
     s = analytic_scene(seed=3)
     pts, c = s["points"], s["center_mm"]
@@ -729,3 +729,35 @@ def test_min_pin_diameter_sets_the_too_small_limit():
     assert q.status == "rejected" and q.reason == "TOO_SMALL"
     with pytest.raises(pinpose.PinposeError):
         pinpose.locate(big["points"], method="robust", segmentation="none", min_pin_diameter_mm=-1)
+
+
+def test_rim_short_share_sees_a_circle_pulled_off_the_face_but_not_a_missing_part():
+    """A circle pulled 2 mm off a face seen over 216° of its rim leaves the rim 0.8-3 mm inside it
+    on the far side; a chord or a sector cut from the face leaves samples inside its (right) circle
+    too, but deeper, and they do not count."""
+    a = np.radians(np.arange(-108, 108, 2.0))
+    rim = 12.0 * np.c_[np.cos(a), np.sin(a)]
+    assert robust.rim_short_share(rim, {"centre": np.zeros(2), "radius": 12.0}) == 0.0
+    pulled = {"centre": np.array([2.0, 0.0]), "radius": 12.5}
+    assert robust.rim_short_share(rim, pulled) > 0.5
+    assert robust.rim_short_share(rim, None) is None
+    rng = np.random.default_rng(0)
+    g = np.mgrid[-14:14:0.4, -14:14:0.4].reshape(2, -1).T
+    r, ang = np.hypot(*g.T), np.arctan2(g[:, 1], g[:, 0])
+    for face in (g[(r < 12) & (g[:, 0] < 0.2 * 12)], g[(r < 12) & (g[:, 0] < 0.5 * 12)],  # chords: 38 % and 20 % cut
+                 g[(r < 12) & ((ang < 0.3) | (ang > 1.9))]):  # a sector of 92°
+        face = face + rng.normal(0, 0.1, face.shape)
+        w = 30.0 + rng.normal(0, 0.1, len(face))
+        out = robust.face_rim_circle(face, w, face, w, 1.0, 0)
+        assert np.hypot(*out["fit"]["centre"]) < 0.3 and out["short_share"] < 0.02
+
+
+def test_a_face_circle_on_part_of_the_rim_that_the_face_falls_short_of_is_refused():
+    from pinpose import confidence
+
+    q = {"centre_source": "face_rim", "face_rim_fraction": 0.6, "rim_fraction": 0.6, "rim_short_share": 0.12,
+         "circle_rms_mm": 0.2, "end_face_points": 2000, "plane_inliers": 5000, "end_face_height_mm": 30.0}
+    assert confidence.score(q) == (0.0, "RIM_AMBIGUOUS")
+    assert confidence.score({**q, "rim_short_share": 0.02})[1] is None
+    assert confidence.score({**q, "face_rim_fraction": 0.9, "rim_fraction": 0.9})[1] is None  # the whole rim pins it down
+    assert confidence.score({**q, "centre_source": "face_rim+side_wall"})[1] is None  # the side wall takes part
