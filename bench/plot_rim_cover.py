@@ -88,8 +88,11 @@ def draw(ax, m: dict) -> None:
     ax.set_ylim(c[1] - 1.6 * r, c[1] + 1.6 * r)
     ax.set_aspect("equal")
     q = m["pose"].quality
-    ax.set_title(f"{m['name']}: {m['pose'].status}, {m['error_mm']:.2f} mm from the truth\n"
-                 f"rim covered {q['rim_covered']:.0%}, rim seen {q['face_rim_fraction']:.0%}", fontsize=9)
+    status = m["pose"].status + (f" {m['pose'].reason}" if m["pose"].reason else "")
+    short = q.get("rim_short_share")
+    ax.set_title(f"{m['name']}: {status}, {m['error_mm']:.2f} mm from the truth\n"
+                 f"rim covered {q['rim_covered']:.0%}, rim seen {q['face_rim_fraction']:.0%}"
+                 + (f", face short of the circle {short:.0%}" if short is not None else ""), fontsize=9)
     ax.set_xlabel("pin frame u (mm)")
 
 
