@@ -73,16 +73,6 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     # 8700) scored at most 0.07
     ("face_beyond_rim_sector", ">", 0.5, "END_FACE_UNBOUNDED"),
 )
-#: A face circle that rests on part of the rim alone (no side wall in it, less than
-#: ``AMBIGUOUS_RIM_SEEN`` of the rim seen) is refused ``RIM_AMBIGUOUS`` when more than
-#: ``AMBIGUOUS_SHORT_SHARE`` of its rim samples lie 0.8-3 mm inside it (``rim_short_share``): the
-#: face ends short of the circle there, so the circle is pulled off the face (grease beside the rim
-#: taken for rim). Stop 24, on the greased small pins of the development splits (seeds 35000 and
-#: 36000): the four accepted wrong poses (1.8-2.3 mm off) scored 0.074-0.183; the correct poses of
-#: that kind there and on the calibration and tuning splits at most 0.033 (one, 1.58 mm off, 0.19).
-#: With the whole rim seen, samples inside the circle are dents and noise (correct poses up to 0.08).
-AMBIGUOUS_SHORT_SHARE = 0.05
-AMBIGUOUS_RIM_SEEN = 0.7
 #: The hard limits on how much of the rim was seen, waived for a rim corroborated by the side wall
 #: (:func:`corroborated`).
 RIM_LIMITS = frozenset({"rim_fraction", "face_rim_fraction"})
@@ -115,7 +105,6 @@ REASON_TEXT: dict[str, str] = {
     "END_FACE_NOT_A_DISC": "the points lie well inside the fitted circle (a dome inside a washer)",
     "END_FACE_UNBOUNDED": "the flat goes on past the fitted rim: a cut from a larger surface",
     "NO_RIM_CIRCLE": "no circle fits the rim",
-    "RIM_AMBIGUOUS": "part of the rim seen, and the face ends short of the circle fitted to it (grease beside the rim taken for rim?)",
     "LOW_CONFIDENCE": "the quality figures together fall below the threshold",
 }
 
@@ -148,15 +137,6 @@ def out_of_frame(quality: dict) -> bool:
     return (quality.get("rim_at_view_edge") or 0.0) >= EDGE_SHARE
 
 
-def ambiguous_rim(quality: dict) -> bool:
-    """Whether the centre rests on a face circle that part of the rim alone pins down, and the face
-    ends short of it at more than :data:`AMBIGUOUS_SHORT_SHARE` of its rim samples."""
-    short = quality.get("rim_short_share")
-    return (quality.get("centre_source") == "face_rim"
-            and quality.get("face_rim_fraction", 1.0) < AMBIGUOUS_RIM_SEEN
-            and short is not None and short > AMBIGUOUS_SHORT_SHARE)
-
-
 def score(quality: dict, min_pin_diameter_mm: float | None = None) -> tuple[float, str | None]:
     """Confidence of one pin and the reason code when it is rejected (``None`` when accepted).
 
@@ -175,8 +155,6 @@ def score(quality: dict, min_pin_diameter_mm: float | None = None) -> tuple[floa
             return 0.0, code
     if quality.get("centre_source") == "centroid":
         return 0.0, "NO_RIM_CIRCLE"
-    if ambiguous_rim(quality):
-        return 0.0, "RIM_AMBIGUOUS"
     conf = 1.0
     for key, good, bad in RAMPS:
         if key == "rim_wall_disagreement_mm" and quality.get("face_rim_fraction", 0.0) >= 0.5:

@@ -551,8 +551,14 @@ def rim_short_share(rim: np.ndarray, fit: dict | None, uv: np.ndarray | None = N
     layer's height and half-thickness) a sample counts only when at least ``COVER_POINTS`` points
     below the face's layer, within ``SHORT_EDGE_DEPTH_MM`` of it, lie radially outward of it
     before the circle's edge (1.5 mm either side of its ray); without them every sample in the band
-    counts. :mod:`pinpose.confidence` reads the figure only with part of the rim seen
-    (``AMBIGUOUS_RIM_SEEN``). None without a fit.
+    counts. None without a fit.
+
+    Reported, not used in the confidence. Stop 24 measured it on small greased pins (light family,
+    seeds 35000-37000 and 40000): of the poses whose centre comes from the face rim alone with less
+    than 70 % of it seen, every one within 1.5 mm of the truth scored 0, the accepted wrong ones
+    0.037-0.152, and refusing above 0.05 refused poses 1.6-3 mm off: on the development splits
+    three of four wrong ones, on the held-out ones none of five wrong (0.040-0.075) but three that
+    the per-axis success criterion calls correct (1.63-1.94 mm off).
     """
     if fit is None or not len(rim):
         return None
