@@ -166,15 +166,12 @@ standing out of a nut accepted as a pin without that rule), and made two more sp
 choice, held out: seed 40000 (greased; run with the fill, then again with the flat-layer rule,
 the same outcomes) and 41000 (every condition; run once, with the final code). No outcome moved
 on the standard family with stop 23 (test set, oracle and network; calibration, tuning and
-development splits). Stop 24 refuses a face circle that rests on part of the rim alone where the
-face is seen to end 0.8-3 mm short of it (`RIM_AMBIGUOUS`: grease beside the rim taken for rim
-pulls the circle off the face). Its figure was chosen on seeds 35000 and 36000 and looked at on the
-calibration, tuning and 8600 splits; a first form refused a correct pose with an oil dropout over
-the rim on seed 33000, so the face must now be seen to end there (33000 and 32000 are development
-splits for it). Every other split and the test set are held out for it and were run once, with
-the final code. Rebuilt on a fresh machine, some rows differ from stop 23's where the rule refuses
-nothing: the network's labels moved a few pins there (the same code gives the same outcomes on
-this machine; see the note of stop 24).
+development splits). Stop 24 changed no outcome: it reports
+one more figure (`rim_short_share`: where the face ends short of its rim circle), whose refusal
+rule, chosen on seeds 35000 and 36000, did not hold on the held-out greased seeds 37000 and 40000
+and was withdrawn. This page was rebuilt on another fresh machine with stop 24's code; where a row
+differs from stop 23's page, the network's labels or Open3D's registration moved on this machine
+(stop 23's code gives the same records here as stop 24's; see the note of stop 24).
 
 {head}
 {chr(10).join(rows)}

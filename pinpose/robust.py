@@ -553,12 +553,14 @@ def rim_short_share(rim: np.ndarray, fit: dict | None, uv: np.ndarray | None = N
     before the circle's edge (1.5 mm either side of its ray); without them every sample in the band
     counts. None without a fit.
 
-    Reported, not used in the confidence. Stop 24 measured it on small greased pins (light family,
-    seeds 35000-37000 and 40000): of the poses whose centre comes from the face rim alone with less
-    than 70 % of it seen, every one within 1.5 mm of the truth scored 0, the accepted wrong ones
-    0.037-0.152, and refusing above 0.05 refused poses 1.6-3 mm off: on the development splits
-    three of four wrong ones, on the held-out ones none of five wrong (0.040-0.075) but three that
-    the per-axis success criterion calls correct (1.63-1.94 mm off).
+    Reported, not used in the confidence. Stop 24 tried refusing a pose above 0.05 when its centre
+    comes from the face rim alone with less than 70 % of it seen. On the greased small pins of the
+    development splits (light family, seeds 35000, 36000) it refused three of the four accepted
+    wrong poses (0.095-0.144; the fourth scored 0.037) and one 1.58 mm off; but on the held-out
+    splits it refused one wrong pose (3.16 mm off, seed 34000) against three that the per-axis
+    success criterion calls correct (1.63-1.94 mm off, seeds 37000 and 40000), and their other
+    wrong poses scored 0-0.075 (four of them 0.040-0.046). Every pose of that kind within 1.5 mm
+    of the truth scored 0.
     """
     if fit is None or not len(rim):
         return None
