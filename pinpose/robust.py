@@ -559,8 +559,9 @@ def rim_short_share(rim: np.ndarray, fit: dict | None, uv: np.ndarray | None = N
     wrong poses (0.095-0.144; the fourth scored 0.037) and one 1.58 mm off; but on the held-out
     splits it refused one wrong pose (3.16 mm off, seed 34000) against three that the per-axis
     success criterion calls correct (1.63-1.94 mm off, seeds 37000 and 40000), and their other
-    wrong poses scored 0-0.075 (four of them 0.040-0.046). Every pose of that kind within 1.5 mm
-    of the truth scored 0.
+    wrong poses scored 0-0.075 (four of them 0.040-0.046). The poses of that kind within 1.5 mm of
+    the truth scored 0 on the greased splits (35000-37000, 40000) and at most 0.028 on the other
+    splits but one, a greased pose 1.26 mm off on seed 33000 (0.18).
     """
     if fit is None or not len(rim):
         return None
