@@ -506,7 +506,8 @@ def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: 
     None), ``outer`` (the outer face points, the rim among them), ``bins`` (the sectors),
     ``w_face`` (the face's median height), ``rim_uv`` (the face's points, the chamfer's pulled in),
     ``covered_share`` and ``edge_share`` (None without ``bounds``): the shares of rim samples
-    dropped as covered and at the image's edge.
+    dropped as covered and at the image's edge, and ``short_share`` (:func:`rim_short_share` of the
+    samples kept).
     """
     rough = np.median(face_uv, axis=0)
     bins = int(np.clip(len(face_uv) / 25, 24, 180))  # ~25 face points a sector, so its outer end is the rim
