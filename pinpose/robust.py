@@ -533,7 +533,8 @@ def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: 
     # in those, or a whole rim could never show more than bins / 36 of itself
     fit = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed, coverage_bins=min(36, bins))
     return {"fit": fit, "outer": outer, "bins": bins, "w_face": w_face, "rim_uv": rim_uv,
-            "covered_share": covered_share, "edge_share": edge_share, "short_share": rim_short_share(rim, fit, uv, w, w_face, half_mm)}
+            "covered_share": covered_share, "edge_share": edge_share,
+            "short_share": rim_short_share(rim, fit, uv, w, w_face, half_mm)}
 
 
 def rim_short_share(rim: np.ndarray, fit: dict | None, uv: np.ndarray | None = None, w: np.ndarray | None = None,
@@ -583,14 +584,12 @@ def rim_short_share(rim: np.ndarray, fit: dict | None, uv: np.ndarray | None = N
     if uv is not None and w is not None and counted.any():
         below = (w < w_face - half_mm) & (w > w_face - SHORT_EDGE_DEPTH_MM)
         q = uv[below] - fit["centre"]
-        q_r = np.hypot(q[:, 0], q[:, 1])
-        near = q_r < fit["radius"] + 1.0
-        q, q_r = q[near], q_r[near]
+        q = q[np.hypot(q[:, 0], q[:, 1]) < fit["radius"] + 1.0]  # before the circle's edge
         for i in np.flatnonzero(counted):
             ray = d[order[i]] / max(r_s[i], 1e-9)
             along = q @ ray
             across = np.abs(q[:, 0] * ray[1] - q[:, 1] * ray[0])
-            counted[i] = np.count_nonzero((along > r_s[i] + 0.3) & (across < 1.5) & (q_r < fit["radius"] + 1.0)) >= COVER_POINTS
+            counted[i] = np.count_nonzero((along > r_s[i] + 0.3) & (across < 1.5)) >= COVER_POINTS
     return float(np.mean(counted))
 
 
