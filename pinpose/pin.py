@@ -227,7 +227,10 @@ def instances_2d(uv: np.ndarray, cell_mm: float = 3.0, min_points: int = 50, min
     counts[0] = 0
     big = counts >= min_points
     sel = np.flatnonzero(big[point_lab])
-    sel = sel[np.argsort(point_lab[sel], kind="stable")]
+    key = point_lab[sel]
+    if n < 1 << 16:  # 16-bit labels: numpy's stable sort is then a radix sort (the same order, ~5x faster)
+        key = key.astype(np.uint16)
+    sel = sel[np.argsort(key, kind="stable")]
     ks = np.flatnonzero(big)
     if not len(ks):
         return []

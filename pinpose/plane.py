@@ -137,7 +137,8 @@ def ransac_plane(points: np.ndarray, threshold_mm: float, iterations: int, seed:
         d = nrm32[i : i + block] @ local_t  # one hypothesis per row: the count runs along memory
         d += off32[i : i + block, None]
         np.abs(d, out=d)
-        counts[i : i + block] = np.count_nonzero(d <= threshold_mm, axis=1)
+        # a count per row: np.count_nonzero(..., axis=1) goes through a bool sum, four times slower
+        counts[i : i + block] = [np.count_nonzero(row) for row in d <= threshold_mm]
     best = int(np.argmax(counts))  # ties: the first drawn
     return np.flatnonzero(np.abs(pts @ normals[best] + offsets[best]) <= threshold_mm)
 

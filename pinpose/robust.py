@@ -133,18 +133,25 @@ SPLIT_MARGIN_MM = 8.0
 MIN_PLATE_WIDTH_MM = 60.0
 
 
-def scan_subset(points: np.ndarray, n: int = LOCAL_SCAN_POINTS) -> tuple[int, np.ndarray]:
+def scan_subset(points: np.ndarray, n: int = LOCAL_SCAN_POINTS, where: np.ndarray | None = None) -> tuple[int, np.ndarray]:
     """``(k, points[::k])``: every k-th scan point (a view, no copy), k chosen to leave about
-    ``n``; a plate plane needs thousands of points, not a million."""
+    ``n``; a plate plane needs thousands of points, not a million. With the mask ``where``: every
+    k-th of ``points[where]`` (the same points, without copying all of ``points[where]`` first)."""
+    if where is not None:
+        idx = np.flatnonzero(where)
+        k = max(1, -(-len(idx) // n))
+        return k, points[idx[::k]]
     k = max(1, -(-len(points) // n))
     return k, points[::k]
 
 
-def sampled_plane(points: np.ndarray, n: int, opts: LocateOptions, iterations: int) -> tuple[plane.Plane, np.ndarray]:
-    """RANSAC plane on every k-th point (about ``n``; :func:`scan_subset`), the inlier minimum
-    scaled by k and ``Plane.sampling`` set to k. Returns the plane and the subset it was fitted
-    on. Raises ``NO_PLANE`` as :func:`pinpose.plane.fit_plane` does."""
-    k, sub = scan_subset(points, n)
+def sampled_plane(points: np.ndarray, n: int, opts: LocateOptions, iterations: int,
+                  where: np.ndarray | None = None) -> tuple[plane.Plane, np.ndarray]:
+    """RANSAC plane on every k-th point (about ``n``; :func:`scan_subset`) of ``points`` (of
+    ``points[where]`` with a mask), the inlier minimum scaled by k and ``Plane.sampling`` set to
+    k. Returns the plane and the subset it was fitted on. Raises ``NO_PLANE`` as
+    :func:`pinpose.plane.fit_plane` does."""
+    k, sub = scan_subset(points, n, where)
     pl = plane.fit_plane(sub, opts.ransac_threshold_mm, iterations, opts.seed, max(3, opts.min_plane_inliers // k))
     pl.sampling = k
     return pl, sub
@@ -792,10 +799,10 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         # subset is plenty, and it keeps this stage's cost flat in the cloud size
         plate_votes = votes == 1 if depth == 0 and votes is not None else None
         voted = plate_votes is not None and np.count_nonzero(plate_votes) >= MIN_PLATE_VOTES
-        on = points[plate_votes] if voted else points
         # on the network's plate points the dominant plane is the plate: fewer points find it as well
         # (on a whole cloud, 40k of a million lost the plate to other steel on 2 calibration scenes)
-        pl, sub = sampled_plane(on, FIRST_PLANE_POINTS if voted else LOCAL_SCAN_POINTS, opts, opts.ransac_iterations)
+        pl, sub = sampled_plane(points, FIRST_PLANE_POINTS if voted else LOCAL_SCAN_POINTS, opts, opts.ransac_iterations,
+                                where=plate_votes if voted else None)
     if depth > 0 and plate_width_mm(sub[pl.inliers]) < MIN_PLATE_WIDTH_MM:
         return [], []  # a plate's edge, a flange or a strip: nothing that carries a pin
     with timer.stage("pin"):
