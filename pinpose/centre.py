@@ -143,6 +143,15 @@ def polar(xy: np.ndarray, centre: np.ndarray, bins: int) -> tuple[np.ndarray, np
     return k, np.hypot(d[:, 0], d[:, 1])
 
 
+def sector_order(sector: np.ndarray, radius: np.ndarray, bins: int) -> np.ndarray:
+    """The order of points by sector, then by radius, ties in input order: ``np.lexsort((radius,
+    sector))``, as a stable sort by radius and then a stable sort by sector as 16-bit integers
+    (numpy's radix sort; a third faster than ``lexsort`` on a face's points)."""
+    order = np.argsort(radius, kind="stable")
+    key = sector[order]
+    return order[np.argsort(key.astype(np.uint16) if bins <= 1 << 16 else key, kind="stable")]
+
+
 def arc_coverage(xy: np.ndarray, centre: np.ndarray, bins: int = 36) -> float:
     """Fraction of ``bins`` equal angular sectors around ``centre`` that hold at least one point."""
     idx, _ = polar(xy, centre, bins)
@@ -190,11 +199,7 @@ def rim_samples(xy: np.ndarray, centre: np.ndarray, bins: int = 180, quantile: f
     ``quantile`` of the sector's radii (the outermost point when the sector holds few points; a
     high quantile rather than the maximum keeps single flying pixels off the rim)."""
     idx, rad = polar(xy, centre, bins)
-    # by sector, then radius, ties in scan order (np.lexsort((rad, idx))'s order): a stable sort
-    # by radius, then a stable radix sort by the 16-bit sector (a third faster)
-    order = np.argsort(rad, kind="stable")
-    key = idx[order]
-    order = order[np.argsort(key.astype(np.uint16) if bins < 1 << 16 else key, kind="stable")]
+    order = sector_order(idx, rad, bins)
     sorted_idx = idx[order]
     starts = np.flatnonzero(np.r_[True, sorted_idx[1:] != sorted_idx[:-1]])
     ends = np.r_[starts[1:], len(order)]

@@ -285,8 +285,9 @@ def detached_rim(rim_uv: np.ndarray, face_polar: tuple[np.ndarray, np.ndarray], 
     ks, sample_r = sample_radius(rim_uv, centre_uv, bins)
     with np.errstate(invalid="ignore"):
         keep = r >= sample_r[k] - DETACHED_DEPTH_MM
-    order = np.lexsort((r[keep], k[keep]))
-    kk, rr = k[keep][order], r[keep][order]
+    kk, rr = k[keep], r[keep]
+    order = centre.sector_order(kk, rr, bins)
+    kk, rr = kk[order], rr[order]
     gap = np.diff(rr)
     same = kk[1:] == kk[:-1]
     limit = max(DETACHED_GAP_MM, DETACHED_GAP_SPACINGS * spacing_mm)
