@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from pinpose.centre import arc_coverage, circle_hyper, fit_circle, rim_samples, slab_centroid
+from pinpose.centre import arc_coverage, circle_hyper, fit_circle, rim_samples, sector_order, slab_centroid
 
 
 def _arc(n, arc_deg, radius=30.0, centre=(5.0, -3.0), noise=0.3, seed=0, start_deg=0.0):
@@ -70,3 +70,11 @@ def test_the_geometric_circle_fit_is_the_least_squares_minimum():
     assert np.allclose(c, ref.x[:2], atol=1e-5) and abs(r - ref.x[2]) < 1e-5
     assert rms == pytest.approx(np.sqrt(np.mean(ref.fun ** 2)), rel=1e-6)
     assert np.allclose(cov, rms**2 * np.linalg.inv(ref.jac.T @ ref.jac), rtol=1e-3)
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 5000])
+def test_sector_order_is_lexsorts_order_ties_included(n):
+    rng = np.random.default_rng(n)
+    sector = rng.integers(0, 180, n)
+    radius = np.round(rng.random(n) * 5.0, 1)  # many equal radii: ties keep the input order
+    assert np.array_equal(sector_order(sector, radius, 180), np.lexsort((radius, sector)))
