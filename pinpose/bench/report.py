@@ -220,8 +220,9 @@ def plot_conditions(summary: dict, methods: list[str], path: Path) -> None:
     ax.set_ylabel("success at 1.5 mm / 1.5° (%)")
     ax.set_ylim(0, 105)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=8, ncol=len(methods))
-    ax.set_title("Success rate by condition (a pin with several tags counts in each)")
+    # above the axes, under the title: inside them it covers the tallest (100 %) bars
+    ax.legend(fontsize=8, ncol=len(methods), loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
+    ax.set_title("Success rate by condition (a pin with several tags counts in each)", pad=24)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
