@@ -751,3 +751,12 @@ def test_rim_short_share_sees_a_circle_pulled_off_the_face_but_not_a_missing_par
         out = robust.face_rim_circle(face, w, face, w, 1.0, 0)
         assert np.hypot(*out["fit"]["centre"]) < 0.3 and out["short_share"] < 0.02
 
+
+
+def test_scan_subset_of_a_mask_is_every_kth_of_the_masked_points():
+    rng = np.random.default_rng(5)
+    pts = rng.random((10_001, 3))
+    where = rng.random(len(pts)) < 0.4
+    k, sub = robust.scan_subset(pts, 500, where)
+    assert k == -(-int(where.sum()) // 500)
+    assert np.array_equal(sub, pts[where][::k])
