@@ -73,6 +73,29 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
     # 8700) scored at most 0.07
     ("face_beyond_rim_sector", ">", 0.5, "END_FACE_UNBOUNDED"),
 )
+#: A face circle that rests on part of the rim alone (no side wall in it, less than
+#: ``AMBIGUOUS_RIM_SEEN`` of the rim seen) is refused ``RIM_AMBIGUOUS`` when more than
+#: ``AMBIGUOUS_SHORT_SHARE`` of its rim samples lie 0.8-3 mm inside it (``rim_short_share``): the
+#: face ends short of the circle there, so the circle is pulled off the face (grease beside the rim
+#: taken for rim). Stop 24 chose 0.05 on the greased small pins of seeds 35000 and 36000 and withdrew
+#: it when the held-out seeds 37000 and 40000 did not bear it out. Stop 25 chose 0.03 on every split
+#: made until then (refused there: 8 accepted wrong poses, 1.8-3.2 mm off, and 6 within the per-axis
+#: criterion, 1.26-1.94 mm off), wrote down the rule and the test before making two fresh splits,
+#: and kept it by that test: on seed 42000 (greased) it refused one wrong pose (2.45 mm) and one
+#: correct (1.57 mm), on seed 43000 (every condition) nothing. With the whole rim seen, samples
+#: inside the circle are dents and noise (correct poses up to 0.08).
+AMBIGUOUS_SHORT_SHARE = 0.03
+AMBIGUOUS_RIM_SEEN = 0.7
+#: A face circle that is a part of a wider flat: ``END_FACE_UNBOUNDED`` when more than
+#: ``UNBOUNDED_OUTSIDE_SHARE`` of the face's points lie past the circle (``face_outside``) and the
+#: face reaches more than ``UNBOUNDED_EXTENT_RATIO`` radii from its centre
+#: (``end_face_extent_ratio``). Stop 25: a rectangular member's end cut by the image's edge, which
+#: the network called pin, was accepted at 0.35 and 1.98 (seed 43000, scene 82: the first accepted
+#: pose at no pin on any split); of the 1,932 correct poses accepted on every split until then none
+#: comes within 72 % of both limits (greased small pins reach 0.23 on the first, 1.58 on the second,
+#: never both).
+UNBOUNDED_OUTSIDE_SHARE = 0.25
+UNBOUNDED_EXTENT_RATIO = 1.6
 #: The hard limits on how much of the rim was seen, waived for a rim corroborated by the side wall
 #: (:func:`corroborated`).
 RIM_LIMITS = frozenset({"rim_fraction", "face_rim_fraction"})
@@ -105,6 +128,7 @@ REASON_TEXT: dict[str, str] = {
     "END_FACE_NOT_A_DISC": "the points lie well inside the fitted circle (a dome inside a washer)",
     "END_FACE_UNBOUNDED": "the flat goes on past the fitted rim: a cut from a larger surface",
     "NO_RIM_CIRCLE": "no circle fits the rim",
+    "RIM_AMBIGUOUS": "part of the rim seen, and the face ends short of the circle fitted to it (grease beside the rim taken for rim?)",
     "LOW_CONFIDENCE": "the quality figures together fall below the threshold",
 }
 
@@ -137,6 +161,23 @@ def out_of_frame(quality: dict) -> bool:
     return (quality.get("rim_at_view_edge") or 0.0) >= EDGE_SHARE
 
 
+def ambiguous_rim(quality: dict) -> bool:
+    """Whether the centre rests on a face circle that part of the rim alone pins down, and the face
+    ends short of it at more than :data:`AMBIGUOUS_SHORT_SHARE` of its rim samples."""
+    short = quality.get("rim_short_share")
+    return (quality.get("centre_source") == "face_rim"
+            and quality.get("face_rim_fraction", 1.0) < AMBIGUOUS_RIM_SEEN
+            and short is not None and short > AMBIGUOUS_SHORT_SHARE)
+
+
+def unbounded_face(quality: dict) -> bool:
+    """Whether many of the face's points lie past its circle (:data:`UNBOUNDED_OUTSIDE_SHARE`) and
+    the face reaches far past it (:data:`UNBOUNDED_EXTENT_RATIO`): the circle is on part of a wider flat."""
+    outside, extent = quality.get("face_outside"), quality.get("end_face_extent_ratio")
+    return (outside is not None and extent is not None
+            and outside > UNBOUNDED_OUTSIDE_SHARE and extent > UNBOUNDED_EXTENT_RATIO)
+
+
 def score(quality: dict, min_pin_diameter_mm: float | None = None) -> tuple[float, str | None]:
     """Confidence of one pin and the reason code when it is rejected (``None`` when accepted).
 
@@ -155,6 +196,10 @@ def score(quality: dict, min_pin_diameter_mm: float | None = None) -> tuple[floa
             return 0.0, code
     if quality.get("centre_source") == "centroid":
         return 0.0, "NO_RIM_CIRCLE"
+    if unbounded_face(quality):
+        return 0.0, "END_FACE_UNBOUNDED"
+    if ambiguous_rim(quality):
+        return 0.0, "RIM_AMBIGUOUS"
     conf = 1.0
     for key, good, bad in RAMPS:
         if key == "rim_wall_disagreement_mm" and quality.get("face_rim_fraction", 0.0) >= 0.5:

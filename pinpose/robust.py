@@ -561,17 +561,11 @@ def rim_short_share(rim: np.ndarray, fit: dict | None, uv: np.ndarray | None = N
     layer's height and half-thickness) a sample counts only when at least ``COVER_POINTS`` points
     below the face's layer, within ``SHORT_EDGE_DEPTH_MM`` of it, lie radially outward of it
     before the circle's edge (1.5 mm either side of its ray); without them every sample in the band
-    counts. None without a fit.
+    counts. :mod:`pinpose.confidence` reads the figure only with part of the rim seen
+    (``AMBIGUOUS_RIM_SEEN``). None without a fit.
 
-    Reported, not used in the confidence. Stop 24 tried refusing a pose above 0.05 when its centre
-    comes from the face rim alone with less than 70 % of it seen. On the greased small pins of the
-    development splits (light family, seeds 35000, 36000) it refused three of the four accepted
-    wrong poses (0.095-0.144; the fourth scored 0.037) and one 1.58 mm off; but on the held-out
-    splits it refused one wrong pose (3.16 mm off, seed 34000) against three that the per-axis
-    success criterion calls correct (1.63-1.94 mm off, seeds 37000 and 40000), and their other
-    wrong poses scored 0-0.075 (four of them 0.040-0.046). The poses of that kind within 1.5 mm of
-    the truth scored 0 on the greased splits (35000-37000, 40000) and at most 0.028 on the other
-    splits but one, a greased pose 1.26 mm off on seed 33000 (0.18).
+    :mod:`pinpose.confidence` refuses such a pose above ``AMBIGUOUS_SHORT_SHARE`` (0.03;
+    ``RIM_AMBIGUOUS``; how it was chosen and tested is written beside it there).
     """
     if fit is None or not len(rim):
         return None

@@ -499,7 +499,7 @@ def test_every_reason_code_is_explained_and_the_summary_says_it(tmp_path):
     from pinpose import confidence
     from pinpose.io import write_ply
 
-    codes = {c for *_, c in confidence.HARD_LIMITS} | {"END_FACE_OUT_OF_FRAME", "NO_RIM_CIRCLE", "LOW_CONFIDENCE"}
+    codes = {c for *_, c in confidence.HARD_LIMITS} | {"END_FACE_OUT_OF_FRAME", "NO_RIM_CIRCLE", "RIM_AMBIGUOUS", "LOW_CONFIDENCE"}
     assert codes <= set(confidence.REASON_TEXT)
     s = analytic_scene(seed=3)
     pts, c = s["points"], s["center_mm"]
@@ -752,6 +752,16 @@ def test_rim_short_share_sees_a_circle_pulled_off_the_face_but_not_a_missing_par
         assert np.hypot(*out["fit"]["centre"]) < 0.3 and out["short_share"] < 0.02
 
 
+def test_a_face_circle_on_part_of_the_rim_that_the_face_falls_short_of_is_refused():
+    from pinpose import confidence
+
+    q = {"centre_source": "face_rim", "face_rim_fraction": 0.6, "rim_fraction": 0.6, "rim_short_share": 0.12,
+         "circle_rms_mm": 0.2, "end_face_points": 2000, "plane_inliers": 5000, "end_face_height_mm": 30.0}
+    assert confidence.score(q) == (0.0, "RIM_AMBIGUOUS")
+    assert confidence.score({**q, "rim_short_share": 0.02})[1] is None
+    assert confidence.score({**q, "face_rim_fraction": 0.9, "rim_fraction": 0.9})[1] is None  # the whole rim pins it down
+    assert confidence.score({**q, "centre_source": "face_rim+side_wall"})[1] is None  # the side wall takes part
+
 
 def test_scan_subset_of_a_mask_is_every_kth_of_the_masked_points():
     rng = np.random.default_rng(5)
@@ -760,3 +770,16 @@ def test_scan_subset_of_a_mask_is_every_kth_of_the_masked_points():
     k, sub = robust.scan_subset(pts, 500, where)
     assert k == -(-int(where.sum()) // 500)
     assert np.array_equal(sub, pts[where][::k])
+
+
+def test_a_face_circle_on_part_of_a_wider_flat_is_refused_unbounded():
+    from pinpose import confidence
+
+    q = {"centre_source": "face_rim", "face_rim_fraction": 0.53, "rim_fraction": 0.53, "rim_short_share": 0.0,
+         "circle_rms_mm": 0.36, "end_face_points": 12795, "plane_inliers": 86160, "end_face_height_mm": 58.2,
+         "face_outside": 0.35, "end_face_extent_ratio": 1.98}  # a member's end, seed 43000 scene 82
+    assert confidence.score(q) == (0.0, "END_FACE_UNBOUNDED")
+    # greased small pins: many face points past the circle, or a face reaching far, never both
+    assert confidence.score({**q, "end_face_extent_ratio": 1.44})[1] is None
+    assert confidence.score({**q, "face_outside": 0.15})[1] is None
+    assert confidence.score({**q, "face_outside": None})[1] is None

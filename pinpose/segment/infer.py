@@ -78,6 +78,9 @@ SEARCH_REFUSED = frozenset({"END_FACE_OUT_OF_FRAME"})
 #: against a real pin cut by the edge, seed 8600 scene 50, 1.0; real further pins confirmed so
 #: scored 0.84-1.0)
 SEARCH_REFUSED_MIN_SHARE = 0.8
+#: Refusals that doubt a pose, not that a pin is there: the search takes such a pin as found (the
+#: circle of a greased face can be ambiguous while the face is plainly a pin's; stop 24)
+SEARCH_AS_FOUND = frozenset({"RIM_AMBIGUOUS"})
 _LOCK = threading.Lock()
 
 
@@ -431,8 +434,8 @@ def searched_views(look, pool: np.ndarray, pool_lab: np.ndarray, views: list, se
     that geometry finds under the pins the network confirms.
 
     The pool is searched for pins by geometry alone (:func:`pinpose.robust.find_pins`: accepted
-    poses, most confident first, then those refused only for a face that runs out of the image,
-    ``SEARCH_REFUSED``). A pin whose end face the labels so far call pin
+    poses, most confident first, and those refused only for an uncertain pose, ``SEARCH_AS_FOUND``,
+    then those refused only for a face that runs out of the image, ``SEARCH_REFUSED``). A pin whose end face the labels so far call pin
     (:func:`face_pin_share` at least ``CONFIRM_MIN_PIN_SHARE``) from a crop centred within
     ``SEARCH_COVERED_MM`` of it is confirmed as it is; any other gets a fine crop centred on its
     face (the view the network knows best), kept when the network, seeing it there, calls the
@@ -463,7 +466,8 @@ def searched_views(look, pool: np.ndarray, pool_lab: np.ndarray, views: list, se
     out, plates = [], []
     for j in sorted(range(len(found)), key=lambda j: -(scored[j]["confidence"] or 0.0)):
         r = scored[j]
-        if r["status"] != "ok" and r["reason"] not in SEARCH_REFUSED:
+        found_ok = r["status"] == "ok" or r["reason"] in SEARCH_AS_FOUND
+        if not found_ok and r["reason"] not in SEARCH_REFUSED:
             continue
         c, n, rad = r["center_mm"], r["rotation"][:, 2], 0.5 * r["quality"]["diameter_mm"]
         if not np.isfinite(rad):  # no rim circle (a face cut by the image's edge): the face seen
@@ -477,7 +481,7 @@ def searched_views(look, pool: np.ndarray, pool_lab: np.ndarray, views: list, se
         if len(out) >= k:
             continue
         seen = look(c, n, rad)
-        need = CONFIRM_MIN_PIN_SHARE if r["status"] == "ok" else SEARCH_REFUSED_MIN_SHARE
+        need = CONFIRM_MIN_PIN_SHARE if found_ok else SEARCH_REFUSED_MIN_SHARE
         if seen is not None and network_confirms(*seen[2:], min_share=need):
             out.append(seen[:2])
             plates.append(plate)
