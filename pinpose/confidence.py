@@ -82,8 +82,9 @@ HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
 #: made until then (refused there: 8 accepted wrong poses, 1.8-3.2 mm off, and 6 within the per-axis
 #: criterion, 1.26-1.94 mm off), wrote down the rule and the test before making two fresh splits,
 #: and kept it by that test: on seed 42000 (greased) it refused one wrong pose (2.45 mm) and one
-#: correct (1.57 mm), on seed 43000 (every condition) nothing. With the whole rim seen, samples
-#: inside the circle are dents and noise (correct poses up to 0.08).
+#: correct (1.57 mm), on seed 43000 (every condition) nothing; on two more made after (44000,
+#: 45000) three wrong poses (1.8-2.4 mm off) and two correct (1.33, 1.39 mm). With the whole rim
+#: seen, samples inside the circle are dents and noise (correct poses up to 0.08).
 AMBIGUOUS_SHORT_SHARE = 0.03
 AMBIGUOUS_RIM_SEEN = 0.7
 #: A face circle that is a part of a wider flat: ``END_FACE_UNBOUNDED`` when more than
@@ -93,7 +94,8 @@ AMBIGUOUS_RIM_SEEN = 0.7
 #: the network called pin, was accepted at 0.35 and 1.98 (seed 43000, scene 82: the first accepted
 #: pose at no pin on any split); of the 1,932 correct poses accepted on every split until then none
 #: comes within 72 % of both limits (greased small pins reach 0.23 on the first, 1.58 on the second,
-#: never both).
+#: never both). Written down before three fresh splits were made (seeds 44000-46000: light pins of
+#: every condition, greased ones, the standard family), where it refused nothing.
 UNBOUNDED_OUTSIDE_SHARE = 0.25
 UNBOUNDED_EXTENT_RATIO = 1.6
 #: The hard limits on how much of the rim was seen, waived for a rim corroborated by the side wall
