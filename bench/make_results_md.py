@@ -166,12 +166,18 @@ standing out of a nut accepted as a pin without that rule), and made two more sp
 choice, held out: seed 40000 (greased; run with the fill, then again with the flat-layer rule,
 the same outcomes) and 41000 (every condition; run once, with the final code). No outcome moved
 on the standard family with stop 23 (test set, oracle and network; calibration, tuning and
-development splits). Stop 24 changed no outcome: it reports
+development splits). Stop 24 reported
 one more figure (`rim_short_share`: where the face ends short of its rim circle), whose refusal
 rule, chosen on seeds 35000 and 36000, did not hold on the held-out greased seeds 37000 and 40000
-and was withdrawn. This page was rebuilt on another fresh machine with stop 24's code; where a row
-differs from stop 23's page, the network's labels or Open3D's registration moved on this machine
-(stop 23's code gives the same records here as stop 24's; see the note of stop 24).
+and was withdrawn. Stop 25 chose a lower threshold (0.03, `RIM_AMBIGUOUS`) on every split made
+until then, wrote down the rule and its test before making two fresh splits (seeds 42000, greased,
+and 43000, every condition) and kept it by that test; on 43000 it found the first pose ever
+accepted at no pin (a member's end the network called pin), and a second rule for it
+(`END_FACE_UNBOUNDED` on `face_outside` with `end_face_extent_ratio`) was written down before three
+more fresh splits were made: seeds 44000 (every condition), 45000 (greased) and 46000 (the
+standard family), where it refused nothing. Every row below ran with stop 25's code; on the
+standard family no outcome moved (test set with and without `--further-joints`, calibration,
+tuning, development), and the records of the test set are the same as stop 24's.
 
 {head}
 {chr(10).join(rows)}
