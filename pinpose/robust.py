@@ -561,11 +561,11 @@ def rim_short_share(rim: np.ndarray, fit: dict | None, uv: np.ndarray | None = N
     layer's height and half-thickness) a sample counts only when at least ``COVER_POINTS`` points
     below the face's layer, within ``SHORT_EDGE_DEPTH_MM`` of it, lie radially outward of it
     before the circle's edge (1.5 mm either side of its ray); without them every sample in the band
-    counts. :mod:`pinpose.confidence` reads the figure only with part of the rim seen
-    (``AMBIGUOUS_RIM_SEEN``). None without a fit.
+    counts. None without a fit.
 
-    :mod:`pinpose.confidence` refuses such a pose above ``AMBIGUOUS_SHORT_SHARE`` (0.03;
-    ``RIM_AMBIGUOUS``; how it was chosen and tested is written beside it there).
+    :mod:`pinpose.confidence` refuses a pose above ``AMBIGUOUS_SHORT_SHARE`` (0.03,
+    ``RIM_AMBIGUOUS``) when the face rim alone, less than ``AMBIGUOUS_RIM_SEEN`` of it seen, gives
+    its centre; how the threshold was chosen and tested is written beside it there.
     """
     if fit is None or not len(rim):
         return None
