@@ -98,6 +98,13 @@ AMBIGUOUS_RIM_SEEN = 0.7
 #: every condition, greased ones, the standard family), where it refused nothing.
 UNBOUNDED_OUTSIDE_SHARE = 0.25
 UNBOUNDED_EXTENT_RATIO = 1.6
+#: Where the network's labels call no pin at a pose that geometry alone found
+#: (``quality["geometry_only"]``: the search around the plate the network saw, ``network_plate``,
+#: and the whole-cloud fallback when no region gave an accepted pin), the end face must be more of
+#: a disc: ``END_FACE_IS_A_RING`` below this fill instead of 0.35. Stop 25: a wide washer's top (its
+#: bore half its width) was taken for the face so, fill 0.40, accepted 9.2 mm off (seed 44000,
+#: scene 10); the 40 correct poses found so on every split until then had at least 0.64.
+PLATE_SEARCH_MIN_FILL = 0.5
 #: The hard limits on how much of the rim was seen, waived for a rim corroborated by the side wall
 #: (:func:`corroborated`).
 RIM_LIMITS = frozenset({"rim_fraction", "face_rim_fraction"})
@@ -189,6 +196,8 @@ def score(quality: dict, min_pin_diameter_mm: float | None = None) -> tuple[floa
     for key, op, limit, code in HARD_LIMITS:
         if code == "TOO_SMALL" and min_pin_diameter_mm is not None:
             limit = min_pin_diameter_mm
+        if code == "END_FACE_IS_A_RING" and quality.get("geometry_only"):
+            limit = max(limit, PLATE_SEARCH_MIN_FILL)  # no network vote for a pin there: a disc, plainly
         if both and key in RIM_LIMITS:
             continue
         v = quality.get(key)

@@ -997,9 +997,12 @@ def pin_vote(labels: np.ndarray) -> float:
     return float((labels == 2).mean()) if len(labels) else 0.0
 
 
-def score_pins(found: list[dict], opts: LocateOptions, timer: Timer, search: str, bounds: np.ndarray | None) -> list[dict]:
+def score_pins(found: list[dict], opts: LocateOptions, timer: Timer, search: str, bounds: np.ndarray | None,
+               geometry_only: bool = False) -> list[dict]:
     """Frame, confidence and status of each measured pin; ``search`` says where it was found,
-    ``bounds`` (:func:`view_bounds`) how far the view reaches."""
+    ``bounds`` (:func:`view_bounds`) how far the view reaches. ``geometry_only``: the network's
+    labels were there but call no pin at these pins (``quality["geometry_only"]``; the
+    confidence then asks for a fuller end face, :data:`pinpose.confidence.PLATE_SEARCH_MIN_FILL`)."""
     results = []
     for m in found:
         with timer.stage("frame"):
@@ -1007,6 +1010,7 @@ def score_pins(found: list[dict], opts: LocateOptions, timer: Timer, search: str
             fr = frame.frame_from_normal(z)
         m["quality"]["reference_axis"] = fr.reference_axis
         m["quality"]["search"] = search
+        m["quality"]["geometry_only"] = bool(geometry_only)
         m["quality"]["rim_in_view"] = rim_in_view(m["center_mm"], z, 0.5 * m["quality"]["diameter_mm"], bounds)
         conf, reason = confidence.score(m["quality"], opts.min_pin_diameter_mm)
         results.append({"center_mm": m["center_mm"], "rotation": fr.rotation, "quality": m["quality"],
@@ -1090,7 +1094,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
                                            bounds=bounds)
                 except PinposeError as exc:
                     more, errs = [], [exc]
-                results = _dedupe(results + score_pins(more, opts, timer, "network_plate", bounds))
+                results = _dedupe(results + score_pins(more, opts, timer, "network_plate", bounds, geometry_only=True))
                 errors += errs
         fallback = GEOMETRY_FALLBACK and not any(r["status"] == "ok" for r in results)
         if fallback or opts.further_joints:
@@ -1102,7 +1106,8 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
                 more, errs = find_pins(points, opts, timer, bounds=bounds)
             except PinposeError as exc:
                 more, errs = [], [exc]
-            more = score_pins(more, opts, timer, "whole_cloud", bounds)
+            # the fallback's pins are geometry's alone; further joints' are confirmed by the network next
+            more = score_pins(more, opts, timer, "whole_cloud", bounds, geometry_only=fallback)
             if not fallback:
                 more = confirmed_by_network(points, more, results, opts, timer)
             results += more

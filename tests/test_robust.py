@@ -783,3 +783,14 @@ def test_a_face_circle_on_part_of_a_wider_flat_is_refused_unbounded():
     assert confidence.score({**q, "end_face_extent_ratio": 1.44})[1] is None
     assert confidence.score({**q, "face_outside": 0.15})[1] is None
     assert confidence.score({**q, "face_outside": None})[1] is None
+
+
+def test_where_the_network_saw_no_pin_a_half_filled_face_is_a_ring():
+    from pinpose import confidence
+
+    q = {"centre_source": "face_rim+side_wall", "face_rim_fraction": 1.0, "rim_fraction": 1.0, "side_wall_fraction": 1.0,
+         "circle_rms_mm": 0.2, "end_face_points": 5000, "plane_inliers": 50000, "end_face_height_mm": 16.3,
+         "end_face_fill": 0.40, "geometry_only": False}  # a wide washer's top, seed 44000 scene 10
+    assert confidence.score(q)[1] is None  # the network's pin vote stands beside it
+    assert confidence.score({**q, "geometry_only": True}) == (0.0, "END_FACE_IS_A_RING")
+    assert confidence.score({**q, "geometry_only": True, "end_face_fill": 0.64})[1] is None
