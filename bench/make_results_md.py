@@ -175,9 +175,14 @@ and 43000, every condition) and kept it by that test; on 43000 it found the firs
 accepted at no pin (a member's end the network called pin), and a second rule for it
 (`END_FACE_UNBOUNDED` on `face_outside` with `end_face_extent_ratio`) was written down before three
 more fresh splits were made: seeds 44000 (every condition), 45000 (greased) and 46000 (the
-standard family), where it refused nothing. Every row below ran with stop 25's code; on the
-standard family no outcome moved (test set with and without `--further-joints`, calibration,
-tuning, development), and the records of the test set are the same as stop 24's.
+standard family), where it refused nothing. On 44000 a wide washer's top was accepted for the
+face where the network saw no pin; a third rule (a pose found by geometry alone needs an end-face
+fill of 0.5, `quality.geometry_only`) was written down before seeds 47000 (every condition) and
+48000 (the standard family) were made, where it refused nothing. Every row below ran with stop
+25's code (the rows but 44000's before the third rule, which moves no pose of theirs: none of
+their accepted poses found by geometry alone has a fill under 0.6); on the standard family no
+outcome moved (test set with and without `--further-joints`, calibration, tuning, development),
+and the poses of the test set are the same as stop 24's.
 
 {head}
 {chr(10).join(rows)}

@@ -103,7 +103,9 @@ UNBOUNDED_EXTENT_RATIO = 1.6
 #: and the whole-cloud fallback when no region gave an accepted pin), the end face must be more of
 #: a disc: ``END_FACE_IS_A_RING`` below this fill instead of 0.35. Stop 25: a wide washer's top (its
 #: bore half its width) was taken for the face so, fill 0.40, accepted 9.2 mm off (seed 44000,
-#: scene 10); the 40 correct poses found so on every split until then had at least 0.64.
+#: scene 10); the 40 correct poses found so on every split until then had at least 0.64. Written
+#: down before two fresh splits were made (seeds 47000, 48000): their 6 poses found so (fill
+#: 0.86-1.18) were kept; a weak test, as such poses are few.
 PLATE_SEARCH_MIN_FILL = 0.5
 #: The hard limits on how much of the rim was seen, waived for a rim corroborated by the side wall
 #: (:func:`corroborated`).
