@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import eig
 
+from .arrays import stable_argsort_small
+
 
 def slab_centroid(points: np.ndarray) -> np.ndarray:
     """Mean of the points of the chosen slab (Eq. 16–18), mm."""
@@ -145,11 +147,10 @@ def polar(xy: np.ndarray, centre: np.ndarray, bins: int) -> tuple[np.ndarray, np
 
 def sector_order(sector: np.ndarray, radius: np.ndarray, bins: int) -> np.ndarray:
     """The order of points by sector, then by radius, ties in input order: ``np.lexsort((radius,
-    sector))``, as a stable sort by radius and then a stable sort by sector as 16-bit integers
-    (numpy's radix sort; a third faster than ``lexsort`` on a face's points)."""
+    sector))``, as a stable sort by radius and then a stable radix sort by sector
+    (:func:`pinpose.arrays.stable_argsort_small`; a third faster than ``lexsort`` on a face's points)."""
     order = np.argsort(radius, kind="stable")
-    key = sector[order]
-    return order[np.argsort(key.astype(np.uint16) if bins <= 1 << 16 else key, kind="stable")]
+    return order[stable_argsort_small(sector[order], bins)]
 
 
 def arc_coverage(xy: np.ndarray, centre: np.ndarray, bins: int = 36) -> float:

@@ -106,7 +106,7 @@ UNBOUNDED_EXTENT_RATIO = 1.6
 #: scene 10); the 40 correct poses found so on every split until then had at least 0.64. Written
 #: down before two fresh splits were made (seeds 47000, 48000): their 6 poses found so (fill
 #: 0.86-1.18) were kept; a weak test, as such poses are few.
-PLATE_SEARCH_MIN_FILL = 0.5
+GEOMETRY_ONLY_MIN_FILL = 0.5
 #: The hard limits on how much of the rim was seen, waived for a rim corroborated by the side wall
 #: (:func:`corroborated`).
 RIM_LIMITS = frozenset({"rim_fraction", "face_rim_fraction"})
@@ -199,7 +199,7 @@ def score(quality: dict, min_pin_diameter_mm: float | None = None) -> tuple[floa
         if code == "TOO_SMALL" and min_pin_diameter_mm is not None:
             limit = min_pin_diameter_mm
         if code == "END_FACE_IS_A_RING" and quality.get("geometry_only"):
-            limit = max(limit, PLATE_SEARCH_MIN_FILL)  # no network vote for a pin there: a disc, plainly
+            limit = max(limit, GEOMETRY_ONLY_MIN_FILL)  # no network vote for a pin there: a disc, plainly
         if both and key in RIM_LIMITS:
             continue
         v = quality.get(key)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from .arrays import col_max, col_min
+from .arrays import col_max, col_min, stable_argsort_small
 from .plane import Plane, signed_distance
 
 
@@ -227,10 +227,7 @@ def instances_2d(uv: np.ndarray, cell_mm: float = 3.0, min_points: int = 50, min
     counts[0] = 0
     big = counts >= min_points
     sel = np.flatnonzero(big[point_lab])
-    key = point_lab[sel]
-    if n < 1 << 16:  # 16-bit labels: numpy's stable sort is then a radix sort (the same order, ~5x faster)
-        key = key.astype(np.uint16)
-    sel = sel[np.argsort(key, kind="stable")]
+    sel = sel[stable_argsort_small(point_lab[sel], n + 1)]  # labels 0..n
     ks = np.flatnonzero(big)
     if not len(ks):
         return []

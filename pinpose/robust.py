@@ -1002,7 +1002,7 @@ def score_pins(found: list[dict], opts: LocateOptions, timer: Timer, search: str
     """Frame, confidence and status of each measured pin; ``search`` says where it was found,
     ``bounds`` (:func:`view_bounds`) how far the view reaches. ``geometry_only``: the network's
     labels were there but call no pin at these pins (``quality["geometry_only"]``; the
-    confidence then asks for a fuller end face, :data:`pinpose.confidence.PLATE_SEARCH_MIN_FILL`)."""
+    confidence then asks for a fuller end face, :data:`pinpose.confidence.GEOMETRY_ONLY_MIN_FILL`)."""
     results = []
     for m in found:
         with timer.stage("frame"):

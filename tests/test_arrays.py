@@ -1,4 +1,4 @@
-"""Column-wise reductions give numpy's axis-0 answers."""
+"""The fast helpers give numpy's answers: column reductions, the small-integer stable sort."""
 
 import numpy as np
 
@@ -15,3 +15,13 @@ def test_column_reductions_match_numpy():
     assert np.array_equal(col_min(view), view.min(axis=0))
     ints = rng.integers(-5, 9, size=(100, 2))
     assert np.array_equal(col_max(ints), ints.max(axis=0)) and col_max(ints).dtype == ints.dtype
+
+
+def test_stable_argsort_small_is_numpys_stable_sort():
+    from pinpose.arrays import stable_argsort_small
+
+    rng = np.random.default_rng(2)
+    key = rng.integers(0, 40, 3000)  # many ties: the input order must be kept among them
+    assert np.array_equal(stable_argsort_small(key, 40), np.argsort(key, kind="stable"))
+    big = rng.integers(0, 70_000, 3000)  # too wide for 16 bits
+    assert np.array_equal(stable_argsort_small(big, 70_000), np.argsort(big, kind="stable"))
