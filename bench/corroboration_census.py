@@ -48,7 +48,7 @@ def main() -> None:
         for r in robust.score_pins(found, opts, Timer(), "whole_cloud", bounds):
             dist = min(float(np.linalg.norm(np.subtract(t["center_mm"], r["center_mm"]))) for t in sc["truth"]["pins"])
             rows.append((dist, r["quality"]))
-    rim_limit = min(v for k, _, v, _ in confidence.HARD_LIMITS if k in confidence.RIM_LIMITS)
+    rim_limit = min(lim.limit for lim in confidence.HARD_LIMITS if lim.key in confidence.RIM_LIMITS)
     print(f"\n{len(rows)} candidates in {len(scenes)} scenes\n")
     print("| share of each circle | both cues agree | within 1.5 mm of a pin | wrong | refused by the rim limits alone (correct) |")
     print("|---|---|---|---|---|")

@@ -1,23 +1,75 @@
 """Quality figures → a confidence in [0, 1] → accept or reject (with a reason code).
 
-Each figure is mapped to [0, 1] by a soft ramp between a "good" and a "bad" value; the confidence
-is the product. Hard limits give the reason code of a rejection. The thresholds are calibrated on
-a synthetic calibration split (see ``docs/results.md``), never on the test split.
+Three tables decide, checked in this order (:func:`score`; :func:`explain` gives every verdict,
+:func:`why` the one that refused a pose):
+
+1. :data:`HARD_LIMITS`, one figure against one limit each (:func:`limits_for` adjusts them to the
+   pose: the user's smallest pin, a pose found by geometry alone, a rim the side wall corroborates);
+2. :data:`RULES`, tests of several figures at once;
+3. :data:`RAMPS`: each soft figure mapped to [0, 1] between a "good" and a "bad" value
+   (:func:`ramps_for` says which apply), the confidence is their product, refused below
+   :data:`THRESHOLD`.
+
+The first limit or rule that fails gives the reason code. The thresholds are calibrated on
+synthetic calibration and development splits (see ``docs/results.md``), never on the test split.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import NamedTuple
 
-#: (figure, good, bad): a figure at ``good`` or better scores 1, at ``bad`` or worse 0.
-RAMPS: tuple[tuple[str, float, float], ...] = (
-    ("plane_rmse_mm", 0.6, 2.0),
-    ("circle_rms_mm", 0.4, 1.5),
-    ("rim_fraction", 0.5, 0.15),
-    ("centroid_offset_mm", 6.0, 25.0),
-    ("rim_wall_disagreement_mm", 1.0, 3.0),
-    ("tilt_deg", 1.5, 3.0),
-    ("end_face_points", 300, 40),
+
+class Ramp(NamedTuple):
+    """A soft figure: 1 at ``good`` or better, 0 at ``bad`` or worse, linear between."""
+
+    key: str
+    good: float
+    bad: float
+
+
+class Limit(NamedTuple):
+    """A hard limit: the pin is refused ``code`` when ``quality[key] op limit`` (``op`` is ``"<"``
+    or ``">"``); a figure not measured (missing, None or NaN) gives no verdict."""
+
+    key: str
+    op: str
+    limit: float
+    code: str
+
+
+class Rule(NamedTuple):
+    """A test of several figures at once (``keys``): the pin is refused ``code`` when
+    ``test(quality)`` holds."""
+
+    test: Callable[[dict], bool]
+    keys: tuple[str, ...]
+    code: str
+
+
+class Check(NamedTuple):
+    """One verdict of :func:`explain`: of a hard limit, a rule or a ramp (``kind``), the reason code
+    it gives (None for a ramp), the figures it read, whether the pin passed it, how it reads
+    (``"end_face_fill 0.31 < 0.35"``) and, for a ramp, the factor it gives the confidence."""
+
+    kind: str
+    code: str | None
+    keys: tuple[str, ...]
+    passed: bool
+    text: str
+    factor: float | None = None
+
+
+#: The soft figures; the confidence is the product of their ramps.
+RAMPS: tuple[Ramp, ...] = (
+    Ramp("plane_rmse_mm", 0.6, 2.0),
+    Ramp("circle_rms_mm", 0.4, 1.5),
+    Ramp("rim_fraction", 0.5, 0.15),
+    Ramp("centroid_offset_mm", 6.0, 25.0),
+    Ramp("rim_wall_disagreement_mm", 1.0, 3.0),
+    Ramp("tilt_deg", 1.5, 3.0),
+    Ramp("end_face_points", 300, 40),
 )
 #: A pin refused ``RIM_NOT_SEEN`` whose fitted rim runs this far out of the view (``rim_in_view``
 #: below this share) is refused ``END_FACE_OUT_OF_FRAME`` instead: the rest of the rim was never in
@@ -30,48 +82,48 @@ EDGE_SHARE = 0.1
 MIN_PIN_DIAMETER_MM = 21.0
 #: Reject below this confidence.
 THRESHOLD = 0.5
-#: Hard limits: (figure, comparison, limit, reason code).
-HARD_LIMITS: tuple[tuple[str, str, float, str], ...] = (
-    ("plane_inliers", "<", 200, "FEW_PLATE_POINTS"),
-    ("end_face_points", "<", 40, "FEW_END_FACE_POINTS"),
+#: Hard limits, in the order they are checked.
+HARD_LIMITS: tuple[Limit, ...] = (
+    Limit("plane_inliers", "<", 200, "FEW_PLATE_POINTS"),
+    Limit("end_face_points", "<", 40, "FEW_END_FACE_POINTS"),
     # round background parts (bolt heads, tube ends) found by the whole-cloud search showed 39 % of a
     # rim (tuning split); correct poses below the limit exist: on the calibration split, with the
     # network of the third session, one correct pose at 39 % is refused here (another also fails
     # END_FACE_IS_A_RING). Not moved after any test run.
-    ("rim_fraction", "<", 0.42, "RIM_NOT_SEEN"),
+    Limit("rim_fraction", "<", 0.42, "RIM_NOT_SEEN"),
     # the end face's own rim, too: a side wall alone does not say where the face is (a keeper bar's
     # rounded end labelled pin was accepted from its "wall" at 58 %, face rim 0 %, on a development
     # split, seed 8500; every correct pose accepted on the calibration, tuning and development
     # splits saw at least 47 % of its face's rim)
-    ("face_rim_fraction", "<", 0.42, "RIM_NOT_SEEN"),
-    ("end_face_height_mm", "<", 5.0, "NOT_A_PIN"),
+    Limit("face_rim_fraction", "<", 0.42, "RIM_NOT_SEEN"),
+    Limit("end_face_height_mm", "<", 5.0, "NOT_A_PIN"),
     # pins are 24 mm across or more; a bolt's or a rod's end (16-18 mm across, accepted 7 times on a
     # development split, seed 8500, once the circle fits took faces down to 7 mm in radius) is not.
     # Measured over the pin's top 5 mm (face, chamfer, wall): a chamfered face's flat edge alone is
     # up to 6 mm smaller than its pin, and a bolt's end on its hex head is its own width there
     # (:func:`score` takes the limit from ``LocateOptions.min_pin_diameter_mm``)
-    ("pin_span_mm", "<", MIN_PIN_DIAMETER_MM, "TOO_SMALL"),
+    Limit("pin_span_mm", "<", MIN_PIN_DIAMETER_MM, "TOO_SMALL"),
     # a filled disc scores about 1 (0.72 was the lowest of 129 correct poses on the calibration
     # split); a washer or retaining ring taken for the end face scores about 0
-    ("end_face_fill", "<", 0.35, "END_FACE_IS_A_RING"),
+    Limit("end_face_fill", "<", 0.35, "END_FACE_IS_A_RING"),
     # the other way: most face points well inside the fitted circle, so the circle is not the face's
     # rim (a bolt head's dome inside its washer was accepted at 2.35 on the calibration split, where
     # correct poses score 0.71-1.31, the tuning split's too)
-    ("end_face_fill", ">", 1.8, "END_FACE_NOT_A_DISC"),
+    Limit("end_face_fill", ">", 1.8, "END_FACE_NOT_A_DISC"),
     # a "rim" that is only the edge of a cut from a larger flat surface: the face's height goes on
     # outside it (a member's flange cut out around a few network pin votes scored 0.76 on the
     # calibration split; correct poses there score at most 0.013)
-    ("face_beyond_rim", ">", 0.3, "END_FACE_UNBOUNDED"),
+    Limit("face_beyond_rim", ">", 0.3, "END_FACE_UNBOUNDED"),
     # the face's points reach far past the fitted circle: it is a circle on part of a wider flat
     # (a member's end, 3.6 times its radius, on seed 8500). Correct poses on the calibration, tuning
     # and development splits: at most 1.16; greased small pins (seeds 35000, 36000): at most 1.58
-    ("end_face_extent_ratio", ">", 2.0, "END_FACE_UNBOUNDED"),
+    Limit("end_face_extent_ratio", ">", 2.0, "END_FACE_UNBOUNDED"),
     # the same on one side only: a flat that goes on past part of the "rim" (a keeper bar's rounded
     # end, its top around a bolt) fills the ring's sectors there. Two such were accepted on a fresh
     # development split (seed 8600) at 0.92 and 1.34, their whole ring at 0.22 and 0.25; the 731
     # correct poses of the calibration, tuning and development splits (seeds 8000, 7000, 8500, 8600,
     # 8700) scored at most 0.07
-    ("face_beyond_rim_sector", ">", 0.5, "END_FACE_UNBOUNDED"),
+    Limit("face_beyond_rim_sector", ">", 0.5, "END_FACE_UNBOUNDED"),
 )
 #: A face circle that rests on part of the rim alone (no side wall in it, less than
 #: ``AMBIGUOUS_RIM_SEEN`` of the rim seen) is refused ``RIM_AMBIGUOUS`` when more than
@@ -189,37 +241,136 @@ def unbounded_face(quality: dict) -> bool:
             and outside > UNBOUNDED_OUTSIDE_SHARE and extent > UNBOUNDED_EXTENT_RATIO)
 
 
+def no_rim_circle(quality: dict) -> bool:
+    """Whether no circle was fitted to the rim (the centre would be the face's centroid)."""
+    return quality.get("centre_source") == "centroid"
+
+
+def well_seen_rim(quality: dict) -> bool:
+    """Whether half of the end face's rim or more was seen: it overrules the side wall (a
+    mushroomed lip, flying pixels), so their disagreement leaves no doubt."""
+    return quality.get("face_rim_fraction", 0.0) >= 0.5
+
+
+#: Tests of several figures at once, checked in this order after the hard limits.
+RULES: tuple[Rule, ...] = (
+    Rule(no_rim_circle, ("centre_source",), "NO_RIM_CIRCLE"),
+    Rule(unbounded_face, ("face_outside", "end_face_extent_ratio"), "END_FACE_UNBOUNDED"),
+    Rule(ambiguous_rim, ("centre_source", "face_rim_fraction", "rim_short_share"), "RIM_AMBIGUOUS"),
+)
+
+
+def limits_for(quality: dict, min_pin_diameter_mm: float | None = None, both: bool | None = None) -> list[Limit]:
+    """The hard limits that apply to one pose, in :data:`HARD_LIMITS`' order, with its own
+    adjustments: ``TOO_SMALL`` at ``min_pin_diameter_mm`` when given, ``END_FACE_IS_A_RING`` at
+    :data:`GEOMETRY_ONLY_MIN_FILL` where geometry alone found the pose (no network vote for a pin
+    there: a disc, plainly), and no limit on how much of the rim was seen (:data:`RIM_LIMITS`) for a
+    rim corroborated by the side wall (:func:`corroborated`; ``both``, when already known)."""
+    both = corroborated(quality) if both is None else both
+    out = []
+    for lim in HARD_LIMITS:
+        if both and lim.key in RIM_LIMITS:
+            continue
+        if lim.code == "TOO_SMALL" and min_pin_diameter_mm is not None:
+            lim = lim._replace(limit=min_pin_diameter_mm)
+        if lim.code == "END_FACE_IS_A_RING" and quality.get("geometry_only"):
+            lim = lim._replace(limit=max(lim.limit, GEOMETRY_ONLY_MIN_FILL))
+        out.append(lim)
+    return out
+
+
+def ramps_for(quality: dict, both: bool | None = None) -> list[Ramp]:
+    """The ramps that score one pose: not the rim-wall disagreement when the rim was well seen
+    (:func:`well_seen_rim`), nor :data:`CORROBORATED_SKIPS` for a corroborated rim (``both``, when
+    already known)."""
+    both = corroborated(quality) if both is None else both
+    return [r for r in RAMPS
+            if not (r.key == "rim_wall_disagreement_mm" and well_seen_rim(quality))
+            and not (both and r.key in CORROBORATED_SKIPS)]
+
+
+def _fmt(value) -> str:
+    return f"{value:.3g}" if isinstance(value, float) else str(value)
+
+
+def broken(lim: Limit, quality: dict) -> bool:
+    """Whether the pose's figure breaks the limit (a figure not measured breaks none)."""
+    v = quality.get(lim.key)
+    return v is not None and ((lim.op == "<" and v < lim.limit) or (lim.op == ">" and v > lim.limit))
+
+
+def reason_code(lim: Limit, quality: dict) -> str:
+    """The code a broken limit gives this pose: ``RIM_NOT_SEEN`` becomes ``END_FACE_OUT_OF_FRAME``
+    when the face runs out of the image (:func:`out_of_frame`: the rest of the rim was never in it)."""
+    if lim.code == "RIM_NOT_SEEN" and out_of_frame(quality):
+        return "END_FACE_OUT_OF_FRAME"
+    return lim.code
+
+
+def _limit_check(lim: Limit, quality: dict) -> Check:
+    v, bad = quality.get(lim.key), broken(lim, quality)
+    if v is None:
+        text = f"{lim.key} not measured"
+    elif bad:
+        text = f"{lim.key} {_fmt(v)} {lim.op} {_fmt(lim.limit)}"
+    else:
+        text = f"{lim.key} {_fmt(v)} (refused {lim.op} {_fmt(lim.limit)})"
+    return Check("limit", reason_code(lim, quality), (lim.key,), not bad, text)
+
+
+def _rule_check(rule: Rule, quality: dict) -> Check:
+    figures = ", ".join(f"{k} {_fmt(quality.get(k))}" for k in rule.keys)
+    return Check("rule", rule.code, rule.keys, not rule.test(quality), figures)
+
+
+def explain(quality: dict, min_pin_diameter_mm: float | None = None) -> list[Check]:
+    """Every verdict on one pose: each hard limit that applies (:func:`limits_for`), each rule
+    (:data:`RULES`), then each ramp (:func:`ramps_for`; ``factor``, passed when 1), in the order
+    :func:`score` checks them. The first failed limit or rule is the pose's reason code.
+
+    Examples
+    --------
+    >>> [c.text for c in explain({"end_face_fill": 0.2}) if not c.passed]
+    ['end_face_fill 0.2 < 0.35']
+    """
+    out = [_limit_check(lim, quality) for lim in limits_for(quality, min_pin_diameter_mm)]
+    out += [_rule_check(rule, quality) for rule in RULES]
+    for r in ramps_for(quality):
+        if r.key in quality:
+            f = ramp(quality[r.key], r.good, r.bad)
+            out.append(Check("ramp", None, (r.key,), f >= 1.0, f"{r.key} {_fmt(quality[r.key])} (good {_fmt(r.good)}, bad {_fmt(r.bad)})", f))
+    return out
+
+
+def why(quality: dict, min_pin_diameter_mm: float | None = None) -> str:
+    """What refused a pose, in figures: the first failed limit or rule, or the ramps below 1 when the
+    confidence fell below :data:`THRESHOLD`; ``""`` for an accepted pose."""
+    checks = explain(quality, min_pin_diameter_mm)
+    for c in checks:
+        if c.code is not None and not c.passed:
+            return c.text
+    low = [f"{c.text} → {c.factor:.2f}" for c in checks if c.factor is not None and c.factor < 1.0]
+    return "; ".join(low) if score(quality, min_pin_diameter_mm)[1] else ""
+
+
 def score(quality: dict, min_pin_diameter_mm: float | None = None) -> tuple[float, str | None]:
     """Confidence of one pin and the reason code when it is rejected (``None`` when accepted).
 
+    The hard limits that apply (:func:`limits_for`) and the rules (:data:`RULES`) are checked in
+    order, the first that fails gives the code (confidence 0); else the confidence is the product
+    of the ramps (:func:`ramps_for`) and ``LOW_CONFIDENCE`` below :data:`THRESHOLD`.
     ``min_pin_diameter_mm``: the ``TOO_SMALL`` limit on ``pin_span_mm`` (None: the default in
     :data:`HARD_LIMITS`)."""
     both = corroborated(quality)
-    for key, op, limit, code in HARD_LIMITS:
-        if code == "TOO_SMALL" and min_pin_diameter_mm is not None:
-            limit = min_pin_diameter_mm
-        if code == "END_FACE_IS_A_RING" and quality.get("geometry_only"):
-            limit = max(limit, GEOMETRY_ONLY_MIN_FILL)  # no network vote for a pin there: a disc, plainly
-        if both and key in RIM_LIMITS:
-            continue
-        v = quality.get(key)
-        if v is not None and ((op == "<" and v < limit) or (op == ">" and v > limit)):
-            if code == "RIM_NOT_SEEN" and out_of_frame(quality):
-                code = "END_FACE_OUT_OF_FRAME"
-            return 0.0, code
-    if quality.get("centre_source") == "centroid":
-        return 0.0, "NO_RIM_CIRCLE"
-    if unbounded_face(quality):
-        return 0.0, "END_FACE_UNBOUNDED"
-    if ambiguous_rim(quality):
-        return 0.0, "RIM_AMBIGUOUS"
+    for lim in limits_for(quality, min_pin_diameter_mm, both):
+        if broken(lim, quality):
+            return 0.0, reason_code(lim, quality)
+    for rule in RULES:
+        if rule.test(quality):
+            return 0.0, rule.code
     conf = 1.0
-    for key, good, bad in RAMPS:
-        if key == "rim_wall_disagreement_mm" and quality.get("face_rim_fraction", 0.0) >= 0.5:
-            continue  # a well-seen rim overrules the wall (a mushroomed lip, flying pixels): no doubt left
-        if both and key in CORROBORATED_SKIPS:
-            continue
-        if key in quality:
-            conf *= ramp(quality[key], good, bad)
+    for r in ramps_for(quality, both):
+        if r.key in quality:
+            conf *= ramp(quality[r.key], r.good, r.bad)
     conf = float(conf)
     return (conf, None) if conf >= THRESHOLD else (conf, "LOW_CONFIDENCE")

@@ -499,7 +499,8 @@ def test_every_reason_code_is_explained_and_the_summary_says_it(tmp_path):
     from pinpose import confidence
     from pinpose.io import write_ply
 
-    codes = {c for *_, c in confidence.HARD_LIMITS} | {"END_FACE_OUT_OF_FRAME", "NO_RIM_CIRCLE", "RIM_AMBIGUOUS", "LOW_CONFIDENCE"}
+    codes = ({lim.code for lim in confidence.HARD_LIMITS} | {r.code for r in confidence.RULES}
+             | {"END_FACE_OUT_OF_FRAME", "LOW_CONFIDENCE"})
     assert codes <= set(confidence.REASON_TEXT)
     s = analytic_scene(seed=3)
     pts, c = s["points"], s["center_mm"]
@@ -509,6 +510,44 @@ def test_every_reason_code_is_explained_and_the_summary_says_it(tmp_path):
                        capture_output=True, text=True, timeout=120)
     out = " ".join(r.stdout.split())  # the summary wraps lines
     assert "END_FACE_OUT_OF_FRAME: the end face runs out of the image: aim the camera at the pin" in out, r.stdout
+    assert "rim_fraction 0.25 < 0.42" in out, r.stdout  # and the figure that refused it
+
+
+def test_explain_gives_every_verdict_in_order_and_why_names_the_one_that_refused():
+    from pinpose import confidence
+
+    good = {"plane_inliers": 5000, "plane_rmse_mm": 0.2, "end_face_points": 900, "rim_fraction": 0.95,
+            "face_rim_fraction": 0.95, "end_face_height_mm": 30.0, "pin_span_mm": 50.0, "end_face_fill": 1.0,
+            "face_beyond_rim": 0.0, "end_face_extent_ratio": 1.0, "face_beyond_rim_sector": 0.0,
+            "centre_source": "face_rim", "circle_rms_mm": 0.2, "centroid_offset_mm": 0.5, "tilt_deg": 0.3,
+            "face_outside": 0.0, "rim_short_share": 0.0}
+    checks = confidence.explain(good)
+    assert all(c.passed for c in checks) and confidence.why(good) == ""
+    # the limits, then the rules, then the ramps, each once
+    kinds = [c.kind for c in checks]
+    assert kinds == sorted(kinds, key=["limit", "rule", "ramp"].index)
+    assert sum(k == "limit" for k in kinds) == len(confidence.HARD_LIMITS)
+    assert sum(k == "rule" for k in kinds) == len(confidence.RULES)
+    # a refusal's figure, with the limit that applied to this pose
+    assert confidence.why({**good, "pin_span_mm": 25.0}) == ""
+    assert confidence.why({**good, "pin_span_mm": 25.0}, min_pin_diameter_mm=30.0) == "pin_span_mm 25 < 30"
+    assert confidence.score({**good, "pin_span_mm": 25.0}, 30.0) == (0.0, "TOO_SMALL")
+    ring = {**good, "end_face_fill": 0.45}
+    assert confidence.why(ring) == "" and confidence.why({**ring, "geometry_only": True}) == "end_face_fill 0.45 < 0.5"
+    # a rule names its figures; low confidence names the ramps below 1 and their factors
+    wide = {**good, "face_outside": 0.35, "end_face_extent_ratio": 1.9}
+    assert confidence.score(wide) == (0.0, "END_FACE_UNBOUNDED")
+    assert confidence.why(wide) == "face_outside 0.35, end_face_extent_ratio 1.9"
+    noisy = {**good, "circle_rms_mm": 1.2, "plane_rmse_mm": 1.5}
+    conf, code = confidence.score(noisy)
+    assert code == "LOW_CONFIDENCE"
+    assert confidence.why(noisy) == ("plane_rmse_mm 1.5 (good 0.6, bad 2) → 0.36; "
+                                     "circle_rms_mm 1.2 (good 0.4, bad 1.5) → 0.27")
+    # a rim corroborated by the side wall: no rim limits apply, nor the rim ramp
+    both = {**good, "centre_source": "face_rim+side_wall", "rim_fraction": 0.3, "face_rim_fraction": 0.3,
+            "side_wall_fraction": 0.3, "rim_wall_disagreement_mm": 0.5}
+    assert "rim_fraction" not in {c.keys[0] for c in confidence.explain(both) if c.kind != "rule"}
+    assert confidence.score(both) == (1.0, None)
 
 
 def _mushroomed_short_pin(seed: int, tilt=(25.0, 10.0, 0.0)) -> dict:
