@@ -1,20 +1,23 @@
-"""The refinement's joint reach (``refine.JOINT_REACH_MM``) swept on a dataset: mIoU and the paper
-method end to end on the undamaged scenes, per reach.
+"""One of the refinement's constants swept on a dataset (by default the joint reach,
+``refine.JOINT_REACH_MM``): mIoU and the paper method end to end on the undamaged scenes, per value.
 
     python bench/refine_reach.py --data /work/data/seg_dev2700 [--reach 150,200,300,inf] [--limit N]
+    python bench/refine_reach.py --data /work/data/seg_dev2700 --constant FRONT_MIN_MM --reach 15,inf
 
 The network runs once per scene (shipped weights, default inference, the refinement off); the
-unrefined 2 mm pool labels and the search's plates are then refined once per reach value, every
+unrefined 2 mm pool labels and the search's plates are then refined once per value, every
 input point takes its voxel's label, and the labels are scored (``pinpose evaluate-seg``'s mIoU:
 the mean over scenes of each scene's class-average IoU) and handed to the paper method
 (``bench/segment_e2e.py``'s scoring: pin range from the first true pin ± 6 mm; success = every
-axis within 1.5 mm and the normal within 1.5°). ``inf``: no reach, stop 19's refinement. The
-last column is the paper method on the true labels. Prints a markdown table.
+axis within 1.5 mm and the normal within 1.5°). ``inf``: no reach, stop 19's refinement (for
+``FRONT_MIN_MM``: no plate in front tried, stop 25's). The last column is the paper method on the
+true labels. Prints a markdown table, and with ``--scenes-out`` the per-scene outcomes (JSON).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
@@ -29,7 +32,9 @@ from segment_e2e import DAMAGE, score  # noqa: E402
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True)
-    ap.add_argument("--reach", default="150,200,300,inf", help="reach values in mm (inf: none), comma-separated")
+    ap.add_argument("--reach", default="150,200,300,inf", help="values in mm (inf: none), comma-separated")
+    ap.add_argument("--constant", default="JOINT_REACH_MM", help="the refine module's constant to sweep")
+    ap.add_argument("--scenes-out", default=None, help="JSON file: per scene and value, mIoU and the paper's success")
     ap.add_argument("--limit", type=int, default=0)
     a = ap.parse_args()
 
@@ -47,7 +52,8 @@ def main() -> None:
     meters = {r: SegMeter() for r in reaches}
     ok = {r: 0 for r in reaches}
     ok_true = undamaged = 0
-    shipped = refine.JOINT_REACH_MM
+    shipped = getattr(refine, a.constant)
+    per_scene = []
     try:
         for s in track(D.list_scenes(a.data)[: a.limit or None], description="scenes"):
             sc = D.load_scene(s)
@@ -60,18 +66,26 @@ def main() -> None:
             if counts:
                 undamaged += 1
                 ok_true += score(sc.points, sc.labels > 0, tp, pins).get("success", False)
+            row = {"scene": sc.name, "undamaged": bool(counts)}
             for r in reaches:
-                refine.JOINT_REACH_MM = r
+                setattr(refine, a.constant, r)
                 lab = refine.refine_labels(pool, raw_pool, seed=0, plates=plates)[inverse]
+                one = SegMeter()
+                one.add(sc.labels, lab, sc.conditions)
                 meters[r].add(sc.labels, lab, sc.conditions)
+                row[str(r)] = {"miou": one.summary()["miou"]}
                 if counts:
-                    ok[r] += score(sc.points, lab > 0, tp, pins).get("success", False)
+                    row[str(r)]["paper_success"] = bool(score(sc.points, lab > 0, tp, pins).get("success", False))
+                    ok[r] += row[str(r)]["paper_success"]
+            per_scene.append(row)
     finally:
-        refine.JOINT_REACH_MM = shipped
-    print(f"\n| reach (mm) | mIoU | paper, undamaged (network labels) | paper, undamaged (true labels) |")
+        setattr(refine, a.constant, shipped)
+    if a.scenes_out:
+        Path(a.scenes_out).write_text(json.dumps(per_scene, indent=1))
+    print(f"\n| {a.constant} | mIoU | paper, undamaged (network labels) | paper, undamaged (true labels) |")
     print("|---|---|---|---|")
     for r in reaches:
-        name = "none (stop 19)" if math.isinf(r) else f"{r:.0f}" + (" (shipped)" if r == shipped else "")
+        name = "none" if math.isinf(r) else f"{r:g}" + (" (shipped)" if r == shipped else "")
         print(f"| {name} | {100 * meters[r].summary()['miou']:.2f} % | {ok[r]}/{undamaged} | {ok_true}/{undamaged} |")
 
 
