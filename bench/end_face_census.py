@@ -21,6 +21,7 @@ run with 0.3 in place, and then the sharpness 4 (pin.FACE_SHARP_RATIO), run with
 from __future__ import annotations
 
 import argparse
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -77,15 +78,16 @@ def compare(rows: list[dict], rules: list[tuple[float, float]]) -> str:
     away = [r for r in rows if r["truth"] and r["truth"][0] > 0.75 * r["truth"][2] and len(r["heights"]) >= 10]
 
     def answers(rule: tuple[float, float], group: list[dict]) -> list[float | None]:
-        return [find_end_face_height(r["heights"], min_fraction=rule[0], sharp_ratio=rule[1]) for r in group]
+        return [find_end_face_height(r["heights"], min_fraction=rule[0], sharp_ratio=rule[1], core_ratio=rule[2])
+                for r in group]
 
     def right(v: float | None, r: dict) -> bool:
         return v is not None and abs(v - r["truth"][1]) < 2.0
 
     base_on, base_away = answers(rules[0], on), answers(rules[0], away)
     lines = [f"{len(rows)} searches: {len(on)} on a pin, {len(away)} away from every pin", "",
-             "| share of the largest peak | sharpness kept | on a pin: face found | gained | lost | away: answer changed |",
-             "|---|---|---|---|---|---|"]
+             "| share of the largest peak | sharpness kept | core sharpness kept | on a pin: face found | gained | lost | away: answer changed |",
+             "|---|---|---|---|---|---|---|"]
     for rule in rules:
         a_on, a_away = answers(rule, on), answers(rule, away)
         ok = [right(v, r) for v, r in zip(a_on, on)]
@@ -93,7 +95,7 @@ def compare(rows: list[dict], rules: list[tuple[float, float]]) -> str:
         gained = sum(o and not w for o, w in zip(ok, was))
         lost = sum(w and not o for o, w in zip(ok, was))
         changed = sum((a if a is not None else -1.0) != (b if b is not None else -1.0) for a, b in zip(a_away, base_away))
-        lines.append(f"| {rule[0]:g} | {rule[1]:g} | {sum(ok)} | {gained} | {lost} | {changed} |")
+        lines.append(f"| {rule[0]:g} | {rule[1]:g} | {rule[2]:g} | {sum(ok)} | {gained} | {lost} | {changed} |")
     return "\n".join(lines)
 
 
@@ -101,11 +103,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="+", required=True, help="dataset folders (pinpose synth layout)")
     ap.add_argument("--rules", default="0.3:inf,0.1:inf,0.1:4,0.05:4",
-                    help="MIN_FRACTION:SHARP_RATIO pairs, comma-separated; the first is the baseline")
+                    help="MIN_FRACTION:SHARP_RATIO[:CORE_RATIO] rules, comma-separated; the first is the baseline")
+    ap.add_argument("--cache", default=None, help="folder: keep each split's searches there (SPLIT.pkl) and reuse them")
     a = ap.parse_args()
-    rules = [(float(f), float(r)) for f, r in (x.split(":") for x in a.rules.split(","))]
+    rules = [tuple(float(v) for v in (x.split(":") + ["inf"])[:3]) for x in a.rules.split(",")]
     for root in a.data:
-        rows = record(sorted(Path(root).glob("scene_*")))
+        cached = Path(a.cache) / f"{Path(root).name}.pkl" if a.cache else None
+        if cached is not None and cached.exists():
+            rows = pickle.loads(cached.read_bytes())
+        else:
+            rows = record(sorted(Path(root).glob("scene_*")))
+            if cached is not None:
+                cached.parent.mkdir(parents=True, exist_ok=True)
+                cached.write_bytes(pickle.dumps(rows))
         print(f"\n## {root}\n\n{compare(rows, rules)}")
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 from scipy import ndimage
 
@@ -92,17 +94,30 @@ FACE_MIN_FRACTION = 0.1
 #: the calibration, tuning and development splits changed). :func:`lower_layer_height`'s layer
 #: test uses the same ratio.
 FACE_SHARP_RATIO = 4.0
+#: ... or when the points within 0.75 mm of that peak are at least this many times those 0.75-2 mm
+#: from it: a flat layer, however many points lie just below it. A small pin's chamfer fills the
+#: window 1-3 mm under its face, so where the pin stands only 3-4 mm over a thick washer the test
+#: above took the washer's top for the face (seed 41000 scenes 11 and 54: accepted 3.2 and 3.6 mm
+#: off); a grease dome's top spreads its points over both ranges alike (stop 26).
+FACE_CORE_RATIO = 4.0
+#: ... and when its points spread no more than this many times as much as the larger layer's below
+#: (a grease layer's top is rougher than steel: a layer of grease 3 mm over the face is still looked
+#: through)
+FACE_SPREAD_RATIO = 1.3
 
 
 def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fraction: float = FACE_MIN_FRACTION,
-                         grease_mm: float = 6.0, sharp_ratio: float = FACE_SHARP_RATIO) -> float | None:
+                         grease_mm: float = 6.0, sharp_ratio: float = FACE_SHARP_RATIO,
+                         core_ratio: float = FACE_CORE_RATIO, spread_ratio: float = FACE_SPREAD_RATIO) -> float | None:
     """Height of the end face above the plate, from the histogram of the pin's heights.
 
     A flat end face is a sharp peak; the side wall spreads thinly over all heights. The end face is
     the highest peak holding at least ``min_fraction`` (:data:`FACE_MIN_FRACTION`) of the largest
     peak, except that a larger peak less than ``grease_mm`` below it wins (a grease layer sits on
     top of the face) when the highest one is not a sharp flat layer (``sharp_ratio``,
-    :data:`FACE_SHARP_RATIO`, times the histogram 1-3 mm below it). Washers and retaining rings
+    :data:`FACE_SHARP_RATIO`, times the histogram 1-3 mm below it, or ``core_ratio``,
+    :data:`FACE_CORE_RATIO`, times as many points within 0.75 mm of it as 0.75-2 mm from it;
+    ``inf``: that second test off, the rule until stop 26). Washers and retaining rings
     are lower than the face, so they are never taken when the face is seen, however much more of
     them is seen.
     """
@@ -122,12 +137,36 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
     if below:
         under = smooth[max(best - int(round(3.0 / bin_mm)), 0):max(best - int(round(1.0 / bin_mm)), 1)]
         floor = max(float(np.median(under)) if len(under) else 0.0, 1.0)
-        if smooth[best] < sharp_ratio * floor:  # a spread top (grease): the face is the peak below
-            best = max(below, key=lambda i: smooth[i])
+        lower = max(below, key=lambda i: smooth[i])
+        if smooth[best] < sharp_ratio * floor and not _core_sharp(h, 0.5 * (edges[best] + edges[best + 1]),
+                                                                  0.5 * (edges[lower] + edges[lower + 1]),
+                                                                  core_ratio, spread_ratio):
+            best = max(below, key=lambda i: smooth[i])  # a spread top (grease): the face is the peak below
     # refine: mean height of the points within ±1 bin of the peak
     centre = 0.5 * (edges[best] + edges[best + 1])
     near = np.abs(h - centre) <= 1.5 * bin_mm
     return float(np.median(h[near])) if near.any() else float(centre)
+
+
+def _core_sharp(h: np.ndarray, centre: float, lower: float, core_ratio: float, spread_ratio: float) -> bool:
+    """Whether the layer at ``centre`` is a flat steel face over the larger layer at ``lower``: the
+    points within 0.75 mm of it are ``core_ratio`` times those 0.75-2 mm from it (not a grease
+    dome's spread top) and they spread no more than ``spread_ratio`` times as much as the lower
+    layer's (median absolute deviation within 0.75 mm of each: the same sensor sees both steel
+    surfaces alike; grease is rougher)."""
+    if not math.isfinite(core_ratio):
+        return False
+    d = np.abs(h - centre)
+    core = d <= 0.75
+    if np.count_nonzero(core) < core_ratio * np.count_nonzero((d > 0.75) & (d <= 2.0)):
+        return False
+    d_low = np.abs(h - lower)
+    low = d_low <= 0.75
+
+    def mad(v: np.ndarray) -> float:
+        return float(np.median(np.abs(v - np.median(v))))
+
+    return mad(h[core]) <= spread_ratio * max(mad(h[low]), 0.05)
 
 
 def lower_layer_height(height_mm: np.ndarray, face_mm: float, bin_mm: float = 0.5, min_gap_mm: float = 2.0,

@@ -92,6 +92,22 @@ def test_end_face_height_looks_through_a_grease_layer():
     assert find_end_face_height(np.concatenate([face, grease, rng.uniform(0, 32, 300)])) == pytest.approx(32, abs=0.2)
 
 
+def test_end_face_height_over_its_chamfer_and_a_thick_washer():
+    """A small pin standing 3.6 mm over a thick washer: its chamfer fills the 1-3 mm under the face,
+    so the face is no sharp peak over that window, but its points are a flat layer (within
+    0.75 mm) and it stays the face; the washer's far larger top, 3.6 mm lower, is not taken."""
+    import math
+
+    rng = np.random.default_rng(4)
+    face = rng.normal(11.5, 0.15, 3000)
+    chamfer = rng.uniform(9.2, 11.3, 1200)
+    washer = rng.normal(7.9, 0.15, 25000)
+    wall = rng.uniform(0.0, 7.9, 800)
+    h = np.concatenate([face, chamfer, washer, wall])
+    assert find_end_face_height(h) == pytest.approx(11.5, abs=0.3)
+    assert find_end_face_height(h, core_ratio=math.inf) == pytest.approx(7.9, abs=0.3)  # stop 25's rule
+
+
 def test_end_face_height_looks_through_grease_domes():
     """Grease blobs are domes: they spread their points over their whole height (a plateau with
     noise maxima, no sharp layer), so a noise maximum on top of them does not win over the face
