@@ -178,11 +178,14 @@ more fresh splits were made: seeds 44000 (every condition), 45000 (greased) and 
 standard family), where it refused nothing. On 44000 a wide washer's top was accepted for the
 face where the network saw no pin; a third rule (a pose found by geometry alone needs an end-face
 fill of 0.5, `quality.geometry_only`) was written down before seeds 47000 (every condition) and
-48000 (the standard family) were made, where it refused nothing. Every row below ran with stop
-25's code (the rows but 44000's before the third rule, which moves no pose of theirs: none of
-their accepted poses found by geometry alone has a fill under 0.6); on the standard family no
-outcome moved (test set with and without `--further-joints`, calibration, tuning, development),
-and the poses of the test set are the same as stop 24's.
+48000 (the standard family) were made, where it refused nothing. Stop 26 keeps a small pin's face
+over its chamfer and a thick washer (the face is a flat layer as smooth as the washer's top below
+it, `pinpose.pin.FACE_CORE_RATIO`; found on 41000, where a washer's top had been accepted 3.6 mm
+off), written down before seeds 49000 and 50000 (every condition) were made: there it changed no
+record. Every row below ran with stop 26's code; on all the other splits the one outcome it moved
+is 41000's washer, now the face (0.4 mm off), and the test set's poses and statuses are the same as
+stop 25's (robust with the network, with and without `--further-joints`, and with the oracle
+segmentation; paper with the network).
 
 {head}
 {chr(10).join(rows)}
