@@ -19,7 +19,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import centre, frame, pin, plane
+from . import centre, confidence, frame, pin, plane
 from .errors import PinposeError
 from .io import check_points
 from .options import LocateOptions, make_options
@@ -201,6 +201,8 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
             p.status = f.get("status", "ok")
             p.reason = f.get("reason")
             p.confidence = f.get("confidence")
+            if p.reason and f.get("quality"):
+                p.reason_detail = confidence.why(f["quality"], opts.min_pin_diameter_mm) or None
     timer.ms["total"] = (time.perf_counter() - t0) * 1e3
     return LocateResult(method=opts.method, pins=pins, timing_ms=timer.ms, n_points=n_in)
 

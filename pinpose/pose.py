@@ -40,6 +40,9 @@ class PinPose(BaseModel):
     id: int = 0
     status: Literal["ok", "rejected"] = "ok"
     reason: Optional[str] = None
+    #: for a rejected pin, the figure that refused it (``"rim_fraction 0.25 < 0.42"``,
+    #: :func:`pinpose.confidence.why`); None when accepted or when the method gives no reason
+    reason_detail: Optional[str] = None
     center_mm: list[float]
     normal: list[float]
     euler_deg: EulerDeg

@@ -419,5 +419,7 @@ def test_min_pin_diameter_per_request(client, files):
     r = client.post("/v1/locate", content=files["ply"], params={"method": "robust", "min_pin_diameter_mm": 500})
     assert r.status_code == 200, r.text
     assert all(p["reason"] == "TOO_SMALL" for p in r.json()["pins"])
+    assert all(p["reason_detail"].endswith(" < 500") for p in r.json()["pins"])  # this request's limit
     r = client.post("/v1/locate", content=files["ply"], params={"method": "robust"})
     assert r.status_code == 200 and r.json()["pins"][0]["status"] == "ok"
+    assert r.json()["pins"][0]["reason_detail"] is None

@@ -65,7 +65,7 @@ def locate_cmd(
         if as_json:
             print(json.dumps(result.model_dump()), file=out, flush=True)
             return
-    _print_table(result, truth_pins, min_pin_diameter)
+    _print_table(result, truth_pins)
 
 
 def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations, seed,
@@ -125,7 +125,7 @@ def _load_truth(path: Path) -> list[dict]:
         raise PinposeError("BAD_FILE", f'{path}: expected a truth JSON with "pins"') from None
 
 
-def _print_table(result, truth_pins, min_pin_diameter_mm: float | None = None) -> None:
+def _print_table(result, truth_pins) -> None:
     import numpy as np
     from rich.console import Console
     from rich.table import Table
@@ -156,7 +156,7 @@ def _print_table(result, truth_pins, min_pin_diameter_mm: float | None = None) -
             table.add_row("|centre error| mm", "", *([""] if pin.base is not None else []), "", f"{dist:.3f}")
             table.add_row("normal error deg", "", *([""] if pin.base is not None else []), "", f"{ang:.3f}")
         console.print(table)
-        console.print(_quality_line(pin, min_pin_diameter_mm))
+        console.print(_quality_line(pin))
     console.print("timing ms: " + ", ".join(f"{k} {v:.1f}" for k, v in result.timing_ms.items()))
 
 
@@ -170,9 +170,9 @@ def _row(name: str, value: float, base=None, truth=None) -> list[str]:
     return cells
 
 
-def _quality_line(pin, min_pin_diameter_mm: float | None = None) -> str:
+def _quality_line(pin) -> str:
     """One line of the quality figures a person checks first; for a refused pin the reason, what it
-    means and the figure that refused it (:func:`pinpose.confidence.why`)."""
+    means and the figure that refused it (``reason_detail``)."""
     q = pin.quality
     parts = [f"plane {q.get('plane_inliers')} inliers, RMSE {q.get('plane_rmse_mm', float('nan')):.3f} mm "
              f"(Eq. 19 needs {q.get('ransac_iterations_needed', float('nan')):.1f} of {q.get('ransac_iterations')} iterations)",
@@ -182,11 +182,9 @@ def _quality_line(pin, min_pin_diameter_mm: float | None = None) -> str:
                      f"circle RMS {q.get('circle_rms_mm', float('nan')):.3f} mm, tilt {q.get('tilt_deg', float('nan')):.2f}°")
     if pin.confidence is not None:
         from ..confidence import REASON_TEXT
-        from ..confidence import why as why_refused
 
         why = f": {REASON_TEXT[pin.reason]}" if pin.reason in REASON_TEXT else ""
-        figures = why_refused(q, min_pin_diameter_mm) if pin.reason else ""
-        why += f" — {figures}" if figures else ""
+        why += f" — {pin.reason_detail}" if pin.reason_detail else ""
         parts.append(f"confidence {pin.confidence:.2f}" + (f" → rejected ({pin.reason}{why})" if pin.reason else ""))
     return "; ".join(parts)
 
