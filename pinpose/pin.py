@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
@@ -97,12 +96,14 @@ FACE_SHARP_RATIO = 4.0
 #: ... or when the points within 0.75 mm of that peak are at least this many times those 0.75-2 mm
 #: from it: a flat layer, however many points lie just below it. A small pin's chamfer fills the
 #: window 1-3 mm under its face, so where the pin stands only 3-4 mm over a thick washer the test
-#: above took the washer's top for the face (seed 41000 scenes 11 and 54: accepted 3.2 and 3.6 mm
-#: off); a grease dome's top spreads its points over both ranges alike (stop 26).
+#: above took the washer's top for the face (seed 41000 scene 11: a pin 3.6 mm over a 7.9 mm
+#: washer, accepted 3.6 mm off); a grease dome's top spreads its points over both ranges alike
+#: (stop 26; bench/end_face_census.py).
 FACE_CORE_RATIO = 4.0
 #: ... and when its points spread no more than this many times as much as the larger layer's below
-#: (a grease layer's top is rougher than steel: a layer of grease 3 mm over the face is still looked
-#: through)
+#: (median absolute deviations; a grease layer's top is rougher than steel, so a layer of grease
+#: 3 mm over the face is still looked through: at 1.5 the test's layer, 0.5 mm of spread over a face
+#: of 0.3 mm, would pass)
 FACE_SPREAD_RATIO = 1.3
 
 
@@ -115,8 +116,9 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
     the highest peak holding at least ``min_fraction`` (:data:`FACE_MIN_FRACTION`) of the largest
     peak, except that a larger peak less than ``grease_mm`` below it wins (a grease layer sits on
     top of the face) when the highest one is not a sharp flat layer (``sharp_ratio``,
-    :data:`FACE_SHARP_RATIO`, times the histogram 1-3 mm below it, or ``core_ratio``,
-    :data:`FACE_CORE_RATIO`, times as many points within 0.75 mm of it as 0.75-2 mm from it;
+    :data:`FACE_SHARP_RATIO`, times the histogram 1-3 mm below it; or ``core_ratio``,
+    :data:`FACE_CORE_RATIO`, times as many points within 0.75 mm of it as 0.75-2 mm from it, spread
+    no more than ``spread_ratio``, :data:`FACE_SPREAD_RATIO`, times the larger peak's; ``core_ratio``
     ``inf``: that second test off, the rule until stop 26). Washers and retaining rings
     are lower than the face, so they are never taken when the face is seen, however much more of
     them is seen.
@@ -141,7 +143,7 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
         if smooth[best] < sharp_ratio * floor and not _core_sharp(h, 0.5 * (edges[best] + edges[best + 1]),
                                                                   0.5 * (edges[lower] + edges[lower + 1]),
                                                                   core_ratio, spread_ratio):
-            best = max(below, key=lambda i: smooth[i])  # a spread top (grease): the face is the peak below
+            best = lower  # a spread top (grease): the face is the peak below
     # refine: mean height of the points within ±1 bin of the peak
     centre = 0.5 * (edges[best] + edges[best + 1])
     near = np.abs(h - centre) <= 1.5 * bin_mm
@@ -160,13 +162,12 @@ def _core_sharp(h: np.ndarray, centre: float, lower: float, core_ratio: float, s
     core = d <= 0.75
     if np.count_nonzero(core) < core_ratio * np.count_nonzero((d > 0.75) & (d <= 2.0)):
         return False
-    d_low = np.abs(h - lower)
-    low = d_low <= 0.75
+    return _mad(h[core]) <= spread_ratio * max(_mad(h[np.abs(h - lower) <= 0.75]), 0.05)
 
-    def mad(v: np.ndarray) -> float:
-        return float(np.median(np.abs(v - np.median(v))))
 
-    return mad(h[core]) <= spread_ratio * max(mad(h[low]), 0.05)
+def _mad(v: np.ndarray) -> float:
+    """Median absolute deviation from the median."""
+    return float(np.median(np.abs(v - np.median(v))))
 
 
 def lower_layer_height(height_mm: np.ndarray, face_mm: float, bin_mm: float = 0.5, min_gap_mm: float = 2.0,
