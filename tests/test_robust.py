@@ -529,6 +529,31 @@ def test_every_reason_code_is_explained_and_the_summary_says_it(tmp_path):
     assert "rim_fraction 0.25 < 0.42" in out, r.stdout  # and the figure that refused it
 
 
+def test_explain_agrees_with_score_on_random_poses():
+    """The first failed limit or rule of :func:`explain` is :func:`score`'s reason, and with none
+    the product of its ramp factors is the confidence, over figures drawn around their limits."""
+    from pinpose import confidence
+
+    rng = np.random.default_rng(7)
+    limits = {lim.key: lim.limit for lim in confidence.HARD_LIMITS}
+    keys = sorted(set(limits) | {r.key for r in confidence.RAMPS} | {"face_outside", "rim_short_share",
+                                                                     "side_wall_fraction", "rim_wall_disagreement_mm"})
+    for _ in range(400):
+        q = {k: float(limits.get(k, 1.0) * rng.uniform(0.3, 2.5)) for k in keys if rng.uniform() < 0.9}
+        q["centre_source"] = str(rng.choice(["face_rim", "face_rim+side_wall", "side_wall", "centroid"]))
+        q["geometry_only"] = bool(rng.uniform() < 0.3)
+        mpd = None if rng.uniform() < 0.5 else float(rng.uniform(15, 40))
+        conf, code = confidence.score(q, mpd)
+        checks = confidence.explain(q, mpd)
+        failed = [c.code for c in checks if c.kind != "ramp" and not c.passed]
+        if failed:
+            assert (conf, code) == (0.0, failed[0])
+        else:
+            assert conf == pytest.approx(float(np.prod([c.factor for c in checks if c.kind == "ramp"])))
+            assert code == (None if conf >= confidence.THRESHOLD else "LOW_CONFIDENCE")
+        assert (confidence.why(q, mpd) == "") == (code is None)
+
+
 def test_explain_gives_every_verdict_in_order_and_why_names_the_one_that_refused():
     from pinpose import confidence
 
