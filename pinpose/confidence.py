@@ -346,11 +346,16 @@ def why(quality: dict, min_pin_diameter_mm: float | None = None) -> str:
     """What refused a pose, in figures: the first failed limit or rule, or the ramps below 1 when the
     confidence fell below :data:`THRESHOLD`; ``""`` for an accepted pose."""
     checks = explain(quality, min_pin_diameter_mm)
-    for c in checks:
-        if c.code is not None and not c.passed:
-            return c.text
-    low = [f"{c.text} → {c.factor:.2f}" for c in checks if c.factor is not None and c.factor < 1.0]
-    return "; ".join(low) if score(quality, min_pin_diameter_mm)[1] else ""
+    failed = next((c for c in checks if c.kind != "ramp" and not c.passed), None)
+    if failed is not None:
+        return failed.text
+    ramps = [c for c in checks if c.kind == "ramp"]
+    conf = 1.0
+    for c in ramps:  # score's product, in its order
+        conf *= c.factor
+    if conf >= THRESHOLD:
+        return ""
+    return "; ".join(f"{c.text} → {c.factor:.2f}" for c in ramps if c.factor < 1.0)
 
 
 def score(quality: dict, min_pin_diameter_mm: float | None = None) -> tuple[float, str | None]:

@@ -129,6 +129,7 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
     n_bins = int(np.ceil((h.max() - h.min()) / bin_mm)) + 4  # two empty bins each side: every peak is interior
     edges = h.min() - 2 * bin_mm + bin_mm * np.arange(n_bins + 1)
     smooth = smoothed_histogram(h, edges)
+    mids = 0.5 * (edges[:-1] + edges[1:])  # each bin's centre
     peaks = [i for i in range(1, len(smooth) - 1) if smooth[i] >= smooth[i - 1] and smooth[i] > smooth[i + 1]]
     if not peaks:
         return None
@@ -140,12 +141,10 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
         under = smooth[max(best - int(round(3.0 / bin_mm)), 0):max(best - int(round(1.0 / bin_mm)), 1)]
         floor = max(float(np.median(under)) if len(under) else 0.0, 1.0)
         lower = max(below, key=lambda i: smooth[i])
-        if smooth[best] < sharp_ratio * floor and not _core_sharp(h, 0.5 * (edges[best] + edges[best + 1]),
-                                                                  0.5 * (edges[lower] + edges[lower + 1]),
-                                                                  core_ratio, spread_ratio):
+        if smooth[best] < sharp_ratio * floor and not _core_sharp(h, mids[best], mids[lower], core_ratio, spread_ratio):
             best = lower  # a spread top (grease): the face is the peak below
     # refine: mean height of the points within ±1 bin of the peak
-    centre = 0.5 * (edges[best] + edges[best + 1])
+    centre = mids[best]
     near = np.abs(h - centre) <= 1.5 * bin_mm
     return float(np.median(h[near])) if near.any() else float(centre)
 
@@ -166,7 +165,8 @@ def _core_sharp(h: np.ndarray, centre: float, lower: float, core_ratio: float, s
 
 
 def _mad(v: np.ndarray) -> float:
-    """Median absolute deviation from the median."""
+    """Median absolute deviation from the median (``scipy.stats.median_abs_deviation`` gives the same
+    but costs 0.5 s of import and four times the time on 5k heights)."""
     return float(np.median(np.abs(v - np.median(v))))
 
 
