@@ -2,16 +2,15 @@
 ``refine.JOINT_REACH_MM``): mIoU and the paper method end to end on the undamaged scenes, per value.
 
     python bench/refine_reach.py --data /work/data/seg_dev2700 [--reach 150,200,300,inf] [--limit N]
-    python bench/refine_reach.py --data /work/data/seg_dev2700 --constant FRONT_MIN_MM --reach 15,inf
+    python bench/refine_reach.py --data /work/data/seg_dev2700 --constant FOOT_GAP_MM --reach 15,25,40
 
 The network runs once per scene (shipped weights, default inference, the refinement off); the
 unrefined 2 mm pool labels and the search's plates are then refined once per value, every
 input point takes its voxel's label, and the labels are scored (``pinpose evaluate-seg``'s mIoU:
 the mean over scenes of each scene's class-average IoU) and handed to the paper method
 (``bench/segment_e2e.py``'s scoring: pin range from the first true pin ± 6 mm; success = every
-axis within 1.5 mm and the normal within 1.5°). ``inf``: no reach, stop 19's refinement (for
-``FRONT_MIN_MM``: no plate in front tried, stop 25's). The last column is the paper method on the
-true labels. Prints a markdown table, and with ``--scenes-out`` the per-scene outcomes (JSON).
+axis within 1.5 mm and the normal within 1.5°). ``inf``: no reach, stop 19's refinement. The
+last column is the paper method on the true labels. Prints a markdown table, and with ``--scenes-out`` the per-scene outcomes (JSON).
 """
 
 from __future__ import annotations
@@ -52,6 +51,8 @@ def main() -> None:
     meters = {r: SegMeter() for r in reaches}
     ok = {r: 0 for r in reaches}
     ok_true = undamaged = 0
+    if not isinstance(getattr(refine, a.constant, None), (int, float)):
+        ap.error(f"pinpose.segment.refine has no numeric constant {a.constant}")
     shipped = getattr(refine, a.constant)
     per_scene = []
     try:
@@ -70,10 +71,8 @@ def main() -> None:
             for r in reaches:
                 setattr(refine, a.constant, r)
                 lab = refine.refine_labels(pool, raw_pool, seed=0, plates=plates)[inverse]
-                one = SegMeter()
-                one.add(sc.labels, lab, sc.conditions)
                 meters[r].add(sc.labels, lab, sc.conditions)
-                row[str(r)] = {"miou": one.summary()["miou"]}
+                row[str(r)] = {"miou": meters[r].scene_miou[-1]}  # this scene's class-average IoU
                 if counts:
                     row[str(r)]["paper_success"] = bool(score(sc.points, lab > 0, tp, pins).get("success", False))
                     ok[r] += row[str(r)]["paper_success"]
