@@ -187,7 +187,8 @@ def _numbers(result: dict, pin: dict) -> str:
     cx, cy, cz = pin["center_mm"]
     lines = [
         f"pin {pin.get('id', 0)} ({result.get('method', '?')}, {pin.get('status', 'ok')}"
-        + (f": {pin['reason']})" if pin.get("reason") else ")"),
+        + (f": {pin['reason']}" if pin.get("reason") else "")
+        + (f", {pin['reason_detail']})" if pin.get("reason_detail") else ")"),
         f"centre  X {cx:9.2f}  Y {cy:9.2f}  Z {cz:9.2f} mm",
         f"roll {e['roll']:8.2f}  pitch {e['pitch']:8.2f}  yaw {e['yaw']:8.2f} deg",
     ]

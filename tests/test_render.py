@@ -140,6 +140,9 @@ def test_the_caption_names_a_refusals_reason():
     pin = {"id": 1, "status": "rejected", "reason": "END_FACE_OUT_OF_FRAME", "center_mm": [1.0, 2.0, 500.0],
            "euler_deg": {"roll": 0.0, "pitch": 0.0, "yaw": -90.0}, "quality": {}}
     assert "pin 1 (robust, rejected: END_FACE_OUT_OF_FRAME)" in render._numbers({"method": "robust"}, pin)
+    detailed = dict(pin, reason_detail="rim_fraction 0.25 < 0.42")  # the figure that refused it, as in --json
+    assert ("pin 1 (robust, rejected: END_FACE_OUT_OF_FRAME, rim_fraction 0.25 < 0.42)"
+            in render._numbers({"method": "robust"}, detailed))
     ok = dict(pin, status="ok", reason=None)
     assert "pin 1 (robust, ok)\n" in render._numbers({"method": "robust"}, ok)
 
