@@ -1,0 +1,109 @@
+"""Camera effects the simulator does not draw, put on a dataset's scenes, then benchmarked.
+
+    python bench/sensor_stress.py make --data /work/data/dev8600 --out /work/data/stress/quantize1 \\
+        --effects quantize=1 --limit 100
+    pinpose bench --data /work/data/stress/quantize1 --methods robust,paper --segmentation auto --out RUN
+    python bench/sensor_stress.py table none=RUN0 quantize1=RUN1 ...
+
+``make`` writes a copy of the first ``--limit`` scenes with ``pinpose.synth.perturb``'s effects
+applied in the order given (``quantize=1``: a 16-bit depth image in mm; ``edge=2``: a camera's
+edge filter; ``smooth=1``: its smoothing filter; ``noise=0.3``; ``outliers=0.005``; ``bin=2``: a
+quarter of the pixels; ``multipath=1.5``; several at once: ``quantize=1,edge=1``). The truth is
+copied unchanged (each scene's truth.json gains a ``perturbation`` entry), labels and instances
+follow their points. ``table`` reads the ``summary.json`` of ``pinpose bench`` runs and prints one
+markdown row per run and method: success at 1.5 mm / 1.5° and 0.5 / 0.5, accepted, accepted and
+wrong, reported failures by code, and the position MAE.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+
+def make(a: argparse.Namespace) -> None:
+    from rich.progress import track
+
+    from pinpose.synth import perturb
+    from pinpose.synth.dataset import dumps, load_scene, write_scene
+
+    try:
+        spec = perturb.parse_spec(a.effects)
+    except ValueError as e:
+        sys.exit(f"error: {e}")
+    src, out = Path(a.data), Path(a.out)
+    manifest = json.loads((src / "manifest.json").read_text())
+    scenes = sorted(p for p in src.iterdir() if (p / "truth.json").is_file())[: a.limit or None]
+    if out.exists() and any(out.iterdir()):
+        if not a.overwrite:
+            sys.exit(f"error: {out} is not empty (--overwrite replaces it)")
+        shutil.rmtree(out)
+    tmp = out.with_name(out.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    kept = []
+    for i, d in enumerate(track(scenes, description=f"perturbing ({a.effects})")):
+        sc = load_scene(d)
+        rows, cols = perturb.pixels(sc["points"], sc["truth"]["camera"])
+        cam = sc["truth"]["camera"]
+        cap = perturb.Capture(sc["points"], rows, cols, (cam["height"], cam["width"]), sc["labels"], sc["instances"])
+        res = perturb.apply(cap, spec, seed=a.seed + i)
+        truth = dict(sc["truth"], perturbation={"effects": a.effects, "seed": a.seed + i, "source": str(d),
+                                                "points_before": int(len(cap.points)),
+                                                "points_after": int(len(res.points))})
+        write_scene(SimpleNamespace(points=res.points, labels=res.labels, instances=res.instances, truth=truth,
+                                    grid=None), tmp / d.name)
+        kept.append(d.name)
+    manifest["perturbation"] = {"effects": a.effects, "seed": a.seed, "source": str(src)}
+    names = set(kept)
+    manifest["scenes"] = [s for s in manifest.get("scenes", []) if s.get("scene") in names]
+    manifest.pop("counts", None)  # the source's; the benchmark counts what it reads
+    (tmp / "manifest.json").write_text(dumps(manifest) + "\n")
+    if out.exists():
+        out.rmdir()
+    tmp.rename(out)  # all scenes or none
+    print(f"{len(kept)} scenes -> {out}")
+
+
+def table(a: argparse.Namespace) -> None:
+    print("| effects | method | pins | success 1.5/1.5 | success 0.5/0.5 | accepted | accepted, wrong | "
+          "reported failures | MAE X / Y / Z mm |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for item in a.runs:
+        name, _, run = item.partition("=")
+        s = json.loads((Path(run) / "summary.json").read_text())["overall"]
+        for method, m in s.items():
+            ok = m["success"]["1.5/1.5"]
+            fine = m["success"]["0.5/0.5"]
+            wrong = m["posed"] - ok["count"]
+            codes = ", ".join(f"{k} {v}" for k, v in sorted(m.get("failure_codes", {}).items())) or "none"
+            mae = m.get("mae") or {}
+            mae_txt = " / ".join(f"{mae[k]:.3f}" for k in "XYZ") if mae else "-"
+            print(f"| {name} | `{method}` | {m['n']} | {100 * ok['rate']:.1f}% ({ok['count']}) | "
+                  f"{100 * fine['rate']:.1f}% ({fine['count']}) | {m['posed']} | {wrong} | {codes} | {mae_txt} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    m = sub.add_parser("make", help="write a perturbed copy of a dataset")
+    m.add_argument("--data", required=True)
+    m.add_argument("--out", required=True)
+    m.add_argument("--effects", required=True, help="e.g. quantize=1 or quantize=1,edge=2 (none: a plain copy)")
+    m.add_argument("--limit", type=int, default=0)
+    m.add_argument("--seed", type=int, default=0, help="scene i's random effects take seed + i")
+    m.add_argument("--overwrite", action="store_true")
+    t = sub.add_parser("table", help="markdown table of pinpose bench runs")
+    t.add_argument("runs", nargs="+", help="NAME=RUN_DIR")
+    a = ap.parse_args()
+    make(a) if a.cmd == "make" else table(a)
+
+
+if __name__ == "__main__":
+    main()
