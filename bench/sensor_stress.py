@@ -72,12 +72,17 @@ def make(a: argparse.Namespace) -> None:
 
 
 def table(a: argparse.Namespace) -> None:
+    runs = []
+    for item in a.runs:
+        name, _, run = item.partition("=")
+        path = Path(run or name) / "summary.json"
+        if not path.is_file():
+            sys.exit(f"error: {path} does not exist (a finished pinpose bench run has one)")
+        runs.append((name, json.loads(path.read_text())["overall"]))
     print("| effects | method | pins | success 1.5/1.5 | success 0.5/0.5 | accepted | accepted, wrong | "
           "reported failures | MAE X / Y / Z mm |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for item in a.runs:
-        name, _, run = item.partition("=")
-        s = json.loads((Path(run) / "summary.json").read_text())["overall"]
+    for name, s in runs:
         for method, m in s.items():
             ok = m["success"]["1.5/1.5"]
             fine = m["success"]["0.5/0.5"]
