@@ -105,6 +105,15 @@ FACE_CORE_RATIO = 4.0
 #: 3 mm over the face is still looked through: at 1.5 the test's layer, 0.5 mm of spread over a face
 #: of 0.3 mm, would pass)
 FACE_SPREAD_RATIO = 1.3
+#: Stray returns (:func:`stray_points`): fewer than ``STRAY_MIN_POINTS`` points in a point's block
+#: of 3×3×3 cells of ``STRAY_CELL_MM``. A camera without an outlier filter leaves false phase
+#: matches floating in front of and behind the surfaces; off the plate they join every group of
+#: the 2-D pin search into one and put stray layers over the end faces (stop 27's stress test: 1 %
+#: of the points moved up to 60 mm along their rays took robust from 103 to 63 of 105 pins).
+#: Fixed from the sampling, not fitted: a surface at 1.4 mm pixel spacing with 45 % dropout puts
+#: tens of points in a 9 mm block, a stray return at 1 % of a scene is alone in it.
+STRAY_CELL_MM = 3.0
+STRAY_MIN_POINTS = 3
 
 
 def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fraction: float = FACE_MIN_FRACTION,
@@ -216,6 +225,55 @@ def linked_components(points: np.ndarray, link_mm: float) -> tuple[np.ndarray, n
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n_pts, n_pts))
     n, comp = connected_components(graph, directed=False)
     return comp, np.bincount(comp, minlength=n)
+
+
+def block_counts(points: np.ndarray, cell_mm: float, dense_max_cells: int = 4_000_000) -> np.ndarray:
+    """Points in each point's 3×3×3 block of ``cell_mm`` cells (itself included).
+
+    Parameters
+    ----------
+    points : (N, 3) array, mm (N ≥ 1).
+    cell_mm : the cells' edge.
+    dense_max_cells : up to this many cells in the points' bounding box, the counts go into a dense
+        grid and the blocks are summed axis by axis (a joint's region: a few ms); beyond it (a whole
+        scene's box holds 10^8 cells) the occupied cells are counted once each and their 26
+        neighbours looked up in the sorted cell keys. Both give the same counts.
+
+    Returns
+    -------
+    (N,) int64 counts.
+    """
+    ijk = np.floor((points - col_min(points)) / cell_mm).astype(np.int64) + 1  # an empty border all round
+    dims = col_max(ijk) + 2
+    if int(np.prod(dims)) <= dense_max_cells:
+        grid = np.bincount((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2],
+                           minlength=int(np.prod(dims))).reshape(dims)
+        grid = grid[:-2] + grid[1:-1] + grid[2:]
+        grid = grid[:, :-2] + grid[:, 1:-1] + grid[:, 2:]
+        grid = grid[:, :, :-2] + grid[:, :, 1:-1] + grid[:, :, 2:]
+        return grid[ijk[:, 0] - 1, ijk[:, 1] - 1, ijk[:, 2] - 1].astype(np.int64)
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    cells, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    total = np.zeros(len(cells), np.int64)
+    last = len(cells) - 1
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            for dk in (-1, 0, 1):
+                q = cells + (di * dims[1] + dj) * dims[2] + dk
+                j = np.minimum(np.searchsorted(cells, q), last)
+                hit = cells[j] == q
+                total[hit] += cnt[j[hit]]
+    return total[inv.reshape(-1)]
+
+
+def stray_points(points: np.ndarray, cell_mm: float = STRAY_CELL_MM, min_points: int = STRAY_MIN_POINTS) -> np.ndarray:
+    """(N,) bool: the points with fewer than ``min_points`` points in their 3×3×3 block of cells
+    (:func:`block_counts`): stray returns (a false phase match floats alone in front of or behind
+    the surfaces), not surface points (tens of them share a block even at 1.4 mm pixel spacing and
+    45 % dropout)."""
+    if len(points) == 0:
+        return np.zeros(0, bool)
+    return block_counts(points, cell_mm) < min_points
 
 
 def grid_components(uv: np.ndarray, cell_mm: float, diagonal: bool = True, close: bool = False,
