@@ -6,6 +6,7 @@
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from pinpose.bench.metrics import is_success
@@ -192,6 +193,40 @@ segmentation; paper with the network).
 """
 
 
+def stress_md(entries: list[str] | None) -> str:
+    """``NAME=RUN_DIR`` bench runs on copies of a split with camera effects put on them
+    (``bench/sensor_stress.py``) -> the stress-test section."""
+    if not entries:
+        return ""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from sensor_stress import table_md  # noqa: PLC0415
+
+    return f"""## Camera effects the simulator does not draw (stress test)
+A user's camera is not pinpose's simulator. `bench/sensor_stress.py make` puts the effects of
+`pinpose.synth.perturb` on a copy of a split's scenes (every point moved along its own ray, the
+truth unchanged), then `pinpose bench` runs on the copy as on any split; the rows name the effect
+and its one number: `quantize=1` the depth a 16-bit image in millimetres holds (what
+`pinpose locate depth.png` reads); `noise=0.3` 0.3 mm more depth noise; `outliers=0.01` 1 % of the
+points moved up to 60 mm along their rays (stray returns: a camera without an outlier filter);
+`bin=2` every other row and column (a quarter of the pixels); `multipath=1.5` the plate read up to
+1.5 mm deeper at the pin's foot; `smooth=1.5` a Gaussian smoothing filter of 1.5 pixels (edges
+kept where it would move a pixel more than 5 mm); `edge=2` an edge filter that drops 2 pixels on
+each side of every depth jump over 5 mm. Nothing was tuned on these copies; the stray-point filter
+(`pinpose.pin.stray_points`, stop 27) was found on the `outliers` copy of the development split
+and judged on a fresh split (`pinpose synth --seed 51000`) with the same effect. Rows named
+`test, ...` are the test set's; the others the first 100 scenes of development seed 8600
+(`base`: those scenes as they are).
+
+{table_md(entries)}
+
+What to set on the camera: the effects that move or thin the points evenly (quantisation, noise,
+binning, multipath at the foot) cost little; an **edge filter** and a strong **smoothing filter**
+take the outermost ring of the end face on the side where it stands in front of the plate, so the
+rim's circle moves toward the seen side of the pin: switch such filters off (or to their mildest
+setting) for pin captures. Stray returns are dropped by the method itself.
+"""
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--bench", required=True)
@@ -201,6 +236,7 @@ def main() -> None:
     ap.add_argument("--auto", default=None, help="a bench run folder with --segmentation auto (the shipped network)")
     ap.add_argument("--stages", default=None, help="bench/locate_stages.py --json-out of a quiet moment")
     ap.add_argument("--splits", nargs="*", default=None, help="NAME=DIR bench folders of robust on other splits (auto segmentation)")
+    ap.add_argument("--stress", nargs="*", default=None, help="NAME=DIR bench runs on bench/sensor_stress.py copies")
     ap.add_argument("--e2e", nargs="*", default=None, help="bench/locate_stages.py --data DIR --segmentation auto --json-out (one or more)")
     a = ap.parse_args()
     auto_md = ""
@@ -343,6 +379,7 @@ Angle between the camera's optical axis and the plate normal (truth.json `view`,
 {auto_md}
 {stages_md(a.stages)}
 {e2e_md(a.e2e)}
+{stress_md(a.stress)}
 ## Tuning of the baselines (seed-7000 split, oracle segmentation)
 FPFH + RANSAC / FPFH + ICP: only the voxel size was tuned (normal radius 2v, FPFH radius 5v with 100
 neighbours, RANSAC 1.5v with the 0.9 edge-length and 1.5v distance checkers, 100000 iterations at

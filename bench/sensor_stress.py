@@ -71,17 +71,18 @@ def make(a: argparse.Namespace) -> None:
     print(f"{len(kept)} scenes -> {out}")
 
 
-def table(a: argparse.Namespace) -> None:
+def table_md(entries: list[str]) -> str:
+    """``NAME=RUN_DIR`` pinpose bench runs -> one markdown table, a row per run and method (a name
+    may hold ``=``: the last one splits). Raises SystemExit naming a run without summary.json."""
     runs = []
-    for item in a.runs:
-        name, _, run = item.partition("=")
-        path = Path(run or name) / "summary.json"
-        if not path.is_file():
-            sys.exit(f"error: {path} does not exist (a finished pinpose bench run has one)")
+    for item in entries:
+        name, _, run = item.rpartition("=")
+        path = Path(run) / "summary.json"
+        if not name or not path.is_file():
+            sys.exit(f"error: {item!r}: want NAME=RUN_DIR, a finished pinpose bench run with summary.json")
         runs.append((name, json.loads(path.read_text())["overall"]))
-    print("| effects | method | pins | success 1.5/1.5 | success 0.5/0.5 | accepted | accepted, wrong | "
-          "reported failures | MAE X / Y / Z mm |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    lines = ["| effects | method | pins | success 1.5/1.5 | success 0.5/0.5 | accepted | accepted, wrong | "
+             "reported failures | MAE X / Y / Z mm |", "|---|---|---|---|---|---|---|---|---|"]
     for name, s in runs:
         for method, m in s.items():
             ok = m["success"]["1.5/1.5"]
@@ -90,8 +91,9 @@ def table(a: argparse.Namespace) -> None:
             codes = ", ".join(f"{k} {v}" for k, v in sorted(m.get("failure_codes", {}).items())) or "none"
             mae = m.get("mae") or {}
             mae_txt = " / ".join(f"{mae[k]:.3f}" for k in "XYZ") if mae else "-"
-            print(f"| {name} | `{method}` | {m['n']} | {100 * ok['rate']:.1f}% ({ok['count']}) | "
-                  f"{100 * fine['rate']:.1f}% ({fine['count']}) | {m['posed']} | {wrong} | {codes} | {mae_txt} |")
+            lines.append(f"| {name} | `{method}` | {m['n']} | {100 * ok['rate']:.1f}% ({ok['count']}) | "
+                         f"{100 * fine['rate']:.1f}% ({fine['count']}) | {m['posed']} | {wrong} | {codes} | {mae_txt} |")
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -107,7 +109,7 @@ def main() -> None:
     t = sub.add_parser("table", help="markdown table of pinpose bench runs")
     t.add_argument("runs", nargs="+", help="NAME=RUN_DIR")
     a = ap.parse_args()
-    make(a) if a.cmd == "make" else table(a)
+    make(a) if a.cmd == "make" else print(table_md(a.runs))
 
 
 if __name__ == "__main__":
