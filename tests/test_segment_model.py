@@ -323,3 +323,41 @@ def test_the_segmentation_search_crops_a_pin_refused_only_for_running_out_of_the
         {**r, "status": "rejected", "reason": "END_FACE_OUT_OF_FRAME", "confidence": 0.0} for r in score(found, *a, **k)])
     monkeypatch.setattr(infer, "SEARCH_REFUSED_MIN_SHARE", 1.01)
     assert searched_views(look(), pool, np.zeros(len(pool), np.uint8), [], 0, 2) == ([], [])
+
+
+def _stray(points, fraction, seed):
+    rng = np.random.default_rng(seed)
+    pick = rng.random(len(points)) < fraction
+    z = points[:, 2].copy()
+    z[pick] += rng.uniform(-60.0, 60.0, int(pick.sum()))
+    return points * (z / points[:, 2])[:, None], pick
+
+
+def test_inference_pools_leave_out_stray_returns_but_not_a_sparse_cloud():
+    from pinpose.testing import analytic_scene
+
+    s = analytic_scene(seed=2, tilt_deg=(15.0, 5.0, 0.0), width=960, height=720)
+    pts, pick = _stray(s["points"], 0.01, seed=2)
+    moved = pick & (np.abs(pts[:, 2] - s["points"][:, 2]) > 10.0)  # well off every surface
+    p = D.inference_pools(pts)
+    stray_pts = p.stray[p.inverse]
+    assert stray_pts[moved].mean() > 0.85 and stray_pts[~pick].mean() < 0.002
+    assert set(p.fine) == set(p.voxels[~p.stray]) and set(p.coarse) <= set(p.fine)
+    plain = D.scene_pools(pts)  # training's pools keep them
+    assert len(plain[0]) == len(p.voxels)
+    sparse = np.column_stack([np.random.default_rng(0).uniform(-600, 600, (30000, 2)), np.full(30000, 800.0)])
+    assert not D.inference_pools(sparse, 4096).stray.any()  # 7 mm apart: every point would look alone
+
+
+def test_the_shipped_network_finds_the_pin_among_stray_returns():
+    """1 % stray returns: without the pools' filter they fill the coarse view; with it the pin's
+    points are labelled pin and the stray ones background."""
+    from pinpose.testing import analytic_scene
+
+    s = analytic_scene(seed=4, tilt_deg=(10.0, -5.0, 0.0), width=960, height=720)
+    pts, pick = _stray(s["points"], 0.01, seed=4)
+    lab = segment(pts)
+    pin = (s["labels"] == 2) & ~pick
+    assert (lab[pin] == 2).mean() > 0.9
+    far = pick & (np.abs(pts[:, 2] - s["points"][:, 2]) > 10.0)
+    assert (lab[far] == 0).mean() > 0.8
