@@ -43,7 +43,6 @@ import hashlib
 import json
 import os
 from dataclasses import dataclass
-from typing import NamedTuple
 from pathlib import Path
 
 import numpy as np
@@ -208,66 +207,21 @@ def coarse_voxel_size(points: np.ndarray, n_points: int = N_POINTS, min_voxel: f
     return v
 
 
-def _coarse_pool(points_mm: np.ndarray, fine: np.ndarray, n_points: int) -> tuple[np.ndarray, float]:
-    """The coarse pool (indices into ``points_mm``) of a fine pool, and its voxel size."""
-    v = coarse_voxel_size(points_mm[fine], n_points)
-    return (fine[voxel_downsample(points_mm[fine], v)] if v > FINE_VOXEL_MM else fine), v
-
-
 def scene_pools(points_mm: np.ndarray, n_points: int = N_POINTS, return_inverse: bool = False):
     """The two point pools a scene is seen through, as indices into ``points_mm``.
 
     Returns ``(fine_pool, coarse_pool, coarse_voxel_mm)``: ``fine_pool`` is the scene
     voxelized at ``FINE_VOXEL_MM`` (fine crops are cut from it), ``coarse_pool`` that pool
-    voxelized again at the coarse voxel size. Same function in training and inference
-    (inference drops stray returns first: :func:`inference_pools`).
+    voxelized again at the coarse voxel size. Same function in training and inference.
     With ``return_inverse`` a fourth array: the fine-pool voxel of every input point.
     """
     if return_inverse:
         fine, inv = voxel_downsample(points_mm, FINE_VOXEL_MM, return_inverse=True)
     else:
         fine = voxel_downsample(points_mm, FINE_VOXEL_MM)
-    coarse, v = _coarse_pool(points_mm, fine, n_points)
+    v = coarse_voxel_size(points_mm[fine], n_points)
+    coarse = fine[voxel_downsample(points_mm[fine], v)] if v > FINE_VOXEL_MM else fine
     return (fine, coarse, v, inv) if return_inverse else (fine, coarse, v)
-
-
-#: A 2 mm voxel is a stray return when its 3×3×3 block of voxels holds fewer input points than this
-#: (:func:`inference_pools`; the same test as :func:`pinpose.pin.stray_points`, on the pool's cells).
-STRAY_MIN_POINTS = 3
-
-
-class Pools(NamedTuple):
-    """What :func:`inference_pools` gives (indices into the scene's points)."""
-
-    voxels: np.ndarray  # the first point of every 2 mm voxel (the labels are decided on these)
-    inverse: np.ndarray  # the voxel of every input point
-    stray: np.ndarray  # (len(voxels),) bool: stray-return voxels, background, seen by no pass
-    fine: np.ndarray  # the other voxels: the fine crops are cut from them
-    coarse: np.ndarray  # ``fine`` voxelized again at the coarse voxel size
-    coarse_voxel_mm: float
-
-
-def inference_pools(points_mm: np.ndarray, n_points: int = N_POINTS,
-                    min_points: int = STRAY_MIN_POINTS) -> Pools:
-    """:func:`scene_pools` less the voxels of stray returns.
-
-    A camera without an outlier filter leaves false phase matches floating off the surfaces; each
-    takes a 2 mm voxel of its own, and voxelization makes one stray point weigh as much as a
-    surface voxel's dozen: at 1 % of a scene's points they grow the coarse voxel (5.2 to 6.3 mm on
-    a development scene) and fill the coarse view, and the network called none of the pin pin
-    (stop 27's stress test). A voxel whose 3×3×3 block of voxels holds fewer than ``min_points``
-    input points is dropped from the passes (its points are labelled background; none in a cloud
-    too sparse for the test, :func:`pinpose.pin.stray_points`). Training data has no stray
-    returns and is pooled by :func:`scene_pools` alone.
-    """
-    from ..pin import stray_points  # noqa: PLC0415
-
-    voxels, inv = voxel_downsample(points_mm, FINE_VOXEL_MM, return_inverse=True)
-    counts = np.bincount(inv, minlength=len(voxels))
-    stray = stray_points(points_mm[voxels], FINE_VOXEL_MM, min_points, weights=counts)
-    fine = voxels[~stray]
-    coarse, v = _coarse_pool(points_mm, fine, n_points)
-    return Pools(voxels, inv, stray, fine, coarse, v)
 
 
 def sample_fixed(n_have: int, n_points: int, rng: np.random.Generator) -> np.ndarray:

@@ -1,8 +1,7 @@
 """Segment a full-resolution scene: coarse pass, fine pass per joint, labels carried back.
 
-1. Pools (:func:`pinpose.segment.data.inference_pools`): the scene voxelized at 2 mm less the
-   voxels of stray returns (since stop 27: labelled background, seen by no pass), and that pool
-   voxelized again at the coarse voxel size that leaves about 16k points.
+1. Pools (:func:`pinpose.segment.data.scene_pools`): the scene voxelized at 2 mm, and that
+   pool voxelized again at the coarse voxel size that leaves about 16k points.
 2. Coarse pass: one forward pass over the whole scene (the coarse view) finds the joints:
    the pin-labelled points are clustered (single linkage at 2.5 coarse voxels) and each
    cluster with enough points is a joint, its centre the cluster's centroid (plate clusters are
@@ -317,9 +316,8 @@ def segment(
     t0 = time.perf_counter()
 
     with torch_threads(threads or default_threads()):
-        pools = D.inference_pools(pts, n_points)  # the scene's 2 mm voxels less its stray returns
-        fine_pool, coarse_pool, cvox, inv = pools.fine, pools.coarse, pools.coarse_voxel_mm, pools.inverse
-        pool = pts[pools.voxels]  # the scene at FINE_VOXEL_MM: labels are decided here
+        fine_pool, coarse_pool, cvox, inv = D.scene_pools(pts, n_points, return_inverse=True)
+        pool = pts[fine_pool]  # the scene at FINE_VOXEL_MM: labels are decided here
         cview = D.coarse_view_from_pool(pts, coarse_pool, n_points, rng, cvox)
         t["prepare"] = time.perf_counter() - t0
         t1 = time.perf_counter()
@@ -369,7 +367,6 @@ def segment(
         # nearest (within use_radius_mm), else of its nearest coarse point: the coarse query is
         # made only for the voxels outside every crop
         pool_lab = carry_back(pts, pool, views, flabs, cidx, clab, use_radius_mm)
-        pool_lab[pools.stray] = 0  # no pass saw them: stray returns are background
         t["carry_back"] = time.perf_counter() - t3
         plates: list = []
         if search and fine:
@@ -382,13 +379,11 @@ def segment(
                 views += [v for v, _ in more]
                 flabs += [lab for _, lab in more]
                 pool_lab = carry_back(pts, pool, views, flabs, cidx, clab, use_radius_mm)
-                pool_lab[pools.stray] = 0
                 t["carry_back"] += time.perf_counter() - t3
         if refine:
             t4 = time.perf_counter()
             pool_lab = refine_labels(pool, pool_lab, seed=seed, plates=plates)
             t["refine"] = time.perf_counter() - t4
-            pool_lab[pools.stray] = 0  # the refinement relabels by planes: they stay background
         t5 = time.perf_counter()
         out = pool_lab[inv]  # every input point takes its 2 mm voxel's label
         t["carry_back"] += time.perf_counter() - t5
@@ -397,7 +392,7 @@ def segment(
         info["timing_ms"]["total"] = 1000 * (time.perf_counter() - t0)
         info["joints_mm"] = [np.asarray(v.center_mm).tolist() for v in views]
         info["coarse_voxel_mm"] = cvox
-        info["pool_index"] = pools.voxels  # the 2 mm voxels: the first point of each ...
+        info["pool_index"] = fine_pool  # the 2 mm voxels: the first point of each ...
         info["pool_inverse"] = inv  # ... and the voxel of every input point (its label is the voxel's)
         info["plates"] = plates  # the search's plates (normal, point), tried first by the refinement
     return out
