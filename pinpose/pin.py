@@ -230,15 +230,13 @@ def linked_components(points: np.ndarray, link_mm: float) -> tuple[np.ndarray, n
     return comp, np.bincount(comp, minlength=n)
 
 
-def block_counts(points: np.ndarray, cell_mm: float, dense_max_cells: int = 4_000_000,
-                 weights: np.ndarray | None = None) -> np.ndarray:
+def block_counts(points: np.ndarray, cell_mm: float, dense_max_cells: int = 4_000_000) -> np.ndarray:
     """Points in each point's 3×3×3 block of ``cell_mm`` cells (itself included).
 
     Parameters
     ----------
     points : (N, 3) array, mm (N ≥ 1).
     cell_mm : the cells' edge.
-    weights : (N,) what each point counts for (a voxel's point count; default 1 each).
     dense_max_cells : up to this many cells in the points' bounding box, the counts go into a dense
         grid and the blocks are summed axis by axis (a joint's region: a few ms); beyond it (a whole
         scene's box holds 10^8 cells) the occupied cells are counted once each and their 26
@@ -246,15 +244,13 @@ def block_counts(points: np.ndarray, cell_mm: float, dense_max_cells: int = 4_00
 
     Returns
     -------
-    (N,) int64 counts (the sums of ``weights``).
+    (N,) int64 counts.
     """
     ijk = np.floor((points - col_min(points)) / cell_mm).astype(np.int64) + 1  # an empty border all round
     dims = col_max(ijk) + 2
     if int(np.prod(dims)) <= dense_max_cells:
-        grid = np.bincount((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], weights=weights,
+        grid = np.bincount((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2],
                            minlength=int(np.prod(dims))).reshape(dims)
-        if weights is not None:
-            grid = np.rint(grid).astype(np.int64)
         grid = grid[:-2] + grid[1:-1] + grid[2:]
         grid = grid[:, :-2] + grid[:, 1:-1] + grid[:, 2:]
         grid = grid[:, :, :-2] + grid[:, :, 1:-1] + grid[:, :, 2:]
@@ -262,8 +258,6 @@ def block_counts(points: np.ndarray, cell_mm: float, dense_max_cells: int = 4_00
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
     cells, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
     inv = inv.reshape(-1)
-    if weights is not None:
-        cnt = np.rint(np.bincount(inv, weights=weights, minlength=len(cells))).astype(np.int64)
     total = np.zeros(len(cells), np.int64)
     last = len(cells) - 1
     for di in (-1, 0, 1):
@@ -276,10 +270,9 @@ def block_counts(points: np.ndarray, cell_mm: float, dense_max_cells: int = 4_00
     return total[inv]
 
 
-def stray_points(points: np.ndarray, cell_mm: float = STRAY_CELL_MM, min_points: int = STRAY_MIN_POINTS,
-                 weights: np.ndarray | None = None) -> np.ndarray:
+def stray_points(points: np.ndarray, cell_mm: float = STRAY_CELL_MM, min_points: int = STRAY_MIN_POINTS) -> np.ndarray:
     """(N,) bool: the points with fewer than ``min_points`` points in their 3×3×3 block of cells
-    (:func:`block_counts`, ``weights`` as there): stray returns (a false phase match floats alone
+    (:func:`block_counts`): stray returns (a false phase match floats alone
     in front of or behind the surfaces), not surface points (tens of them share a block even at
     1.4 mm pixel spacing and 45 % dropout).
 
@@ -289,7 +282,7 @@ def stray_points(points: np.ndarray, cell_mm: float = STRAY_CELL_MM, min_points:
     """
     if len(points) == 0:
         return np.zeros(0, bool)
-    counts = block_counts(points, cell_mm, weights=weights)
+    counts = block_counts(points, cell_mm)
     if np.median(counts) < STRAY_DENSE_FACTOR * min_points:
         return np.zeros(len(points), bool)
     return counts < min_points

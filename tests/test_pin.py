@@ -50,3 +50,6 @@ def test_stray_points_are_the_isolated_ones():
     assert np.array_equal(block_counts(pts, 3.0)[:: 37], brute)
     assert np.array_equal(block_counts(pts, 3.0, dense_max_cells=0), block_counts(pts, 3.0))  # hashed = dense
     assert stray_points(np.zeros((0, 3))).shape == (0,)
+    # a cloud thinned to 7 mm before it came here: every point looks alone, so none is called stray
+    sparse = np.column_stack([rng.uniform(0, 600, (5000, 2)), np.zeros(5000)])
+    assert not stray_points(sparse).any()
