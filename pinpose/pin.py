@@ -230,62 +230,92 @@ def linked_components(points: np.ndarray, link_mm: float) -> tuple[np.ndarray, n
     return comp, np.bincount(comp, minlength=n)
 
 
-def block_counts(points: np.ndarray, cell_mm: float, dense_max_cells: int = 4_000_000) -> np.ndarray:
+def _cells(points: np.ndarray, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's cell key (cells of ``cell_mm`` with an empty border all round) and the key
+    space's shape."""
+    ijk = np.floor((points - col_min(points)) / cell_mm).astype(np.int64) + 1
+    dims = col_max(ijk) + 2
+    return (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], dims
+
+
+def _block_sums(cells: np.ndarray, cnt: np.ndarray, dims: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """Sum of ``cnt`` over the 3×3×3 block of each of the sorted cell keys ``cells[which]``."""
+    total = np.zeros(len(which), np.int64)
+    last = len(cells) - 1
+    base = cells[which]
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            for dk in (-1, 0, 1):
+                q = base + (di * dims[1] + dj) * dims[2] + dk
+                j = np.minimum(np.searchsorted(cells, q), last)
+                hit = cells[j] == q
+                total[hit] += cnt[j[hit]]
+    return total
+
+
+def block_counts(points: np.ndarray, cell_mm: float) -> np.ndarray:
     """Points in each point's 3×3×3 block of ``cell_mm`` cells (itself included).
 
     Parameters
     ----------
     points : (N, 3) array, mm (N ≥ 1).
     cell_mm : the cells' edge.
-    dense_max_cells : up to this many cells in the points' bounding box, the counts go into a dense
-        grid and the blocks are summed axis by axis (a joint's region: a few ms); beyond it (a whole
-        scene's box holds 10^8 cells) the occupied cells are counted once each and their 26
-        neighbours looked up in the sorted cell keys. Both give the same counts.
 
     Returns
     -------
-    (N,) int64 counts.
+    (N,) int64 counts. The occupied cells are counted once each (one sort of their keys) and
+    their 26 neighbours looked up in the sorted keys; no dense grid (a whole scene's bounding box
+    holds 10^8 cells).
     """
-    ijk = np.floor((points - col_min(points)) / cell_mm).astype(np.int64) + 1  # an empty border all round
-    dims = col_max(ijk) + 2
-    if int(np.prod(dims)) <= dense_max_cells:
-        grid = np.bincount((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2],
-                           minlength=int(np.prod(dims))).reshape(dims)
-        grid = grid[:-2] + grid[1:-1] + grid[2:]
-        grid = grid[:, :-2] + grid[:, 1:-1] + grid[:, 2:]
-        grid = grid[:, :, :-2] + grid[:, :, 1:-1] + grid[:, :, 2:]
-        return grid[ijk[:, 0] - 1, ijk[:, 1] - 1, ijk[:, 2] - 1].astype(np.int64)
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    key, dims = _cells(points, cell_mm)
     cells, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    total = np.zeros(len(cells), np.int64)
-    last = len(cells) - 1
-    for di in (-1, 0, 1):
-        for dj in (-1, 0, 1):
-            for dk in (-1, 0, 1):
-                q = cells + (di * dims[1] + dj) * dims[2] + dk
-                j = np.minimum(np.searchsorted(cells, q), last)
-                hit = cells[j] == q
-                total[hit] += cnt[j[hit]]
-    return total[inv]
+    return _block_sums(cells, cnt, dims, np.arange(len(cells)))[inv.reshape(-1)]
+
+
+def _offsets(dims: np.ndarray) -> np.ndarray:
+    """The 26 neighbour key offsets of a cell, face neighbours first, then edges, then corners."""
+    d = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)])
+    d = d[np.argsort(np.abs(d).sum(1), kind="stable")]
+    return (d[:, 0] * dims[1] + d[:, 1]) * dims[2] + d[:, 2]
 
 
 def stray_points(points: np.ndarray, cell_mm: float = STRAY_CELL_MM, min_points: int = STRAY_MIN_POINTS) -> np.ndarray:
     """(N,) bool: the points with fewer than ``min_points`` points in their 3×3×3 block of cells
-    (:func:`block_counts`): stray returns (a false phase match floats alone
-    in front of or behind the surfaces), not surface points (tens of them share a block even at
-    1.4 mm pixel spacing and 45 % dropout).
+    (:func:`block_counts`): stray returns (a false phase match floats alone in front of or behind
+    the surfaces), not surface points (tens of them share a block even at 1.4 mm pixel spacing and
+    45 % dropout).
 
     A cloud too sparse for the test (the median block holds fewer than ``STRAY_DENSE_FACTOR`` ×
     ``min_points``: a scan thinned to a few mm before it came here) has no stray points: every
-    point would look alone.
+    point would look alone. The median is taken over every k-th point's block (about 2,000).
+
+    Only a cell holding fewer than ``min_points`` points itself is looked at (a block holds at least
+    its own cell's points), and its neighbours are added face neighbours first until the block
+    holds enough: the answers of thresholding :func:`block_counts`, at a fraction of its cost.
     """
     if len(points) == 0:
         return np.zeros(0, bool)
-    counts = block_counts(points, cell_mm)
-    if np.median(counts) < STRAY_DENSE_FACTOR * min_points:
+    key, dims = _cells(points, cell_mm)
+    cells, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    step = max(1, len(points) // 2000)
+    if np.median(_block_sums(cells, cnt, dims, inv[::step])) < STRAY_DENSE_FACTOR * min_points:
         return np.zeros(len(points), bool)
-    return counts < min_points
+    pending = np.flatnonzero(cnt < min_points)
+    total = cnt[pending].astype(np.int64)
+    last = len(cells) - 1
+    for off in _offsets(dims):
+        if not len(pending):
+            break
+        q = cells[pending] + off
+        j = np.minimum(np.searchsorted(cells, q), last)
+        hit = cells[j] == q
+        total[hit] += cnt[j[hit]]
+        keep = total < min_points
+        pending, total = pending[keep], total[keep]
+    stray_cell = np.zeros(len(cells), bool)
+    stray_cell[pending] = True
+    return stray_cell[inv]
 
 
 def grid_components(uv: np.ndarray, cell_mm: float, diagonal: bool = True, close: bool = False,
