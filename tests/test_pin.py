@@ -48,7 +48,7 @@ def test_stray_points_are_the_isolated_ones():
     cell = np.floor((pts - pts.min(0)) / 3.0).astype(int)
     brute = np.array([(np.abs(cell - c).max(1) <= 1).sum() for c in cell[:: 37]])
     assert np.array_equal(block_counts(pts, 3.0)[:: 37], brute)
-    assert np.array_equal(block_counts(pts, 3.0, dense_max_cells=0), block_counts(pts, 3.0))  # hashed = dense
+    assert np.array_equal(stray_points(pts), block_counts(pts, 3.0) < 3)  # the shortcut, the same answer
     assert stray_points(np.zeros((0, 3))).shape == (0,)
     # a cloud thinned to 7 mm before it came here: every point looks alone, so none is called stray
     sparse = np.column_stack([rng.uniform(0, 600, (5000, 2)), np.zeros(5000)])
