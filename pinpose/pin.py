@@ -105,18 +105,6 @@ FACE_CORE_RATIO = 4.0
 #: 3 mm over the face is still looked through: at 1.5 the test's layer, 0.5 mm of spread over a face
 #: of 0.3 mm, would pass)
 FACE_SPREAD_RATIO = 1.3
-#: Stray returns (:func:`stray_points`): fewer than ``STRAY_MIN_POINTS`` points in a point's block
-#: of 3×3×3 cells of ``STRAY_CELL_MM``. A camera without an outlier filter leaves false phase
-#: matches floating in front of and behind the surfaces; off the plate they join every group of
-#: the 2-D pin search into one and put stray layers over the end faces (stop 27's stress test: 1 %
-#: of the points moved up to 60 mm along their rays took robust from 103 to 63 of 105 pins).
-#: Fixed from the sampling, not fitted: a surface at 1.4 mm pixel spacing with 45 % dropout puts
-#: tens of points in a 9 mm block, a stray return at 1 % of a scene is alone in it.
-STRAY_CELL_MM = 3.0
-STRAY_MIN_POINTS = 3
-#: ... and only in a cloud dense enough for the test: its median block holds this many times
-#: ``STRAY_MIN_POINTS`` or more
-STRAY_DENSE_FACTOR = 4
 
 
 def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fraction: float = FACE_MIN_FRACTION,
@@ -228,94 +216,6 @@ def linked_components(points: np.ndarray, link_mm: float) -> tuple[np.ndarray, n
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n_pts, n_pts))
     n, comp = connected_components(graph, directed=False)
     return comp, np.bincount(comp, minlength=n)
-
-
-def _cells(points: np.ndarray, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Each point's cell key (cells of ``cell_mm`` with an empty border all round) and the key
-    space's shape."""
-    ijk = np.floor((points - col_min(points)) / cell_mm).astype(np.int64) + 1
-    dims = col_max(ijk) + 2
-    return (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], dims
-
-
-def _block_sums(cells: np.ndarray, cnt: np.ndarray, dims: np.ndarray, which: np.ndarray) -> np.ndarray:
-    """Sum of ``cnt`` over the 3×3×3 block of each of the sorted cell keys ``cells[which]``."""
-    total = np.zeros(len(which), np.int64)
-    last = len(cells) - 1
-    base = cells[which]
-    for di in (-1, 0, 1):
-        for dj in (-1, 0, 1):
-            for dk in (-1, 0, 1):
-                q = base + (di * dims[1] + dj) * dims[2] + dk
-                j = np.minimum(np.searchsorted(cells, q), last)
-                hit = cells[j] == q
-                total[hit] += cnt[j[hit]]
-    return total
-
-
-def block_counts(points: np.ndarray, cell_mm: float) -> np.ndarray:
-    """Points in each point's 3×3×3 block of ``cell_mm`` cells (itself included).
-
-    Parameters
-    ----------
-    points : (N, 3) array, mm (N ≥ 1).
-    cell_mm : the cells' edge.
-
-    Returns
-    -------
-    (N,) int64 counts. The occupied cells are counted once each (one sort of their keys) and
-    their 26 neighbours looked up in the sorted keys; no dense grid (a whole scene's bounding box
-    holds 10^8 cells).
-    """
-    key, dims = _cells(points, cell_mm)
-    cells, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    return _block_sums(cells, cnt, dims, np.arange(len(cells)))[inv.reshape(-1)]
-
-
-def _offsets(dims: np.ndarray) -> np.ndarray:
-    """The 26 neighbour key offsets of a cell, face neighbours first, then edges, then corners."""
-    d = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)])
-    d = d[np.argsort(np.abs(d).sum(1), kind="stable")]
-    return (d[:, 0] * dims[1] + d[:, 1]) * dims[2] + d[:, 2]
-
-
-def stray_points(points: np.ndarray, cell_mm: float = STRAY_CELL_MM, min_points: int = STRAY_MIN_POINTS) -> np.ndarray:
-    """(N,) bool: the points with fewer than ``min_points`` points in their 3×3×3 block of cells
-    (:func:`block_counts`): stray returns (a false phase match floats alone in front of or behind
-    the surfaces), not surface points (tens of them share a block even at 1.4 mm pixel spacing and
-    45 % dropout).
-
-    A cloud too sparse for the test (the median block holds fewer than ``STRAY_DENSE_FACTOR`` ×
-    ``min_points``: a scan thinned to a few mm before it came here) has no stray points: every
-    point would look alone. The median is taken over every k-th point's block (about 2,000).
-
-    Only a cell holding fewer than ``min_points`` points itself is looked at (a block holds at least
-    its own cell's points), and its neighbours are added face neighbours first until the block
-    holds enough: the answers of thresholding :func:`block_counts`, at a fraction of its cost.
-    """
-    if len(points) == 0:
-        return np.zeros(0, bool)
-    key, dims = _cells(points, cell_mm)
-    cells, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    step = max(1, len(points) // 2000)
-    if np.median(_block_sums(cells, cnt, dims, inv[::step])) < STRAY_DENSE_FACTOR * min_points:
-        return np.zeros(len(points), bool)
-    pending = np.flatnonzero(cnt < min_points)
-    total = cnt[pending].astype(np.int64)
-    last = len(cells) - 1
-    for off in _offsets(dims):
-        if not len(pending):
-            break
-        q = cells[pending] + off
-        j = np.minimum(np.searchsorted(cells, q), last)
-        hit = cells[j] == q
-        total[hit] += cnt[j[hit]]
-        keep = total < min_points
-        pending, total = pending[keep], total[keep]
-    stray_cell = np.zeros(len(cells), bool)
-    stray_cell[pending] = True
-    return stray_cell[inv]
 
 
 def grid_components(uv: np.ndarray, cell_mm: float, diagonal: bool = True, close: bool = False,

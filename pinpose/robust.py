@@ -803,8 +803,6 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
     with timer.stage("pin"):
         h = pin.height_above_plate(points, pl)
         cand = np.flatnonzero(np.abs(h) > 2.5 * opts.ransac_threshold_mm)
-        if len(cand):  # stray returns off the plate would join every group below into one
-            cand = cand[~pin.stray_points(points[cand])]
         g = frame.frame_from_normal(pl.normal).rotation
         uv = (points[cand] - pl.point) @ g[:, :2]
         groups = pin.instances_2d(uv)

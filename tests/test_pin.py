@@ -31,25 +31,3 @@ def test_lower_layer_height_finds_a_washer_top_under_the_face():
     top = lower_layer_height(np.r_[wall, washer, face], 30.0)
     assert top is not None and 5.0 <= top <= 6.0
     assert lower_layer_height(np.r_[wall, face], 30.0) is None
-
-
-def test_stray_points_are_the_isolated_ones():
-    from pinpose.pin import block_counts, stray_points
-
-    rng = np.random.default_rng(0)
-    g = np.stack(np.meshgrid(np.arange(0, 60, 1.2), np.arange(0, 60, 1.2)), -1).reshape(-1, 2)
-    surface = np.column_stack([g, rng.normal(0, 0.3, len(g))])  # a plane sampled at 1.2 mm
-    surface = surface[rng.random(len(surface)) > 0.45]  # 45 % dropout
-    stray = np.column_stack([rng.uniform(0, 60, (30, 2)), rng.uniform(15, 60, 30)])  # far off it
-    pts = np.vstack([surface, stray])
-    mask = stray_points(pts)
-    assert not mask[: len(surface)].any() and mask[len(surface):].mean() > 0.9
-    # block_counts against a brute-force count of the 3x3x3 blocks
-    cell = np.floor((pts - pts.min(0)) / 3.0).astype(int)
-    brute = np.array([(np.abs(cell - c).max(1) <= 1).sum() for c in cell[:: 37]])
-    assert np.array_equal(block_counts(pts, 3.0)[:: 37], brute)
-    assert np.array_equal(stray_points(pts), block_counts(pts, 3.0) < 3)  # the shortcut, the same answer
-    assert stray_points(np.zeros((0, 3))).shape == (0,)
-    # a cloud thinned to 7 mm before it came here: every point looks alone, so none is called stray
-    sparse = np.column_stack([rng.uniform(0, 600, (5000, 2)), np.zeros(5000)])
-    assert not stray_points(sparse).any()

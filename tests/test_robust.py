@@ -874,30 +874,3 @@ def test_where_the_network_saw_no_pin_a_half_filled_face_is_a_ring():
     assert confidence.score(q)[1] is None  # the network's pin vote stands beside it
     assert confidence.score({**q, "geometry_only": True}) == (0.0, "END_FACE_IS_A_RING")
     assert confidence.score({**q, "geometry_only": True, "end_face_fill": 0.64})[1] is None
-
-
-def _with_stray_returns(points, fraction, seed):
-    """``fraction`` of the points moved up to 60 mm along their rays (a camera without an outlier filter)."""
-    rng = np.random.default_rng(seed)
-    pick = rng.random(len(points)) < fraction
-    z = points[:, 2].copy()
-    z[pick] += rng.uniform(-60.0, 60.0, int(pick.sum()))
-    return points * (z / points[:, 2])[:, None]
-
-
-def test_stray_returns_do_not_hide_the_pin(monkeypatch):
-    """1 % of a 0.3-megapixel scan's points floating off the surfaces: without the stray-point
-    filter they join the off-plate groups and stand over the face (NO_PIN); with it the pose is
-    as exact as without them."""
-    s = analytic_scene(seed=3, tilt_deg=(20, 5, 10), diameter_mm=55, protrusion_mm=30, width=960, height=720)
-    pts = _with_stray_returns(s["points"], 0.01, seed=3)
-    p = pinpose.locate(pts, method="robust", segmentation="none").pins[0]
-    assert p.status == "ok" and _err(p, s) < 0.2
-    from pinpose import pin
-
-    monkeypatch.setattr(pin, "stray_points", lambda q, *a, **k: np.zeros(len(q), bool))
-    try:
-        found = pinpose.locate(pts, method="robust", segmentation="none").pins
-    except pinpose.PinposeError:  # NO_PIN: the face is lost among the stray points
-        found = []
-    assert not any(q.status == "ok" and _err(q, s) < 1.5 for q in found)
