@@ -211,11 +211,11 @@ points moved up to 60 mm along their rays (stray returns: a camera without an ou
 `bin=2` every other row and column (a quarter of the pixels); `multipath=1.5` the plate read up to
 1.5 mm deeper at the pin's foot; `smooth=1.5` a Gaussian smoothing filter of 1.5 pixels (edges
 kept where it would move a pixel more than 5 mm); `edge=2` an edge filter that drops 2 pixels on
-each side of every depth jump over 5 mm. Nothing was tuned on these copies; the robust search's
-stray-point filter (`pinpose.pin.stray_points`, stop 27) was found on the `outliers` copy of the
-development split and judged on a fresh split (`pinpose synth --seed 51000`, rows `fresh 51000`,
-with the code before it and with it). Rows named `test, ...` are the test set's; the others the
-first 100 scenes of development seed 8600 (`base`: those scenes as they are).
+each side of every depth jump over 5 mm. Nothing was tuned on these copies (two stray-return
+filters found on the `outliers` copy were withdrawn by their pre-registered tests,
+docs/model-card.md). Rows named `test, ...` are the test set's, `fresh 51000` a split made at
+stop 27 (`pinpose synth --seed 51000`), the others the first 100 scenes of development seed 8600
+(`base`: those scenes as they are).
 
 {table_md(entries)}
 
@@ -223,9 +223,9 @@ What to set on the camera: the effects that move or thin the points evenly (quan
 binning, multipath at the foot) cost little; an **edge filter** and a strong **smoothing filter**
 take the outermost ring of the end face on the side where it stands in front of the plate, so the
 rim's circle moves toward the seen side of the pin: switch such filters off (or to their mildest
-setting) for pin captures. Stray returns: the robust search drops them itself, but the network
-still loses joints among them (a filter in front of the network cost the test split's mIoU 0.4
-points and was withdrawn, docs/model-card.md): keep the camera's outlier filter on.
+setting) for pin captures. Keep the camera's **outlier filter** on: among stray returns the
+network loses most joints, and some of the poses robust still accepts are wrong (rows
+`outliers=0.01`).
 """
 
 
