@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -261,3 +262,22 @@ def test_a_scene_whose_every_pin_is_out_of_view_still_counts_its_accepted_poses(
     (rec,) = run_scene(str(f), ["robust"], "auto", 0)
     assert rec["status"] == "not_visible" and rec["end_face_in_image"] == 0.0
     assert rec["unmatched_accepted"] == 1 and rec["accepted_out_of_view"] == 0
+
+
+def test_sensor_stress_copy_benchmarked_and_tabulated(dataset, tmp_path):
+    """bench/sensor_stress.py: a quantised copy of a dataset runs through the benchmark like any
+    split, and ``table`` reads its summary back (one row per method)."""
+    stress = Path(__file__).resolve().parents[1] / "bench" / "sensor_stress.py"
+    copy = tmp_path / "q1"
+    r = subprocess.run([sys.executable, str(stress), "make", "--data", str(dataset), "--out", str(copy),
+                        "--effects", "quantize=1"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    b = subprocess.run([sys.executable, "-m", "pinpose", "bench", "--data", str(copy), "--methods", "robust",
+                        "--out", str(tmp_path / "run"), "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert b.returncode == 0, b.stderr
+    recs = {"robust": [json.loads(x) for x in (tmp_path / "run" / "predictions-robust.jsonl").read_text().splitlines()]}
+    assert [x["status"] for x in recs["robust"]] == ["ok", "ok"]
+    assert all(x["errors"]["centre"] < 0.5 for x in recs["robust"])  # 1 mm depth steps barely move it
+    t = subprocess.run([sys.executable, str(stress), "table", f"quantize=1={tmp_path / 'run'}"],
+                       capture_output=True, text=True, timeout=60)
+    assert t.returncode == 0 and "| quantize=1 | `robust` | 2 | 100.0% (2) |" in t.stdout
