@@ -24,7 +24,6 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
-import numpy as np
 
 
 def make(a: argparse.Namespace) -> None:
