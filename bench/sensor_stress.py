@@ -25,7 +25,6 @@ from pathlib import Path
 from types import SimpleNamespace
 
 
-
 def make(a: argparse.Namespace) -> None:
     from rich.progress import track
 
