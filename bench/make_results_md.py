@@ -214,8 +214,9 @@ kept where it would move a pixel more than 5 mm); `edge=2` an edge filter that d
 each side of every depth jump over 5 mm. Nothing was tuned on these copies (two stray-return
 filters found on the `outliers` copy were withdrawn by their pre-registered tests,
 docs/model-card.md). Rows named `test, ...` are the test set's, `fresh 51000` a split made at
-stop 27 (`pinpose synth --seed 51000`), the others the first 100 scenes of development seed 8600
-(`base`: those scenes as they are).
+stop 27 (`pinpose synth --seed 51000`), `light 43000` the light pins of seed 43000 (24-40 mm pins,
+the 3 MP camera), the others the first 100 scenes of development seed 8600 (`base`: those scenes
+as they are).
 
 {table_md(entries)}
 
