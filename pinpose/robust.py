@@ -620,7 +620,7 @@ def side_wall_circle(uv: np.ndarray, w: np.ndarray, w_face: float, face_fit: dic
 
 
 def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: np.ndarray,
-                 bins: int) -> tuple[np.ndarray, str, float, float, float, float]:
+                 bins: int) -> tuple[np.ndarray, str, float, float, float, float, float | None]:
     """The axis point from the face rim's and the side wall's circles (in that order, either may be
     missing), weighted by their covariances, or one of them when they cannot both be right.
 
@@ -629,10 +629,12 @@ def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: n
     centre_uv, source (``face_rim``, ``side_wall``, ``face_rim+side_wall`` or ``centroid`` without
     a circle), radius (the side wall's when it takes part, else the face's outer edge around the
     centre; NaN without a circle), rms (the best-weighted fit's), coverage (the larger of the
-    fits' rim coverages) and the two centres' disagreement (mm; 0 with fewer than two).
+    fits' rim coverages), the two centres' disagreement (mm; 0 with fewer than two) and the
+    centre's standard deviation from the fits' covariances (mm: the one fit taken's, or the
+    inverse-variance combination's; None without a circle).
     """
     if not fits:
-        return centroid_uv, "centroid", float("nan"), float("nan"), 0.0, 0.0
+        return centroid_uv, "centroid", float("nan"), float("nan"), 0.0, 0.0, None
     # inverse-variance weights from each fit's covariance (a short or ragged arc counts less)
     sds = np.array([max(f["centre_sd_mm"], 0.01) for _, f in fits])
     weights = 1.0 / sds**2
@@ -649,9 +651,10 @@ def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: n
                       and wall_fit["coverage"] >= MUSHROOM_WALL_SEEN
                       and disagreement + wall_fit["radius"] <= rim_fit["radius"] + MUSHROOM_INSIDE_MM)
         k = 1 if mushroomed else 0 if rim_fit["coverage"] >= 0.5 else int(np.argmax(weights))
-        centre_uv, source = cs[k], fits[k][0]
+        centre_uv, source, centre_sd = cs[k], fits[k][0], float(sds[k])
     else:
         centre_uv, source = (weights[:, None] * cs).sum(0) / weights.sum(), "+".join(n for n, _ in fits)
+        centre_sd = float(1.0 / np.sqrt(weights.sum()))
     rms = fits[int(np.argmax(weights))][1]["rms"]
     wall = dict(fits).get("side_wall")
     if "side_wall" in source:
@@ -659,7 +662,7 @@ def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: n
     else:  # the face's outer edge: the median over sectors of the outermost point
         radius = float(np.median(np.linalg.norm(centre.rim_samples(outer, centre_uv, bins=bins, quantile=1.0) - centre_uv, axis=1)))
     coverage = max(f["coverage"] for _, f in fits)
-    return centre_uv, source, radius, rms, coverage, disagreement
+    return centre_uv, source, radius, rms, coverage, disagreement, centre_sd
 
 
 def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int,
@@ -685,7 +688,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     c_side, side_ok = side_wall_circle(uv, w, w_face, c_face, rng_seed)
     fits = [f for f in (("face_rim", c_face), ("side_wall", c_side if side_ok else None)) if f[1] is not None]
     centroid_uv = col_mean(face_uv)
-    centre_uv, source, radius, rms, coverage, disagreement = fuse_centres(fits, centroid_uv, rim["outer"], rim["bins"])
+    centre_uv, source, radius, rms, coverage, disagreement, centre_sd = fuse_centres(fits, centroid_uv, rim["outer"],
+                                                                                     rim["bins"])
     # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
     n_face = int(len(face_uv))
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
@@ -725,6 +729,9 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "side_wall_fraction": float(c_side["coverage"]) if c_side is not None else 0.0,
         "centroid_offset_mm": float(np.linalg.norm(centroid_uv - centre_uv)),
         "rim_wall_disagreement_mm": disagreement,
+        # the circle fits' own 1-sigma uncertainty of the centre in the plate plane (noise and arc
+        # length only: no bias from grease, erosion or a mushroomed lip)
+        "centre_sd_mm": centre_sd,
         "end_face_normal": face_normal.tolist(),
         "tilt_deg": tilt,
     }

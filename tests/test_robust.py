@@ -874,3 +874,18 @@ def test_where_the_network_saw_no_pin_a_half_filled_face_is_a_ring():
     assert confidence.score(q)[1] is None  # the network's pin vote stands beside it
     assert confidence.score({**q, "geometry_only": True}) == (0.0, "END_FACE_IS_A_RING")
     assert confidence.score({**q, "geometry_only": True, "end_face_fill": 0.64})[1] is None
+
+
+def test_centre_sd_grows_as_less_of_the_rim_is_seen():
+    """quality.centre_sd_mm: the circle fits' own 1-sigma centre uncertainty, small on a whole rim,
+    larger on half of it, and as large as the error it makes on less (no circle: None)."""
+    s = analytic_scene(seed=3, width=320, height=240)
+    pts, c = s["points"], s["center_mm"]
+    sds = []
+    for frac in (None, -0.1, 0.2):  # the whole face, the image's edge past its centre, then short of it
+        cut = pts if frac is None else pts[pts[:, 0] / pts[:, 2] < (c[0] - frac * s["diameter_mm"] / 2) / c[2]]
+        p = pinpose.locate(cut, method="robust", segmentation="none").pins[0]
+        sds.append(p.quality["centre_sd_mm"])
+    assert sds[0] < 0.1 < sds[1] < sds[2]
+    cut = pts[pts[:, 0] / pts[:, 2] < (c[0] - 0.45 * s["diameter_mm"] / 2) / c[2]]
+    assert pinpose.locate(cut, method="robust", segmentation="none").pins[0].quality["centre_sd_mm"] is None
