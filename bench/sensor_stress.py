@@ -36,6 +36,8 @@ def make(a: argparse.Namespace) -> None:
     except ValueError as e:
         sys.exit(f"error: {e}")
     src, out = Path(a.data), Path(a.out)
+    if not (src / "manifest.json").is_file():
+        sys.exit(f"error: {src} is not a dataset (no manifest.json; pinpose synth writes one)")
     manifest = json.loads((src / "manifest.json").read_text())
     scenes = sorted(p for p in src.iterdir() if (p / "truth.json").is_file())[: a.limit or None]
     if out.exists() and any(out.iterdir()):
