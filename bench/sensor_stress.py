@@ -28,6 +28,8 @@ from types import SimpleNamespace
 def make(a: argparse.Namespace) -> None:
     from rich.progress import track
 
+    from pinpose.bench.runner import list_scenes
+    from pinpose.errors import PinposeError
     from pinpose.synth import perturb
     from pinpose.synth.dataset import dumps, load_scene, write_scene
 
@@ -39,7 +41,10 @@ def make(a: argparse.Namespace) -> None:
     if not (src / "manifest.json").is_file():
         sys.exit(f"error: {src} is not a dataset (no manifest.json; pinpose synth writes one)")
     manifest = json.loads((src / "manifest.json").read_text())
-    scenes = sorted(p for p in src.iterdir() if (p / "truth.json").is_file())[: a.limit or None]
+    try:
+        scenes = list_scenes(src, a.limit or None)  # the manifest's order, as pinpose bench reads them
+    except PinposeError as e:
+        sys.exit(f"error: {e.message}")
     if out.exists() and any(out.iterdir()):
         if not a.overwrite:
             sys.exit(f"error: {out} is not empty (--overwrite replaces it)")
@@ -50,9 +55,7 @@ def make(a: argparse.Namespace) -> None:
     kept = []
     for i, d in enumerate(track(scenes, description=f"perturbing ({a.effects})")):
         sc = load_scene(d)
-        rows, cols = perturb.pixels(sc["points"], sc["truth"]["camera"])
-        cam = sc["truth"]["camera"]
-        cap = perturb.Capture(sc["points"], rows, cols, (cam["height"], cam["width"]), sc["labels"], sc["instances"])
+        cap = perturb.Capture.of_scene(sc["points"], sc["truth"]["camera"], sc["labels"], sc["instances"])
         res = perturb.apply(cap, spec, seed=a.seed + i)
         truth = dict(sc["truth"], perturbation={"effects": a.effects, "seed": a.seed + i, "source": str(d),
                                                 "points_before": int(len(cap.points)),

@@ -20,9 +20,7 @@ def scene():
 
 
 def capture(s) -> perturb.Capture:
-    cam = s.truth["camera"]
-    rows, cols = perturb.pixels(s.points, cam)
-    return perturb.Capture(s.points, rows, cols, (cam["height"], cam["width"]), s.labels, s.instances)
+    return perturb.Capture.of_scene(s.points, s.truth["camera"], s.labels, s.instances)
 
 
 def rays(points):

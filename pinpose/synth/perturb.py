@@ -16,7 +16,7 @@ pixel it came from stays the one :func:`pixels` finds.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Optional
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -35,6 +35,13 @@ class Capture(NamedTuple):
     shape: tuple
     labels: np.ndarray
     instances: np.ndarray
+
+    @classmethod
+    def of_scene(cls, points: np.ndarray, camera: dict, labels: np.ndarray, instances: np.ndarray) -> "Capture":
+        """A scene's capture: its points with the pixels :func:`pixels` finds from ``camera`` (a
+        truth.json ``camera``) and its labels."""
+        rows, cols = pixels(points, camera)
+        return cls(points, rows, cols, (camera["height"], camera["width"]), labels, instances)
 
     def subset(self, keep: np.ndarray) -> "Capture":
         """The capture with only the points where ``keep`` is true (file order kept)."""
@@ -71,9 +78,10 @@ def _along_ray(points: np.ndarray, new_z: np.ndarray) -> np.ndarray:
     return points * (new_z / points[:, 2])[:, None]
 
 
-def _depth_image(cap: Capture, values: Optional[np.ndarray] = None) -> np.ndarray:
+def _depth_image(cap: Capture) -> np.ndarray:
+    """(H, W) depth of every pixel that returned a point, NaN elsewhere."""
     img = np.full(cap.shape, np.nan)
-    img[cap.rows, cap.cols] = cap.points[:, 2] if values is None else values
+    img[cap.rows, cap.cols] = cap.points[:, 2]
     return img
 
 
@@ -176,15 +184,15 @@ def multipath(cap: Capture, peak_mm: float, reach_px: float = 12.0) -> Capture:
     return cap._replace(points=_along_ray(cap.points, cap.points[:, 2] + bias))
 
 
-#: name -> (function, takes an rng, what its one number means)
-EFFECTS: dict[str, tuple[Callable, bool, str]] = {
-    "quantize": (quantize, False, "depth step, mm"),
-    "edge": (edge_filter, False, "pixels dropped around each depth edge"),
-    "smooth": (smooth, False, "Gaussian sigma, pixels"),
-    "noise": (noise, True, "extra depth noise sigma, mm"),
-    "outliers": (outliers, True, "fraction of points moved up to 60 mm along their rays"),
-    "bin": (bin_pixels, False, "keep every k-th row and column"),
-    "multipath": (multipath, False, "plate depth bias at the pin's foot, mm"),
+#: name -> (function, takes an rng, the type of its one number, what that number means)
+EFFECTS: dict[str, tuple[Callable, bool, type, str]] = {
+    "quantize": (quantize, False, float, "depth step, mm"),
+    "edge": (edge_filter, False, int, "pixels dropped around each depth edge"),
+    "smooth": (smooth, False, float, "Gaussian sigma, pixels"),
+    "noise": (noise, True, float, "extra depth noise sigma, mm"),
+    "outliers": (outliers, True, float, "fraction of points moved up to 60 mm along their rays"),
+    "bin": (bin_pixels, False, int, "keep every k-th row and column"),
+    "multipath": (multipath, False, float, "plate depth bias at the pin's foot, mm"),
 }
 
 
@@ -203,7 +211,7 @@ def parse_spec(text: str) -> list[tuple[str, float]]:
         try:
             out.append((name, float(value)))
         except ValueError:
-            raise ValueError(f"effect {name!r} needs a number: {name}=VALUE ({EFFECTS[name][2]})") from None
+            raise ValueError(f"effect {name!r} needs a number: {name}=VALUE ({EFFECTS[name][3]})") from None
     return out
 
 
@@ -211,7 +219,6 @@ def apply(cap: Capture, spec: list[tuple[str, float]], seed: int) -> Capture:
     """Apply the effects of ``spec`` (see :func:`parse_spec`) in order; ``seed`` drives the random ones."""
     rng = np.random.default_rng(seed)
     for name, value in spec:
-        fn, random, _ = EFFECTS[name]
-        arg = int(value) if name in ("edge", "bin") else value
-        cap = fn(cap, arg, rng) if random else fn(cap, arg)
+        fn, random, kind, _ = EFFECTS[name]
+        cap = fn(cap, kind(value), rng) if random else fn(cap, kind(value))
     return cap
