@@ -9,6 +9,8 @@ in the plate frame and sorted by their angle from the optical axis.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from . import centre, confidence, frame, pin, plane
@@ -619,22 +621,31 @@ def side_wall_circle(uv: np.ndarray, w: np.ndarray, w_face: float, face_fit: dic
     return fit, fit is not None and _side_wall_plausible(fit, face_fit)
 
 
-def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: np.ndarray,
-                 bins: int) -> tuple[np.ndarray, str, float, float, float, float, float | None]:
-    """The axis point from the face rim's and the side wall's circles (in that order, either may be
-    missing), weighted by their covariances, or one of them when they cannot both be right.
+class Fused(NamedTuple):
+    """What :func:`fuse_centres` gives."""
 
-    Returns
-    -------
-    centre_uv, source (``face_rim``, ``side_wall``, ``face_rim+side_wall`` or ``centroid`` without
-    a circle), radius (the side wall's when it takes part, else the face's outer edge around the
-    centre; NaN without a circle), rms (the best-weighted fit's), coverage (the larger of the
-    fits' rim coverages), the two centres' disagreement (mm; 0 with fewer than two) and the
-    centre's standard deviation from the fits' covariances (mm: the one fit taken's, or the
-    inverse-variance combination's; None without a circle).
-    """
+    centre_uv: np.ndarray
+    #: ``face_rim``, ``side_wall``, ``face_rim+side_wall`` or ``centroid`` (no circle)
+    source: str
+    #: the side wall's radius when it takes part, else the face's outer edge around the centre; NaN without a circle
+    radius: float
+    #: the best-weighted fit's RMS residual
+    rms: float
+    #: the larger of the fits' rim coverages
+    coverage: float
+    #: the two centres' distance (mm; 0 with fewer than two fits)
+    disagreement: float
+    #: the centre's standard deviation from the fits' covariances (mm: the one fit taken's, or the
+    #: inverse-variance combination's; None without a circle)
+    centre_sd: float | None
+
+
+def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: np.ndarray, bins: int) -> Fused:
+    """The axis point from the face rim's and the side wall's circles (in that order, either may be
+    missing), weighted by their covariances, or one of them when they cannot both be right
+    (:class:`Fused`)."""
     if not fits:
-        return centroid_uv, "centroid", float("nan"), float("nan"), 0.0, 0.0, None
+        return Fused(centroid_uv, "centroid", float("nan"), float("nan"), 0.0, 0.0, None)
     # inverse-variance weights from each fit's covariance (a short or ragged arc counts less)
     sds = np.array([max(f["centre_sd_mm"], 0.01) for _, f in fits])
     weights = 1.0 / sds**2
@@ -662,7 +673,7 @@ def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: n
     else:  # the face's outer edge: the median over sectors of the outermost point
         radius = float(np.median(np.linalg.norm(centre.rim_samples(outer, centre_uv, bins=bins, quantile=1.0) - centre_uv, axis=1)))
     coverage = max(f["coverage"] for _, f in fits)
-    return centre_uv, source, radius, rms, coverage, disagreement, centre_sd
+    return Fused(centre_uv, source, radius, rms, coverage, disagreement, centre_sd)
 
 
 def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed: int,
@@ -688,8 +699,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     c_side, side_ok = side_wall_circle(uv, w, w_face, c_face, rng_seed)
     fits = [f for f in (("face_rim", c_face), ("side_wall", c_side if side_ok else None)) if f[1] is not None]
     centroid_uv = col_mean(face_uv)
-    centre_uv, source, radius, rms, coverage, disagreement, centre_sd = fuse_centres(fits, centroid_uv, rim["outer"],
-                                                                                     rim["bins"])
+    centre_uv, source, radius, rms, coverage, disagreement, centre_sd = fuse_centres(fits, centroid_uv, rim["outer"], rim["bins"])
     # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
     n_face = int(len(face_uv))
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
