@@ -82,31 +82,15 @@ def circle_hyper(xy: np.ndarray) -> tuple[np.ndarray, float]:
     return centre + mean, radius
 
 
-def circle_geometric(xy: np.ndarray, centre: np.ndarray, radius: float,
-                     max_iterations: int = 100) -> tuple[np.ndarray, float, float, np.ndarray]:
-    """Orthogonal-distance circle refinement (Levenberg–Marquardt).
+def levenberg_marquardt(residual_jacobian, p0: np.ndarray, max_iterations: int = 100
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Minimise ``|res(p)|²`` from ``p0`` by Levenberg–Marquardt with Marquardt's diagonal damping.
 
-    Minimises the sum of squared distances ``(|q - c| - r)²`` from ``(centre, radius)``, with the
-    analytic Jacobian and Marquardt's diagonal damping; it stops when a step lowers the cost by less
-    than 1e-10 of it or moves no parameter by more than 1e-9 of its size. Written out rather than
-    through :func:`scipy.optimize.least_squares` (same minimum to 1e-6 mm on the rim and side-wall
-    fits of real scenes, half the time: its per-call overhead is most of a fit on 100–200 points).
-
-    Returns centre, radius, RMS residual and the 3×3 covariance of (cx, cy, r) from the Jacobian
-    (``rms² (JᵀJ)⁻¹``), which says how well a partial arc pins the centre down.
+    ``residual_jacobian(p)`` returns the residuals (N,) and their Jacobian (N, len(p)). It stops
+    when a step lowers the cost by less than 1e-10 of it or moves no parameter by more than 1e-9 of
+    its size. Returns the parameters, the residuals and the Jacobian there.
     """
-    xy = np.asarray(xy, dtype=np.float64)
-    p = np.array([centre[0], centre[1], radius], dtype=np.float64)
-
-    def residual_jacobian(p):  # d(|q - c| - r)/d(cx, cy, r) = (-(q - c)/|q - c|, -1)
-        dx, dy = xy[:, 0] - p[0], xy[:, 1] - p[1]
-        dist = np.maximum(np.hypot(dx, dy), 1e-12)
-        jac = np.empty((len(xy), 3))
-        jac[:, 0] = -dx / dist
-        jac[:, 1] = -dy / dist
-        jac[:, 2] = -1.0
-        return dist - p[2], jac
-
+    p = np.asarray(p0, dtype=np.float64).copy()
     res, jac = residual_jacobian(p)
     cost, damping = float(res @ res), 1e-3
     for _ in range(max_iterations):
@@ -128,12 +112,115 @@ def circle_geometric(xy: np.ndarray, centre: np.ndarray, radius: float,
             damping *= 10.0
             if damping > 1e10:
                 break
-    rms = float(np.sqrt(cost / max(len(xy), 1)))
+    return p, res, jac
+
+
+def _circle_residual(xy: np.ndarray, weight: np.ndarray | None):
+    """``p -> (res, jac)`` of ``|q - c| - r (+ δ·weight)`` over ``xy``, p = (cx, cy, r[, δ])."""
+    def residual_jacobian(p):  # d(|q - c| - r)/d(cx, cy, r) = (-(q - c)/|q - c|, -1); d/dδ = weight
+        dx, dy = xy[:, 0] - p[0], xy[:, 1] - p[1]
+        dist = np.maximum(np.hypot(dx, dy), 1e-12)
+        jac = np.empty((len(xy), len(p)))
+        jac[:, 0] = -dx / dist
+        jac[:, 1] = -dy / dist
+        jac[:, 2] = -1.0
+        res = dist - p[2]
+        if weight is not None:
+            jac[:, 3] = weight
+            res = res + p[3] * weight
+        return res, jac
+    return residual_jacobian
+
+
+def _covariance(res: np.ndarray, jac: np.ndarray) -> tuple[float, np.ndarray]:
+    """RMS residual and the parameters' covariance ``rms² (JᵀJ)⁻¹`` (inf where singular)."""
+    rms = float(np.sqrt(float(res @ res) / max(len(res), 1)))
     try:
         cov = max(rms, 1e-3) ** 2 * np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
-        cov = np.full((3, 3), np.inf)
+        cov = np.full((jac.shape[1],) * 2, np.inf)
+    return rms, cov
+
+
+def circle_geometric(xy: np.ndarray, centre: np.ndarray, radius: float,
+                     max_iterations: int = 100) -> tuple[np.ndarray, float, float, np.ndarray]:
+    """Orthogonal-distance circle refinement (Levenberg–Marquardt, :func:`levenberg_marquardt`).
+
+    Minimises the sum of squared distances ``(|q - c| - r)²`` from ``(centre, radius)``, with the
+    analytic Jacobian. Written out rather than through :func:`scipy.optimize.least_squares` (same
+    minimum to 1e-6 mm on the rim and side-wall fits of real scenes, half the time: its per-call
+    overhead is most of a fit on 100–200 points).
+
+    Returns centre, radius, RMS residual and the 3×3 covariance of (cx, cy, r) from the Jacobian
+    (``rms² (JᵀJ)⁻¹``), which says how well a partial arc pins the centre down.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    p, res, jac = levenberg_marquardt(_circle_residual(xy, None), np.r_[centre, radius], max_iterations)
+    rms, cov = _covariance(res, jac)
     return p[:2], float(p[2]), rms, cov
+
+
+def circle_eroded(xy: np.ndarray, centre: np.ndarray, radius: float, weight: np.ndarray,
+                  max_iterations: int = 100) -> tuple[np.ndarray, float, float, float, np.ndarray]:
+    """:func:`circle_geometric` with the samples eroded: each sample lies ``δ·weight`` inside the
+    circle, ``δ`` (mm) fitted with the centre and radius.
+
+    Returns centre, radius, ``δ``, RMS residual and the 4×4 covariance of (cx, cy, r, δ).
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    weight = np.asarray(weight, dtype=np.float64)
+    p, res, jac = levenberg_marquardt(_circle_residual(xy, weight), np.r_[centre, radius, 0.0], max_iterations)
+    rms, cov = _covariance(res, jac)
+    return p[:2], float(p[2]), float(p[3]), rms, cov
+
+
+def silhouette_weight(xy: np.ndarray, centre: np.ndarray, toward: np.ndarray) -> np.ndarray:
+    """Per rim sample, how squarely it faces away from the camera: ``max(0, -cos)`` of its angle
+    round ``centre`` from ``toward`` (the camera's direction in the face's plane); 0 on the half
+    the camera looks at, 1 opposite it."""
+    d = xy - centre
+    t = toward / max(float(np.hypot(*toward)), 1e-12)
+    return np.clip(-(d @ t) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12), 0.0, None)
+
+
+def refine_silhouette(xy: np.ndarray, fit: dict, toward: np.ndarray, max_erosion_mm: float = 1.0,
+                      min_samples: int = 5) -> dict:
+    """Refit a rim circle whose far side is a silhouette, eroded by the camera.
+
+    Seen at an angle, a face's rim is two different edges: on the half toward the camera the face
+    bends over into its chamfer and wall, which the camera sees, so the outermost face points lie
+    at the rim; on the far half the face stands in front of the plate, and the outermost points
+    the camera returns there lie inside the rim (the pixel grid's last hit short of the silhouette,
+    mixed and flying pixels at the depth jump, a camera's edge filter). The plain circle is pulled
+    toward the camera by about half that erosion. This fits the erosion ``δ`` with the circle: the
+    samples ``xy[fit["inliers"]]`` are taken to lie ``δ·w`` inside it, ``w`` their
+    :func:`silhouette_weight`.
+
+    Parameters
+    ----------
+    xy : (N, 2) the rim samples the circle ``fit`` (:func:`fit_circle`'s) was fitted on, mm.
+    toward : (2,) the camera's direction from the centre, in the same plane.
+    max_erosion_mm : an erosion outside ``(0, max_erosion_mm]`` is no silhouette's: the fit is
+        returned unchanged (with ``erosion_mm`` 0).
+    min_samples : fewer inliers than this on either half (weight above 0.5, weight 0) leave the
+        fit unchanged: the erosion cannot be told from the centre.
+
+    Returns
+    -------
+    dict : ``fit`` with ``centre``, ``radius``, ``rms`` and ``centre_sd_mm`` of the eroded fit
+        (the last from the 4×4 covariance: larger, as it should be) and ``erosion_mm`` (``δ``).
+    """
+    if fit is None:
+        return None
+    p = xy[fit["inliers"]]
+    weight = silhouette_weight(p, fit["centre"], np.asarray(toward, dtype=np.float64))
+    if np.count_nonzero(weight > 0.5) < min_samples or np.count_nonzero(weight == 0.0) < min_samples:
+        return {**fit, "erosion_mm": 0.0}
+    c, r, delta, rms, cov = circle_eroded(p, fit["centre"], fit["radius"], weight)
+    if not (0.0 < delta <= max_erosion_mm) or not np.all(np.isfinite(cov[:2, :2])):
+        return {**fit, "erosion_mm": 0.0}
+    return {**fit, "centre": c, "radius": r, "rms": rms, "erosion_mm": delta,
+            "centre_sd_mm": float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))}
 
 
 def polar(xy: np.ndarray, centre: np.ndarray, bins: int) -> tuple[np.ndarray, np.ndarray]:

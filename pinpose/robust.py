@@ -29,6 +29,14 @@ MAX_AXIS_TILT_DEG = 3.0
 RADIUS_RANGE_MM = (7.0, 60.0)
 #: Radial run per unit of depth of a pin's end chamfer (45°: 1).
 CHAMFER_SLOPE = 1.0
+#: The face-rim circle is refitted with its far half's silhouette erosion
+#: (:func:`pinpose.centre.refine_silhouette`) when the camera sees the face more than this far
+#: (degrees) from its axis (nearer, the erosion runs all round and the circle only shrinks) ...
+SILHOUETTE_MIN_DEG = 2.0
+#: ... and keeps the plain circle when the erosion comes out above this many of the face's point
+#: spacings (:func:`face_spacing_mm`, about a pixel's footprint there): a silhouette loses its last
+#: pixel or so; a larger "erosion" is a mushroomed lip's or a chamfer's shape, not the camera's
+SILHOUETTE_MAX_SPACINGS = 1.5
 #: A side-wall circle belongs to the pin when its radius minus the face rim's lies in this range:
 #: the face is smaller by the chamfer (up to +4.5) or larger by a mushroomed lip (hammering flares
 #: the rim by 1-4 mm, plus its irregular edge).
@@ -496,7 +504,8 @@ def end_face_layer(pts: np.ndarray, h: np.ndarray, pl: plane.Plane, opts: Locate
 
 
 def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: np.ndarray, half_mm: float,
-                    rng_seed: int, to_camera=None, bounds: np.ndarray | None = None) -> dict:
+                    rng_seed: int, to_camera=None, bounds: np.ndarray | None = None,
+                    camera_uvw: np.ndarray | None = None) -> dict:
     """The circle of the end face's rim: the outermost face point per sector, less the samples
     something covers (:func:`rim_cover_tests`) or the image's edge cuts (:func:`at_view_edge`).
 
@@ -509,11 +518,16 @@ def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: 
     to_camera, bounds : ``to_camera(uv, w)`` maps pin-frame points back to the camera frame, and
         ``bounds`` is the view's extent (:func:`view_bounds`); without them no sample is taken for
         the image's edge.
+    camera_uvw : the camera's position in the pin frame (u, v, w); with it, the circle is also
+        refitted with the far half's silhouette erosion (:func:`pinpose.centre.refine_silhouette`)
+        when the camera sees the face at more than ``SILHOUETTE_MIN_DEG`` from its axis, the
+        erosion limited to ``SILHOUETTE_MAX_SPACINGS`` of the face's point spacing.
 
     Returns
     -------
     dict with ``fit`` (:func:`pinpose.centre.fit_circle`'s result on the rim samples kept, or
-    None), ``outer`` (the outer face points, the rim among them), ``bins`` (the sectors),
+    None), ``silhouette`` (that circle refitted with its far half's erosion, or None where it was
+    not tried: no ``camera_uvw``, a frontal view; ``erosion_mm`` 0 where the fit was kept), ``outer`` (the outer face points, the rim among them), ``bins`` (the sectors),
     ``w_face`` (the face's median height), ``rim_uv`` (the face's points, the chamfer's pulled in),
     ``covered_share`` and ``edge_share`` (None without ``bounds``): the shares of rim samples
     dropped as covered and at the image's edge, and ``short_share`` (:func:`rim_short_share` of the
@@ -542,7 +556,13 @@ def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: 
     # one rim sample per sector: with fewer than 36 sectors (a sparse face) the coverage is counted
     # in those, or a whole rim could never show more than bins / 36 of itself
     fit = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed, coverage_bins=min(36, bins))
-    return {"fit": fit, "outer": outer, "bins": bins, "w_face": w_face, "rim_uv": rim_uv,
+    silhouette = None
+    if fit is not None and camera_uvw is not None:
+        toward = np.asarray(camera_uvw[:2], dtype=np.float64) - fit["centre"]
+        if np.degrees(np.arctan2(np.hypot(*toward), max(float(camera_uvw[2]) - w_face, 1e-9))) > SILHOUETTE_MIN_DEG:
+            reach = SILHOUETTE_MAX_SPACINGS * face_spacing_mm(len(face_uv), float(r98))
+            silhouette = centre.refine_silhouette(rim, fit, toward, max_erosion_mm=reach)
+    return {"fit": fit, "silhouette": silhouette, "outer": outer, "bins": bins, "w_face": w_face, "rim_uv": rim_uv,
             "covered_share": covered_share, "edge_share": edge_share,
             "short_share": rim_short_share(rim, fit, uv, w, w_face, half_mm)}
 
@@ -640,10 +660,16 @@ class Fused(NamedTuple):
     centre_sd: float | None
 
 
-def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: np.ndarray, bins: int) -> Fused:
+def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: np.ndarray, bins: int,
+                 moved: dict[str, np.ndarray] | None = None) -> Fused:
     """The axis point from the face rim's and the side wall's circles (in that order, either may be
     missing), weighted by their covariances, or one of them when they cannot both be right
-    (:class:`Fused`)."""
+    (:class:`Fused`).
+
+    ``moved``: centres that replace a fit's own in the result (by name: the face rim's silhouette
+    refit, :func:`pinpose.centre.refine_silhouette`); which fits agree, their weights and the
+    uncertainty are still decided on the fits' own circles, as the confidence was calibrated.
+    """
     if not fits:
         return Fused(centroid_uv, "centroid", float("nan"), float("nan"), 0.0, 0.0, None)
     # inverse-variance weights from each fit's covariance (a short or ragged arc counts less)
@@ -651,6 +677,8 @@ def fuse_centres(fits: list[tuple[str, dict]], centroid_uv: np.ndarray, outer: n
     weights = 1.0 / sds**2
     cs = np.array([f["centre"] for _, f in fits])
     disagreement = float(np.linalg.norm(cs[0] - cs[-1]))
+    if moved:
+        cs = np.array([moved.get(name, f["centre"]) for name, f in fits])
     if len(fits) == 2 and disagreement > 1.0 + 3.0 * np.hypot(*sds):
         # they cannot both be right. A face wider than its shaft has been beaten out (mushroomed):
         # its rim is not concentric with the axis, the shaft below the lip is. Otherwise trust
@@ -693,13 +721,18 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     face_uv = uv[face]
     if len(face_uv) < 20:
         raise PinposeError("NO_PIN", f"only {len(face_uv)} points on the end face")
+    cam_uv, cam_w, _ = pin_coordinates(np.zeros((1, 3)), pl.point, axis)  # the camera sits at the origin
     rim = face_rim_circle(face_uv, w[face], uv, w, half, rng_seed,
-                          to_camera=lambda q, wq: _uv_to_camera(q, pl.point, rot, axis, wq), bounds=bounds)
+                          to_camera=lambda q, wq: _uv_to_camera(q, pl.point, rot, axis, wq), bounds=bounds,
+                          camera_uvw=np.r_[cam_uv[0], cam_w[0]])
     c_face, w_face = rim["fit"], rim["w_face"]
     c_side, side_ok = side_wall_circle(uv, w, w_face, c_face, rng_seed)
     fits = [f for f in (("face_rim", c_face), ("side_wall", c_side if side_ok else None)) if f[1] is not None]
     centroid_uv = col_mean(face_uv)
-    centre_uv, source, radius, rms, coverage, disagreement, centre_sd = fuse_centres(fits, centroid_uv, rim["outer"], rim["bins"])
+    sil = rim["silhouette"]
+    moved = {"face_rim": sil["centre"]} if sil is not None and sil["erosion_mm"] > 0 else None
+    centre_uv, source, radius, rms, coverage, disagreement, centre_sd = fuse_centres(
+        fits, centroid_uv, rim["outer"], rim["bins"], moved=moved)
     # the axis point at the end-face plane (the face plane fitted on its outer annulus: domes cancel)
     n_face = int(len(face_uv))
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
@@ -742,6 +775,9 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         # the circle fits' own 1-sigma uncertainty of the centre in the plate plane (noise and arc
         # length only: no bias from grease, erosion or a mushroomed lip)
         "centre_sd_mm": centre_sd,
+        # how far the face rim's far half, its silhouette, came out inside the circle (mm; 0 when not
+        # refitted: a frontal view, too few samples on either half; None without a face circle)
+        "rim_erosion_mm": None if c_face is None else (float(sil["erosion_mm"]) if sil is not None else 0.0),
         "end_face_normal": face_normal.tolist(),
         "tilt_deg": tilt,
     }

@@ -78,3 +78,51 @@ def test_sector_order_is_lexsorts_order_ties_included(n):
     sector = rng.integers(0, 180, n)
     radius = np.round(rng.random(n) * 5.0, 1)  # many equal radii: ties keep the input order
     assert np.array_equal(sector_order(sector, radius, 180), np.lexsort((radius, sector)))
+
+
+def _seen_at_an_angle(erosion_mm, n=180, radius=25.0, centre=(3.0, -2.0), noise=0.05, seed=0, toward=(1.0, 0.5)):
+    """Rim samples of a circle whose far half (away from ``toward``) lies eroded inside it."""
+    from pinpose.centre import silhouette_weight
+
+    rng = np.random.default_rng(seed)
+    t = np.linspace(-np.pi, np.pi, n, endpoint=False)
+    xy = np.column_stack([np.cos(t), np.sin(t)]) * radius + centre
+    w = silhouette_weight(xy, np.asarray(centre), np.asarray(toward))
+    d = (xy - centre) / radius
+    return xy - d * (erosion_mm * w)[:, None] + rng.normal(0, noise, (n, 2)), np.asarray(toward)
+
+
+def test_a_silhouettes_erosion_pulls_the_plain_circle_toward_the_camera_and_the_refit_undoes_it():
+    from pinpose.centre import refine_silhouette
+
+    xy, toward = _seen_at_an_angle(0.6)
+    plain = fit_circle(xy, 0.8, (10, 60), seed=0)
+    t = toward / np.linalg.norm(toward)
+    assert (plain["centre"] - [3.0, -2.0]) @ t > 0.15  # toward the camera, by about a third of the erosion
+    fit = refine_silhouette(xy, plain, toward)
+    assert np.linalg.norm(fit["centre"] - [3.0, -2.0]) < 0.03
+    assert fit["erosion_mm"] == pytest.approx(0.6, abs=0.05)
+    assert fit["radius"] == pytest.approx(25.0, abs=0.03)
+
+
+def test_no_erosion_leaves_the_circle_and_too_few_far_samples_leave_it_unchanged():
+    from pinpose.centre import refine_silhouette
+
+    xy, toward = _seen_at_an_angle(0.0, seed=1)
+    plain = fit_circle(xy, 0.8, (10, 60), seed=0)
+    fit = refine_silhouette(xy, plain, toward)
+    assert np.linalg.norm(fit["centre"] - plain["centre"]) < 0.02 and fit["erosion_mm"] < 0.03
+    if fit["erosion_mm"] > 0:  # refitted: one parameter more to pin down, the same residuals
+        assert fit["centre_sd_mm"] > plain["centre_sd_mm"]
+    # the camera's half alone: the erosion cannot be told from the centre
+    xy, toward = _seen_at_an_angle(0.6, seed=2)
+    near = xy[(xy - [3.0, -2.0]) @ toward > 0]
+    plain = fit_circle(near, 0.8, (10, 60), seed=0)
+    fit = refine_silhouette(near, plain, toward)
+    assert fit["erosion_mm"] == 0.0 and np.array_equal(fit["centre"], plain["centre"])
+    # an erosion that comes out negative (the far half outside the near half's circle) is no
+    # silhouette's: the plain circle stays
+    xy, toward = _seen_at_an_angle(-0.6, seed=3)
+    plain = fit_circle(xy, 0.8, (10, 60), seed=0)
+    fit = refine_silhouette(xy, plain, toward)
+    assert fit["erosion_mm"] == 0.0 and np.array_equal(fit["centre"], plain["centre"])

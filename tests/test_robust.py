@@ -889,3 +889,21 @@ def test_centre_sd_grows_as_less_of_the_rim_is_seen():
     assert sds[0] < 0.1 < sds[1] < sds[2]
     cut = pts[pts[:, 0] / pts[:, 2] < (c[0] - 0.45 * s["diameter_mm"] / 2) / c[2]]
     assert pinpose.locate(cut, method="robust", segmentation="none").pins[0].quality["centre_sd_mm"] is None
+
+
+def test_a_face_seen_at_an_angle_is_refitted_for_its_silhouettes_erosion(monkeypatch):
+    """A clean simulator scene seen 28° off the pin's axis: the face rim's far half is a
+    silhouette, whose last returns fall short of the rim; the refit finds that erosion and moves
+    the centre back toward the truth. With the refit off (``SILHOUETTE_MIN_DEG`` above any view)
+    the same pin comes back unrefitted, ``rim_erosion_mm`` 0."""
+    from pinpose.synth import make_scene
+
+    sc = make_scene(1, conditions=[], n_joints=1, nthreads=1)
+    truth = np.asarray(sc.truth["pins"][0]["center_mm"])
+    on = pinpose.locate(sc.points, method="robust", segmentation="none").pins[0]
+    monkeypatch.setattr(robust, "SILHOUETTE_MIN_DEG", 181.0)
+    off = pinpose.locate(sc.points, method="robust", segmentation="none").pins[0]
+    assert on.status == off.status == "ok"
+    assert off.quality["rim_erosion_mm"] == 0.0 and 0.05 < on.quality["rim_erosion_mm"] < 0.5
+    err_on, err_off = (float(np.linalg.norm(np.subtract(p.center_mm, truth))) for p in (on, off))
+    assert err_on < err_off - 0.03
