@@ -193,6 +193,54 @@ segmentation; paper with the network).
 """
 
 
+def pairs_md(entries: list[str] | None) -> str:
+    """``NAME=OLD_RUN=NEW_RUN`` robust runs of the same split before and after the last change to
+    the geometry -> its before/after section (stop 28: the face rim's silhouette refit)."""
+    if not entries:
+        return ""
+    import numpy as np  # noqa: PLC0415
+
+    from pinpose.bench.metrics import is_success, summarize  # noqa: PLC0415
+
+    def figures(folder: str) -> tuple:
+        _, recs = read_predictions(folder)
+        rs = recs.get("robust", [])
+        s = summarize(rs)
+        right = [r for r in rs if r.get("status") == "ok" and r.get("errors") and is_success(r, 1.5, 1.5)]
+        mae = np.mean([[abs(r["errors"][k]) for k in "XYZ"] for r in right], axis=0) if right else [np.nan] * 3
+        med = float(np.median([r["errors"]["centre"] for r in right])) if right else float("nan")
+        return s, s["posed"] - s["success"]["1.5/1.5"]["count"], mae, med
+
+    rows = []
+    for e in entries:
+        name, old, new = e.rsplit("=", 2)
+        (so, wo, mo, do), (sn, wn, mn, dn) = figures(old), figures(new)
+        rows.append(f"| {name} | {sn['n']} | {so['success']['1.5/1.5']['count']} → {sn['success']['1.5/1.5']['count']} | "
+                    f"{so['success']['0.5/0.5']['count']} → {sn['success']['0.5/0.5']['count']} | {wo} → {wn} | "
+                    f"{do:.3f} → {dn:.3f} | {' / '.join(f'{x:.3f}' for x in mo)} → {' / '.join(f'{x:.3f}' for x in mn)} |")
+    head = ("| split | pins | success 1.5/1.5 | success 0.5/0.5 | accepted wrong | median centre error of the correct, mm | "
+            "per-axis MAE X / Y / Z of the correct, mm |\n|---|---|---|---|---|---|---|")
+    return f"""## The face rim's silhouette refit (stop 28), before and after
+Seen at an angle, the half of an end face's rim away from the camera is a silhouette in front of
+the plate; a camera's last returns there fall short of the rim (the pixel grid's last hit, mixed
+pixels at the depth jump, an edge filter), and a plain circle fit comes out toward the camera: a
+median 0.22 mm beyond 30° of view angle, 0.03 mm across (docs/pictures/silhouette.png,
+`bench/plot_silhouette.py`). Since stop 28 the face circle is refitted with that erosion
+(`pinpose.centre.refine_silhouette`, `quality.rim_erosion_mm`, docs/CONTRACTS.md); which circles
+are trusted and every other figure stay the plain circle's. Chosen on every split but the test set
+(the cap of 1.5 point spacings on the erosion among five simulated offline), written down with its
+test before two fresh splits were made (seeds 53000, 54000: bold), and kept by it: accepted wrong
+not higher, success at 1.5/1.5 not lower by more than 1, at 0.5/0.5 not by more than 2, the
+median centre error lower, on each of those and the test set. Old: stop 27's code (`5ce5f33`);
+new: stop 28's; same network, `pinpose bench --methods robust --segmentation auto --seed 0`.
+
+{head}
+{chr(10).join(rows)}
+
+![robust's centre error along the camera's direction against the view angle, before and after](pictures/silhouette.png)
+"""
+
+
 def stress_md(entries: list[str] | None) -> str:
     """``NAME=RUN_DIR`` bench runs on copies of a split with camera effects put on them
     (``bench/sensor_stress.py``) -> the stress-test section."""
@@ -240,6 +288,7 @@ def main() -> None:
     ap.add_argument("--stages", default=None, help="bench/locate_stages.py --json-out of a quiet moment")
     ap.add_argument("--splits", nargs="*", default=None, help="NAME=DIR bench folders of robust on other splits (auto segmentation)")
     ap.add_argument("--stress", nargs="*", default=None, help="NAME=DIR bench runs on bench/sensor_stress.py copies")
+    ap.add_argument("--pairs", nargs="*", default=None, help="NAME=OLD_RUN=NEW_RUN robust runs before and after the last geometry change")
     ap.add_argument("--e2e", nargs="*", default=None, help="bench/locate_stages.py --data DIR --segmentation auto --json-out (one or more)")
     a = ap.parse_args()
     auto_md = ""
@@ -382,6 +431,8 @@ Angle between the camera's optical axis and the plate normal (truth.json `view`,
 {auto_md}
 {stages_md(a.stages)}
 {e2e_md(a.e2e)}
+{pairs_md(a.pairs)}
+
 {stress_md(a.stress)}
 ## Tuning of the baselines (seed-7000 split, oracle segmentation)
 FPFH + RANSAC / FPFH + ICP: only the voxel size was tuned (normal radius 2v, FPFH radius 5v with 100

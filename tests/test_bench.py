@@ -281,3 +281,36 @@ def test_sensor_stress_copy_benchmarked_and_tabulated(dataset, tmp_path):
     t = subprocess.run([sys.executable, str(stress), "table", f"quantize=1={tmp_path / 'run'}"],
                        capture_output=True, text=True, timeout=60)
     assert t.returncode == 0 and "| quantize=1 | `robust` | 2 | 100.0% (2) |" in t.stdout
+
+
+def test_plot_silhouette_splits_the_error_along_the_cameras_direction(tmp_path):
+    """bench/plot_silhouette.py: a centre found 0.3 mm toward the camera (in the plate plane) of
+    a plate seen 35 degrees off its normal reads +0.3 along and 0 across, and the picture is drawn."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "plot_silhouette.py"
+    spec = importlib.util.spec_from_file_location("plot_silhouette", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    a = np.radians(35.0)
+    n = np.array([0.0, np.sin(a), np.cos(a)])  # away from the camera
+    c = np.array([0.0, 0.0, 1000.0])
+    sight = -c / 1000.0
+    t = sight - (sight @ n) * n
+    t /= np.linalg.norm(t)
+    e = 0.3 * t
+    rec = {"scene": "scene_0000", "pin_id": 0, "status": "ok", "center_mm": (c + e).tolist(), "normal": n.tolist(),
+           "errors": {"X": e[0], "Y": e[1], "Z": e[2], "Rx": 0.0, "Ry": 0.0, "Rz": 0.0, "centre": 0.3, "normal": 0.0}}
+    along, across, view = mod.along_camera(rec)
+    assert along == pytest.approx(0.3, abs=1e-6) and across == pytest.approx(0.0, abs=1e-6)
+    assert view == pytest.approx(35.0, abs=0.05)  # of the found centre
+    for name in ("old", "new"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "predictions-robust.jsonl").write_text(json.dumps(rec) + "\n")
+    r = subprocess.run([sys.executable, str(path), f"{tmp_path / 'old'}={tmp_path / 'new'}", "--out", str(tmp_path / "s.png")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "s.png").stat().st_size > 1000 and "| 30-90 deg | 1 | +0.300 / +0.300 |" in r.stdout
+    bad = subprocess.run([sys.executable, str(path), f"{tmp_path / 'old'}={tmp_path}", "--out", str(tmp_path / "t.png")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 1 and bad.stderr.startswith("error:") and not (tmp_path / "t.png").exists()
