@@ -527,8 +527,9 @@ def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: 
     -------
     dict with ``fit`` (:func:`pinpose.centre.fit_circle`'s result on the rim samples kept, or
     None), ``silhouette`` (that circle refitted with its far half's erosion, or None where it was
-    not tried: no ``camera_uvw``, a frontal view; ``erosion_mm`` 0 where the fit was kept), ``outer`` (the outer face points, the rim among them), ``bins`` (the sectors),
-    ``w_face`` (the face's median height), ``rim_uv`` (the face's points, the chamfer's pulled in),
+    not tried: no ``camera_uvw``, a frontal view; ``erosion_mm`` 0 where the fit was kept),
+    ``outer`` (the outer face points, the rim among them), ``bins`` (the sectors), ``w_face`` (the
+    face's median height), ``rim_uv`` (the face's points, the chamfer's pulled in),
     ``covered_share`` and ``edge_share`` (None without ``bounds``): the shares of rim samples
     dropped as covered and at the image's edge, and ``short_share`` (:func:`rim_short_share` of the
     samples kept).
