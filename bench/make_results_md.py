@@ -183,10 +183,9 @@ fill of 0.5, `quality.geometry_only`) was written down before seeds 47000 (every
 over its chamfer and a thick washer (the face is a flat layer as smooth as the washer's top below
 it, `pinpose.pin.FACE_CORE_RATIO`; found on 41000, where a washer's top had been accepted 3.6 mm
 off), written down before seeds 49000 and 50000 (every condition) were made: there it changed no
-record. Every row below ran with stop 26's code; on all the other splits the one outcome it moved
-is 41000's washer, now the face (0.4 mm off), and the test set's poses and statuses are the same as
-stop 25's (robust with the network, with and without `--further-joints`, and with the oracle
-segmentation; paper with the network).
+record. Stop 28 refits the face rim's circle for its far half's silhouette erosion (its section
+below, with every split before and after), written down before seeds 53000 (the standard family)
+and 54000 (light pins) were made. Every row below ran with stop 28's code.
 
 {head}
 {chr(10).join(rows)}
@@ -264,7 +263,8 @@ filters found on the `outliers` copy were withdrawn by their pre-registered test
 docs/model-card.md). Rows named `test, ...` are the test set's, `fresh 51000` a split made at
 stop 27 (`pinpose synth --seed 51000`), `light 43000` the light pins of seed 43000 (24-40 mm pins,
 the 3 MP camera), the others the first 100 scenes of development seed 8600 (`base`: those scenes
-as they are).
+as they are). These ran stop 27's code, but the rows marked *stop 28*: the face rim's silhouette
+refit (its own section above) recovers part of what an edge filter takes.
 
 {table_md(entries)}
 
