@@ -184,7 +184,7 @@ def silhouette_weight(xy: np.ndarray, centre: np.ndarray, toward: np.ndarray) ->
 
 
 def refine_silhouette(xy: np.ndarray, fit: dict, toward: np.ndarray, max_erosion_mm: float = 1.0,
-                      min_samples: int = 5) -> dict:
+                      min_samples: int = 5) -> dict | None:
     """Refit a rim circle whose far side is a silhouette, eroded by the camera.
 
     Seen at an angle, a face's rim is two different edges: on the half toward the camera the face
@@ -207,8 +207,9 @@ def refine_silhouette(xy: np.ndarray, fit: dict, toward: np.ndarray, max_erosion
 
     Returns
     -------
-    dict : ``fit`` with ``centre``, ``radius``, ``rms`` and ``centre_sd_mm`` of the eroded fit
-        (the last from the 4×4 covariance: larger, as it should be) and ``erosion_mm`` (``δ``).
+    dict or None : ``fit`` with ``centre``, ``radius``, ``rms`` and ``centre_sd_mm`` of the eroded
+        fit (the last from the 4×4 covariance) and ``erosion_mm`` (``δ``); ``fit`` itself with
+        ``erosion_mm`` 0 where it is kept; None for no ``fit``.
     """
     if fit is None:
         return None
