@@ -26,6 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pinpose.bench.metrics import is_success  # noqa: E402
+from pinpose.bench.runner import read_predictions  # noqa: E402
 
 
 def along_camera(record: dict) -> tuple[float, float, float]:
@@ -44,12 +45,14 @@ def along_camera(record: dict) -> tuple[float, float, float]:
     return float(e_in @ t), float(np.linalg.norm(e_in - (e_in @ t) * t)), view
 
 
+def robust_records(run: Path) -> dict:
+    """A finished run's robust records by (scene, pin id) (:func:`pinpose.bench.runner.read_predictions`)."""
+    return {(r["scene"], r.get("pin_id")): r for r in read_predictions(run)[1]["robust"]}
+
+
 def pairs(old: Path, new: Path) -> list[tuple[tuple, tuple]]:
     """The along/across/view triples of the pins both runs accepted correct, old and new."""
-    def load(run: Path) -> dict:
-        with open(run / "predictions-robust.jsonl") as f:
-            return {(r["scene"], r.get("pin_id")): r for r in map(json.loads, f)}
-    a, b = load(old), load(new)
+    a, b = robust_records(old), robust_records(new)
     out = []
     for k, ra in a.items():
         rb = b.get(k)
@@ -72,8 +75,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {p!r} is not OLD=NEW", file=sys.stderr)
             return 1
         for run in (old, new):
-            if not (Path(run) / "predictions-robust.jsonl").is_file():
-                print(f"error: {run} holds no predictions-robust.jsonl (a `pinpose bench` run with robust)", file=sys.stderr)
+            info = Path(run) / "run.json"
+            if not info.is_file() or "robust" not in json.loads(info.read_text()).get("methods", []):
+                print(f"error: {run} is no finished `pinpose bench` run of robust (run.json, predictions-robust.jsonl)",
+                      file=sys.stderr)
                 return 1
         rows += pairs(Path(old), Path(new))
     if not rows:

@@ -307,6 +307,7 @@ def test_plot_silhouette_splits_the_error_along_the_cameras_direction(tmp_path):
     for name in ("old", "new"):
         (tmp_path / name).mkdir()
         (tmp_path / name / "predictions-robust.jsonl").write_text(json.dumps(rec) + "\n")
+        (tmp_path / name / "run.json").write_text(json.dumps({"methods": ["robust"]}))
     r = subprocess.run([sys.executable, str(path), f"{tmp_path / 'old'}={tmp_path / 'new'}", "--out", str(tmp_path / "s.png")],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
