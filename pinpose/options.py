@@ -65,6 +65,12 @@ class LocateOptions(BaseModel):
         refused ``TOO_SMALL`` (a bolt's or a rod's end). Default 21: pins of 24 mm and more; the
         circle fits take faces down to 7 mm in radius, so pins under about 18 mm are not located.
         Raise it to the smallest pin of the cell to refuse larger bolts too.
+    strays : {"auto", "on", "off"}
+        Stray returns (points floating alone off the surfaces: a camera's outlier filter off).
+        ``"auto"`` (default): dropped, before every other stage, from a scan that holds markedly
+        more of them than the scenes the network learnt on (:mod:`pinpose.strays`; the result's
+        ``stray_share`` and ``stray_points`` say what was found and dropped); ``"on"``: dropped
+        whatever their share; ``"off"``: kept.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -85,6 +91,7 @@ class LocateOptions(BaseModel):
     further_joints: bool = False
     segment_search: bool = True
     min_pin_diameter_mm: float = Field(MIN_PIN_DIAMETER_MM, ge=0.0)
+    strays: Literal["auto", "on", "off"] = "auto"
 
     @field_validator("slice_thickness_mm", "ransac_threshold_mm")
     @classmethod

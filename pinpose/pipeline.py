@@ -19,7 +19,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import centre, confidence, frame, pin, plane
+from . import centre, confidence, frame, pin, plane, strays
 from .errors import PinposeError
 from .io import check_points
 from .options import LocateOptions, make_options
@@ -129,9 +129,10 @@ def load_segmenter(opts: LocateOptions) -> None:
     get_model(opts.weights)
 
 
-def segment_scene(points: np.ndarray, opts: LocateOptions, info: dict | None = None) -> np.ndarray:
+def segment_scene(points: np.ndarray, opts: LocateOptions, info: dict | None = None,
+                  voxels: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Labels (0 background, 1 plate, 2 pin) of every point, by the shipped network or ``opts.weights``
-    (``info``: see :func:`pinpose.segment.segment_points`)."""
+    (``info``, ``voxels``: see :func:`pinpose.segment.segment_points`)."""
     try:
         from .segment import segment_points
     except ImportError as exc:  # pragma: no cover - only without the segmentation package
@@ -139,7 +140,7 @@ def segment_scene(points: np.ndarray, opts: LocateOptions, info: dict | None = N
     req = SEGMENT_REQUESTS.get(opts.method, SegmentRequest())
     origins = opts.segment_origins if opts.segment_origins is not None else req.origins
     return segment_points(points, weights=opts.weights, seed=opts.seed, origins=origins, refine=req.refine,
-                          search=opts.segment_search, info=info)
+                          search=opts.segment_search, info=info, strays=opts.strays, voxels=voxels)
 
 
 def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None, **options) -> LocateResult:
@@ -175,12 +176,18 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
     t0 = time.perf_counter()
     pts = check_points(points_mm)
     n_in = len(pts)
-    labels, seg_info = None, {}
+    labels, seg_info, warnings = None, {}, []
+    with timer.stage("strays"):  # a camera's stray returns, dropped where the scan holds them
+        flt = strays.filter_cloud(pts, opts.strays, opts.seed)
+    if flt.active and not flt.keep.all():
+        pts = pts[flt.keep]
+        warnings.append(f"stray returns: about {100 * flt.share:.1f} % of the points float alone off the "
+                        f"surfaces; {n_in - len(pts)} dropped (is the camera's outlier filter off?)")
     if opts.segmentation == "auto":
         with timer.stage("model"):  # loading and the first pass: once per process and weights file
             load_segmenter(opts)
         with timer.stage("segment"):
-            labels = segment_scene(pts, opts, seg_info)
+            labels = segment_scene(pts, opts, seg_info, voxels=(flt.voxels, flt.inverse))
     fn = METHODS[opts.method]
     takes_labels = _takes(fn, "labels")
     if labels is not None and (labels > 0).sum() < 3 and not takes_labels:
@@ -204,7 +211,8 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
             if p.reason and f.get("quality"):
                 p.reason_detail = confidence.why(f["quality"], opts.min_pin_diameter_mm) or None
     timer.ms["total"] = (time.perf_counter() - t0) * 1e3
-    return LocateResult(method=opts.method, pins=pins, timing_ms=timer.ms, n_points=n_in)
+    return LocateResult(method=opts.method, pins=pins, timing_ms=timer.ms, n_points=n_in, warnings=warnings,
+                        stray_share=round(flt.share, 5), stray_points=n_in - len(pts))
 
 
 def _takes(fn: MethodFn, name: str) -> bool:

@@ -62,6 +62,10 @@ class LocateResult(BaseModel):
     timing_ms: dict[str, float]
     n_points: int = 0
     warnings: list[str] = Field(default_factory=list)
+    #: the estimated share of the scan's points that are stray returns (:mod:`pinpose.strays`), and
+    #: how many points were dropped as such (0 unless the share says the scan holds them)
+    stray_share: float = 0.0
+    stray_points: int = 0
 
 
 def make_pin_pose(center_mm: np.ndarray, rotation: np.ndarray, quality: dict, pin_id: int = 0,

@@ -39,7 +39,8 @@ def test_locate_json(files, scene):
     pin = d["pins"][0]
     assert np.linalg.norm(np.subtract(pin["center_mm"], scene["center_mm"])) < 0.5
     assert np.allclose(pin["base"]["center_mm"], pin["center_mm"])
-    assert "load" in d["timing_ms"]
+    assert "load" in d["timing_ms"] and "strays" in d["timing_ms"]
+    assert d["stray_points"] == 0 and 0 <= d["stray_share"] < 0.006 and d["warnings"] == []  # a clean scan
 
 
 def test_locate_table_and_metres(files, scene):
@@ -56,6 +57,7 @@ def test_locate_table_and_metres(files, scene):
         (["--pin-range", "20:40", "--slice-thickness", "0"], "BAD_ARGUMENT", 2),
         (["--pin-range", "20:40", "--ransac-threshold", "-1"], "BAD_ARGUMENT", 2),
         (["--pin-range", "abc"], "BAD_ARGUMENT", 2),
+        (["--pin-range", "20:40", "--strays", "sometimes"], "BAD_ARGUMENT", 2),
         (["--pin-range", "300:400"], "NO_PIN", 3),
     ],
 )

@@ -113,7 +113,8 @@ def test_each_method_asks_the_network_for_its_origins(monkeypatch):
 
     seen = []
     monkeypatch.setattr(pinpose.segment, "segment_points",
-                        lambda pts, weights=None, seed=0, origins=None, refine=True, search=None, info=None:
+                        lambda pts, weights=None, seed=0, origins=None, refine=True, search=None, info=None,
+                        strays="auto", voxels=None:
                         seen.append((origins, refine, search)) or np.zeros(len(pts), np.uint8))
     pts = np.zeros((10, 3))
     import pinpose.robust  # noqa: F401  (registers robust)

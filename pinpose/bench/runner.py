@@ -55,6 +55,7 @@ class BenchConfig:
     weights: Optional[str] = None
     further_joints: bool = False
     segment_search: bool = True
+    strays: str = "auto"
     scenes: list[str] = field(default_factory=list)
 
 
@@ -143,11 +144,12 @@ TAKES_FURTHER_JOINTS = frozenset({"robust"})
 
 
 def method_options(method: str, pin: dict, segmentation: str, seed: int, weights: Optional[str],
-                   further_joints: bool = False, segment_search: bool = True) -> dict:
+                   further_joints: bool = False, segment_search: bool = True, strays: str = "auto") -> dict:
     """What the bench tells a method about a pin: the paper its range, the baselines their model,
     pinpose's robust method nothing (it finds the end face itself; ``further_joints`` is passed
-    to it; ``segment_search`` to every method, as :class:`~pinpose.options.LocateOptions` has it)."""
-    opts = dict(segmentation=segmentation, seed=seed, weights=weights, segment_search=segment_search)
+    to it; ``segment_search`` and ``strays`` to every method, as :class:`~pinpose.options.LocateOptions`
+    has them)."""
+    opts = dict(segmentation=segmentation, seed=seed, weights=weights, segment_search=segment_search, strays=strays)
     if further_joints and method in TAKES_FURTHER_JOINTS:
         opts["further_joints"] = True
     if method in NEEDS_PIN_RANGE:
@@ -158,7 +160,8 @@ def method_options(method: str, pin: dict, segmentation: str, seed: int, weights
 
 
 def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
-              weights: Optional[str] = None, further_joints: bool = False, segment_search: bool = True) -> list[dict]:
+              weights: Optional[str] = None, further_joints: bool = False, segment_search: bool = True,
+              strays: str = "auto") -> list[dict]:
     """Every method on every pin of one scene; one record per (pin, method)."""
     from ..pipeline import locate
     from .metrics import pose_errors
@@ -189,7 +192,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
         else:
             pts = scene["points"]
         for m in methods:
-            opts = method_options(m, tp, segmentation, seed, weights, further_joints, segment_search)
+            opts = method_options(m, tp, segmentation, seed, weights, further_joints, segment_search, strays)
             key = (m, segmentation == "none" and pid)  # a whole-scene, range-free run serves every pin
             try:
                 if key not in cache or "pin_range_mm" in opts or "model_dims_mm" in opts:
@@ -221,6 +224,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
                 "euler_deg": p.euler_deg.model_dump(), "confidence": p.confidence,
                 "timing_ms": {**res.timing_ms}, "load_ms": load_ms, "n_points": len(pts),
                 "n_pins_returned": len(res.pins), "conditions": conds,
+                "stray_share": res.stray_share, "stray_points": res.stray_points,
                 "quality": _small(p.quality),
             }
             rec["errors"] = pose_errors(p.center_mm, p.normal, tp)
@@ -231,7 +235,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
         for m in methods:
             # every pin out of view: the methods that need nothing of a pin still run once, so an
             # accepted pose on this scene is counted
-            opts = method_options(m, {}, segmentation, seed, weights, further_joints, segment_search) \
+            opts = method_options(m, {}, segmentation, seed, weights, further_joints, segment_search, strays) \
                 if m not in NEEDS_PIN_RANGE | NEEDS_MODEL else None
             if opts is not None and truth["pins"] and len(hidden) == len(truth["pins"]):
                 try:
@@ -455,11 +459,12 @@ def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[in
         if cfg.workers == 1 and not CRASH_PRONE & set(methods):
             for i, s in enumerate(scenes):
                 take(run_scene(str(s), methods, cfg.segmentation, cfg.seed, cfg.weights, cfg.further_joints,
-                               cfg.segment_search), s.name, i + 1)
+                               cfg.segment_search, cfg.strays), s.name, i + 1)
         else:
             threads = max(1, (os.cpu_count() or 1) // cfg.workers)
             scene_job = partial(run_scene, segmentation=cfg.segmentation, seed=cfg.seed, weights=cfg.weights,
-                                further_joints=cfg.further_joints, segment_search=cfg.segment_search)
+                                further_joints=cfg.further_joints, segment_search=cfg.segment_search,
+                                strays=cfg.strays)
 
             def crashed(folder: str) -> list[dict]:
                 # the scene killed its process twice: each method alone, so a crashing method loses only its records

@@ -26,6 +26,7 @@ def bench_cmd(
     seed: int = typer.Option(0, "--seed", help="Seed of every method's random steps (ablations: the first scene seed)."),
     further_joints: bool = typer.Option(False, "--further-joints", help="robust, --segmentation auto: pinpose locate --further-joints (the whole cloud searched too, pins found there confirmed by the network)."),
     segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="--segmentation auto: pinpose locate --segment-search (the default) or --no-segment-search, for every method."),
+    strays: str = typer.Option("auto", "--strays", help="pinpose locate --strays (auto, on, off) for every method."),
     scenes: int = typer.Option(0, "--scenes", help="Ablations: scenes drawn (0: the ablation's default)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
 ) -> None:
@@ -36,6 +37,8 @@ def bench_cmd(
 
     console = Console(stderr=True)
     names = tuple(m.strip() for m in methods.split(",") if m.strip())
+    if strays not in ("auto", "on", "off"):
+        raise PinposeError("BAD_ARGUMENT", f"--strays must be auto, on or off, got {strays!r}")
     if limit is not None and limit < 1:
         raise PinposeError("BAD_ARGUMENT", f"--limit must be >= 1, got {limit}")
     if ablation is not None:
@@ -54,7 +57,7 @@ def bench_cmd(
 
     cfg = BenchConfig(data=str(data), methods=names, segmentation=segmentation, seed=seed, workers=workers, limit=limit,
                       weights=str(weights) if weights else None, further_joints=further_joints,
-                      segment_search=segment_search)
+                      segment_search=segment_search, strays=strays)
     if progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 

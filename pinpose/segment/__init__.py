@@ -17,7 +17,8 @@ BACKGROUND, PLATE, PIN = 0, 1, 2
 
 
 def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int = 0, origins: int | None = None,
-                   refine: bool = True, search: bool | None = None, info: dict | None = None) -> np.ndarray:
+                   refine: bool = True, search: bool | None = None, info: dict | None = None,
+                   strays: str = "auto", voxels: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Labels (uint8, 0 background, 1 plate, 2 pin) for every point of an (N, 3) mm cloud.
 
     ``weights``: a ``.safetensors`` (or training ``.pt``) file; default the shipped weights.
@@ -31,13 +32,35 @@ def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int 
     (:func:`pinpose.segment.infer.searched_views`); None: the default, on
     (:data:`pinpose.segment.infer.DEFAULT_SEARCH`).
     ``info``: if a dict, filled as :func:`pinpose.segment.infer.segment` fills it (timings, joints,
-    the 2 mm voxels the labels were decided on).
+    the 2 mm voxels the labels were decided on), and with ``stray_share`` and ``stray_points``
+    (how many were dropped).
+    ``strays``: ``"auto"`` (default), ``"on"``, ``"off"``: a scan with stray returns (a camera's
+    outlier filter off) has them dropped before the network (:func:`pinpose.strays.filter_cloud`);
+    they are labelled background. ``voxels``: the cloud's 2 mm voxels, made by the caller (who
+    dropped the strays already); ``strays`` is then not looked at.
     The model is loaded once per weights file and cached. Raises
     :class:`pinpose.errors.PinposeError` for bad input or missing weights.
     """
     from .infer import segment  # noqa: PLC0415  (torch is heavy: import on first use)
 
-    return segment(points_mm, weights=weights, seed=seed, origins=origins, refine=refine, search=search, info=info)
+    if voxels is not None:
+        return segment(points_mm, weights=weights, seed=seed, origins=origins, refine=refine, search=search,
+                       voxels=voxels, info=info)
+    from ..strays import filter_cloud  # noqa: PLC0415
+
+    pts = np.asarray(points_mm, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or not len(pts) or not np.isfinite(pts).all():
+        return segment(pts, weights=weights, seed=seed, info=info)  # its own clear error
+    flt = filter_cloud(pts, strays, seed)
+    if info is not None:
+        info["stray_share"], info["stray_points"] = flt.share, int((~flt.keep).sum())
+    if not flt.active:
+        return segment(pts, weights=weights, seed=seed, origins=origins, refine=refine, search=search,
+                       voxels=(flt.voxels, flt.inverse), info=info)
+    out = np.zeros(len(pts), np.uint8)  # stray returns are background
+    out[flt.keep] = segment(pts[flt.keep], weights=weights, seed=seed, origins=origins, refine=refine,
+                            search=search, voxels=(flt.voxels, flt.inverse), info=info)
+    return out
 
 
 __all__ = ["BACKGROUND", "PIN", "PLATE", "segment_points"]

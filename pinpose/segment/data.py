@@ -207,15 +207,19 @@ def coarse_voxel_size(points: np.ndarray, n_points: int = N_POINTS, min_voxel: f
     return v
 
 
-def scene_pools(points_mm: np.ndarray, n_points: int = N_POINTS, return_inverse: bool = False):
+def scene_pools(points_mm: np.ndarray, n_points: int = N_POINTS, return_inverse: bool = False,
+                voxels: tuple[np.ndarray, np.ndarray] | None = None):
     """The two point pools a scene is seen through, as indices into ``points_mm``.
 
     Returns ``(fine_pool, coarse_pool, coarse_voxel_mm)``: ``fine_pool`` is the scene
     voxelized at ``FINE_VOXEL_MM`` (fine crops are cut from it), ``coarse_pool`` that pool
     voxelized again at the coarse voxel size. Same function in training and inference.
     With ``return_inverse`` a fourth array: the fine-pool voxel of every input point.
+    ``voxels``: ``(fine_pool, inverse)`` already made (:func:`pinpose.strays.filter_cloud`).
     """
-    if return_inverse:
+    if voxels is not None:
+        fine, inv = voxels
+    elif return_inverse:
         fine, inv = voxel_downsample(points_mm, FINE_VOXEL_MM, return_inverse=True)
     else:
         fine = voxel_downsample(points_mm, FINE_VOXEL_MM)

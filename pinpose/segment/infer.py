@@ -258,6 +258,7 @@ def segment(
     origin_stride: int = 2,
     refine: bool = True,
     search: bool | None = None,
+    voxels: tuple[np.ndarray, np.ndarray] | None = None,
     info: dict | None = None,
 ) -> np.ndarray:
     """One label per input point (uint8: 0 background, 1 plate, 2 pin), in input order.
@@ -292,6 +293,8 @@ def segment(
         calls the face pin there (at most ``SEARCH_MAX_CROPS``), and the local plates of the pins
         the network confirms are the refinement's first planes (:func:`searched_views`).
     threads : torch intra-op threads for this call (default :func:`default_threads`).
+    voxels : the scene's 2 mm voxels already made, ``(first point of each, voxel of every point)``
+        (:func:`pinpose.strays.filter_cloud` makes them); None: voxelized here.
     info : if a dict, filled with timings (ms), the joint centres found, the 2 mm voxels the
         labels were decided on (``pool_index``: the first point of each voxel; ``pool_inverse``:
         the voxel of every input point) and the search's ``plates`` (what ``refine_labels`` got,
@@ -316,7 +319,7 @@ def segment(
     t0 = time.perf_counter()
 
     with torch_threads(threads or default_threads()):
-        fine_pool, coarse_pool, cvox, inv = D.scene_pools(pts, n_points, return_inverse=True)
+        fine_pool, coarse_pool, cvox, inv = D.scene_pools(pts, n_points, return_inverse=True, voxels=voxels)
         pool = pts[fine_pool]  # the scene at FINE_VOXEL_MM: labels are decided here
         cview = D.coarse_view_from_pool(pts, coarse_pool, n_points, rng, cvox)
         t["prepare"] = time.perf_counter() - t0

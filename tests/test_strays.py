@@ -1,0 +1,120 @@
+"""Stray returns: found by their empty 3x3x3 blocks, dropped only from a scan that holds them."""
+
+import numpy as np
+import pytest
+
+import pinpose
+from pinpose import strays
+from pinpose.segment.data import FINE_VOXEL_MM, voxel_downsample
+from pinpose.testing import analytic_scene
+
+
+def _with_stray_returns(points, fraction, seed):
+    """``fraction`` of the points moved up to 60 mm along their rays (a camera without an outlier
+    filter); also which were moved well off every surface (more than 10 mm)."""
+    rng = np.random.default_rng(seed)
+    pick = rng.random(len(points)) < fraction
+    z = points[:, 2].copy()
+    z[pick] += rng.uniform(-60.0, 60.0, int(pick.sum()))
+    moved = points * (z / points[:, 2])[:, None]
+    return moved, pick, pick & (np.abs(z - points[:, 2]) > 10.0)
+
+
+def test_stray_points_are_the_isolated_ones():
+    rng = np.random.default_rng(0)
+    g = np.stack(np.meshgrid(np.arange(0, 60, 1.2), np.arange(0, 60, 1.2)), -1).reshape(-1, 2)
+    surface = np.column_stack([g, rng.normal(0, 0.3, len(g))])  # a plane sampled at 1.2 mm
+    surface = surface[rng.random(len(surface)) > 0.45]  # 45 % dropout
+    stray = np.column_stack([rng.uniform(0, 60, (30, 2)), rng.uniform(15, 60, 30)])  # far off it
+    pts = np.vstack([surface, stray])
+    mask = strays.stray_points(pts)
+    assert not mask[: len(surface)].any() and mask[len(surface):].mean() > 0.9
+    # block_counts against a brute-force count of the 3x3x3 blocks
+    cell = np.floor((pts - pts.min(0)) / 3.0).astype(int)
+    brute = np.array([(np.abs(cell - c).max(1) <= 1).sum() for c in cell[::37]])
+    assert np.array_equal(strays.block_counts(pts, 3.0)[::37], brute)
+    assert np.array_equal(mask, strays.block_counts(pts, 3.0) < 3)  # the shortcut, the same answer
+    w = rng.integers(1, 4, len(pts))  # weighted: a voxel stands for its points
+    assert np.array_equal(strays.stray_points(pts, weights=w), strays.block_counts(pts, 3.0, weights=w) < 3)
+    assert strays.stray_points(np.zeros((0, 3))).shape == (0,)
+    # a cloud thinned to 7 mm before it came here: every point looks alone, so none is called stray
+    sparse = np.column_stack([rng.uniform(0, 600, (5000, 2)), np.zeros(5000)])
+    assert not strays.stray_points(sparse).any()
+
+
+def test_a_scan_with_stray_returns_has_them_dropped_and_a_clean_one_is_untouched():
+    s = analytic_scene(seed=2, tilt_deg=(15.0, 5.0, 0.0), width=960, height=720)
+    clean = strays.filter_cloud(s["points"])
+    assert not clean.active and clean.keep.all() and clean.share < strays.STRAY_SHARE_MAX
+    vox, inv = voxel_downsample(s["points"], FINE_VOXEL_MM, return_inverse=True)
+    assert np.array_equal(clean.voxels, vox) and np.array_equal(clean.inverse, inv)  # the segmentation's own pool
+
+    pts, pick, far = _with_stray_returns(s["points"], 0.01, seed=2)
+    f = strays.filter_cloud(pts)
+    assert f.active and 0.006 < f.share < 0.015  # about the 1 % moved (those moved little stay on a surface)
+    assert (~f.keep[far]).mean() > 0.85 and f.keep[~pick].mean() > 0.998
+    # the voxels come with the kept points: each kept point's voxel holds it, first point first
+    kept = pts[f.keep]
+    assert len(f.inverse) == len(kept) and f.inverse.max() == len(f.voxels) - 1
+    key = np.floor((pts - pts.min(0)) / FINE_VOXEL_MM).astype(np.int64)[f.keep]
+    assert np.array_equal(key[f.voxels][f.inverse], key)
+    first = np.full(len(f.voxels), len(kept))
+    np.minimum.at(first, f.inverse, np.arange(len(kept)))
+    assert np.array_equal(first, f.voxels)
+    # the modes: off keeps them (and does not look), on drops them whatever their share
+    off = strays.filter_cloud(pts, mode="off")
+    assert not off.active and off.keep.all() and off.share == 0.0
+    on = strays.filter_cloud(s["points"], mode="on")
+    assert on.active and on.keep.mean() > 0.99
+    # deterministic: the share's sample takes the seed
+    assert strays.filter_cloud(pts, seed=3).share == strays.filter_cloud(pts, seed=3).share
+    with pytest.raises(ValueError):
+        strays.has_strays(0.1, "sometimes")
+
+
+def test_a_sparse_cloud_is_never_filtered():
+    rng = np.random.default_rng(1)
+    sparse = np.column_stack([rng.uniform(-600, 600, (30000, 2)), np.full(30000, 800.0)])  # 7 mm apart
+    f = strays.filter_cloud(sparse, mode="on")
+    assert not f.active and f.keep.all() and f.share == 0.0
+
+
+def test_locate_drops_stray_returns_and_says_so():
+    """1 % of a 0.7-megapixel scan's points floating off the surfaces: locate drops them before the
+    pin search, says how many in the result, warns, and the pose is as exact as without them;
+    with ``strays="off"`` the pin is lost among them."""
+    s = analytic_scene(seed=3, tilt_deg=(20, 5, 10), diameter_mm=55, protrusion_mm=30, width=960, height=720)
+    pts, _, far = _with_stray_returns(s["points"], 0.01, seed=3)
+    res = pinpose.locate(pts, method="robust", segmentation="none")
+    assert res.stray_points >= far.sum() * 0.85 and res.stray_share > strays.STRAY_SHARE_MAX
+    assert res.n_points == len(pts) and any("stray returns" in w for w in res.warnings)
+    p = res.pins[0]
+    assert p.status == "ok" and np.linalg.norm(np.subtract(p.center_mm, s["center_mm"])) < 0.2
+    assert "stray_share" in res.model_dump() and "stray_points" in res.model_dump()
+    plain = pinpose.locate(s["points"], method="robust", segmentation="none")
+    assert plain.stray_points == 0 and plain.warnings == [] and plain.stray_share < strays.STRAY_SHARE_MAX
+    try:  # kept, they join the off-plate groups and stand over the face
+        found = pinpose.locate(pts, method="robust", segmentation="none", strays="off").pins
+    except pinpose.PinposeError as exc:
+        assert exc.code == "NO_PIN"
+        found = []
+    assert not any(q.status == "ok" and np.linalg.norm(np.subtract(q.center_mm, s["center_mm"])) < 1.5 for q in found)
+    with pytest.raises(pinpose.PinposeError) as e:
+        pinpose.locate(pts, method="robust", segmentation="none", strays="maybe")
+    assert e.value.code == "BAD_ARGUMENT"
+
+
+def test_the_shipped_network_finds_the_pin_among_stray_returns():
+    """With the network: the stray points are labelled background, the pin's points pin."""
+    from pinpose.segment import segment_points
+    from pinpose.segment.infer import default_weights_path
+
+    if not default_weights_path().exists():
+        pytest.skip("no shipped weights in this checkout")
+    s = analytic_scene(seed=4, tilt_deg=(10.0, -5.0, 0.0), width=960, height=720)
+    pts, pick, far = _with_stray_returns(s["points"], 0.01, seed=4)
+    info = {}
+    lab = segment_points(pts, info=info)
+    assert lab.shape == (len(pts),) and info["stray_points"] > 0.85 * far.sum()
+    pin = (s["labels"] == 2) & ~pick
+    assert (lab[pin] == 2).mean() > 0.9 and (lab[far] == 0).mean() > 0.95
