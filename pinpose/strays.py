@@ -2,16 +2,18 @@
 
 A structured-light camera's false phase matches put single points in front of and behind the
 steel. Off a surface each is alone in space: its 3×3×3 block of small cells holds only itself,
-where a surface puts tens of points into the same block even at a sparse camera's pixel
-spacing. :func:`stray_points` is that test; :func:`stray_share` its share of a scene's 2 mm
-voxels, which says whether the scan holds stray returns at all.
+where a surface puts several points into the same block even at a sparse camera's pixel spacing.
+:func:`stray_points` is that test (on the segmentation's 2 mm voxels); :func:`scan` measures the
+share of a scan's points that are alone in blocks of coarser cells (a dark or far surface's sparse
+returns are alone at 2 mm but not at 4 mm), which says whether the scan holds stray returns at all;
+:func:`filter_cloud` drops them when it does.
 
 The segmentation network learnt its scenes with the simulator's own few isolated points (flying
-pixels at depth edges) and reads a scene worse when they are taken out (stop 27: test mIoU
-97.16 → 96.79 %); with 1 % stray returns it finds no pin in some scenes. So the pipeline drops
-stray points only from a scan that holds markedly more of them than any scene the network
-learnt on (:func:`has_strays`, ``LocateOptions.strays``): the network's input then looks like
-what it learnt on, and a scan from a camera with its outlier filter on is untouched.
+pixels at depth edges, sparse dark surfaces) and reads a scene worse when they are taken out
+(stop 27: test mIoU 97.16 → 96.79 %); with 1 % stray returns it finds no pin in some scenes. So
+the pipeline drops stray points only from a scan that holds markedly more of them than the scenes
+the network learnt on (:func:`has_strays`, ``LocateOptions.strays``): the network's input then
+looks like what it learnt on, and a scan from a camera with its outlier filter on is untouched.
 """
 
 from __future__ import annotations
@@ -27,18 +29,23 @@ from .arrays import col_max, col_min
 #: dropout puts tens of points in a block of 2–3 mm cells; a stray return at 1 % of a scene is
 #: alone in it.
 STRAY_MIN_POINTS = 3
-#: The cells of the test on the segmentation's 2 mm pool (its voxels) and on the robust search's
-#: off-plate points (3 mm: the points themselves, not voxels)
-STRAY_CELL_MM = 3.0
+#: The cells of the test that picks the stray points: the segmentation's 2 mm voxels (a stray
+#: return takes one of its own, and weighs in the network's coarse view as a surface voxel does)
+STRAY_CELL_MM = 2.0
 #: The test stands down in a cloud too sparse for it: its median block holds fewer than this many
 #: times ``STRAY_MIN_POINTS`` (a scan thinned to a few mm before it came here would be all "stray")
 STRAY_DENSE_FACTOR = 4
-#: A scan holds stray returns when more than this share of its points lie in stray 2 mm voxels
-#: (:func:`has_strays`). Chosen on 198 development scenes of the simulator (10 splits, both pin
-#: families, every camera preset; stop 29): without stray returns the share's median is 0.1 %,
-#: 99 % of the scenes lie under 0.6 % (the largest 0.82 %: clutter and far); with 1 % of the points
-#: moved up to 60 mm along their rays every scene lay at 0.74 % or more, with 0.5 % at 0.43-1.28 %.
-STRAY_SHARE_MAX = 0.006
+#: A scan holds stray returns when more than this share of its points are alone in their block of
+#: ``SHARE_CELL_MM`` cells (:func:`has_strays`). Chosen on 874 development scenes of the simulator
+#: (27 splits, both pin families, every camera preset) and two development copies with 1 % of the
+#: points moved up to 60 mm along their rays (200 scenes; stop 29): without stray returns the
+#: share's median is 0.04 %, 8 scenes (0.9 %, all far and dark: sparse returns) lie above 0.35 %;
+#: with them every scene lay at 0.41 % or more (median 0.75 %).
+STRAY_SHARE_MAX = 0.0035
+#: The share is measured with blocks of 3×3×3 cells of this size: stray returns float far enough
+#: off the surfaces to be alone in them, while a dark or far surface's sparse returns (alone in a
+#: block of 2 mm cells: the 2 mm share of such clean scenes reached 2.5 %) have neighbours there
+SHARE_CELL_MM = 4.0
 #: Input points sampled for the share (:func:`scan`): its standard error at a share of 1 % is
 #: about 0.1 %; the exact test of every voxel runs only where the share says it is needed
 SHARE_SAMPLES = 8000
@@ -162,7 +169,8 @@ class Strays(NamedTuple):
 
 
 def scan(pool_mm: np.ndarray, counts: np.ndarray, mode: str = "auto", seed: int = 0,
-         cell_mm: float = 2.0, min_points: int = STRAY_MIN_POINTS, n_samples: int = SHARE_SAMPLES) -> Strays:
+         cell_mm: float = STRAY_CELL_MM, min_points: int = STRAY_MIN_POINTS, n_samples: int = SHARE_SAMPLES,
+         share_cell_mm: float = SHARE_CELL_MM) -> Strays:
     """Stray returns among a scan's voxels: how many, and (when they are to be dropped) which.
 
     Parameters
@@ -171,13 +179,17 @@ def scan(pool_mm: np.ndarray, counts: np.ndarray, mode: str = "auto", seed: int 
     counts : (V,) the scan's points in each voxel.
     mode : ``"auto"``, ``"on"`` or ``"off"`` (:func:`has_strays`).
     seed : seed of the sample the share is estimated on.
-    cell_mm : the cells of the block test (the voxels' size).
+    cell_mm : the cells of the block test that picks the stray voxels (the voxels' size).
     min_points, n_samples : :func:`stray_points`' threshold; input points sampled for the share.
+    share_cell_mm : the cells of the block test that the share is measured with (coarser: a dark
+        or far surface's sparse returns have neighbours within a block of these).
 
     Returns
     -------
     Strays. The share is the fraction of ``n_samples`` input points, drawn with replacement, whose
-    voxel's 3×3×3 block holds fewer than ``min_points`` points. A cloud too sparse for the test
+    voxel's 3×3×3 block of ``share_cell_mm`` cells holds fewer than ``min_points`` points; when it
+    says the scan holds stray returns, the stray voxels are those of :func:`stray_points` with
+    ``cell_mm`` cells (what the network's 2 mm pool would hold alone). A cloud too sparse for the test
     (:func:`stray_points`) has share 0 and is never filtered, not even with ``mode="on"``: every
     point of it would look alone.
     """
@@ -186,7 +198,7 @@ def scan(pool_mm: np.ndarray, counts: np.ndarray, mode: str = "auto", seed: int 
     if n == 0 or mode == "off":
         return Strays(0.0, False, none)
     counts = np.asarray(counts, np.int64)
-    cells, cnt, dims, vcell = _pool_cells(pool_mm, counts, cell_mm)
+    cells, cnt, dims, vcell = _pool_cells(pool_mm, counts, share_cell_mm)
     rng = np.random.default_rng(seed)
     step = max(1, n // 2000)
     if np.median(_block_sums(cells, cnt, dims, vcell[::step])) < STRAY_DENSE_FACTOR * min_points:
@@ -197,15 +209,6 @@ def scan(pool_mm: np.ndarray, counts: np.ndarray, mode: str = "auto", seed: int 
     if not has_strays(share, mode):
         return Strays(share, False, none)
     return Strays(share, True, stray_points(pool_mm, cell_mm, min_points, weights=counts))
-
-
-def stray_share(stray: np.ndarray, weights: np.ndarray | None = None) -> float:
-    """The share of the points (weighted by ``weights``: a voxel's points) that are stray."""
-    if len(stray) == 0:
-        return 0.0
-    if weights is None:
-        return float(np.mean(stray))
-    return float(np.sum(weights[stray]) / max(1, np.sum(weights)))
 
 
 def has_strays(share: float, mode: str = "auto", share_max: float = STRAY_SHARE_MAX) -> bool:
@@ -232,7 +235,7 @@ class Filtered(NamedTuple):
     inverse: np.ndarray  # the voxel (into ``voxels``) of every kept point
 
 
-def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel_mm: float = 2.0) -> Filtered:
+def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel_mm: float | None = None) -> Filtered:
     """Drop a scan's stray returns when it holds them (:func:`scan` on its ``voxel_mm`` voxels).
 
     Parameters
@@ -240,7 +243,8 @@ def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel
     points_mm : (N, 3) the scan, mm.
     mode : ``"auto"`` (drop them when :func:`has_strays` says the scan holds them), ``"on"``, ``"off"``.
     seed : seed of the share's sample.
-    voxel_mm : the voxels (the segmentation's 2 mm pool, :data:`pinpose.segment.data.FINE_VOXEL_MM`).
+    voxel_mm : the voxels; None: the segmentation's pool (:data:`pinpose.segment.data.FINE_VOXEL_MM`,
+        2 mm), which it then reuses.
 
     Returns
     -------
@@ -248,7 +252,9 @@ def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel
     voxel's points are all dropped, so every kept voxel keeps its first point): the segmentation
     reuses it instead of voxelizing again.
     """
-    from .segment.data import voxel_downsample  # noqa: PLC0415  (numpy only)
+    from .segment.data import FINE_VOXEL_MM, voxel_downsample  # noqa: PLC0415  (numpy only)
+
+    voxel_mm = FINE_VOXEL_MM if voxel_mm is None else float(voxel_mm)
 
     pts = np.asarray(points_mm, dtype=np.float64)
     vox, inv = voxel_downsample(pts, voxel_mm, return_inverse=True)

@@ -423,3 +423,13 @@ def test_min_pin_diameter_per_request(client, files):
     r = client.post("/v1/locate", content=files["ply"], params={"method": "robust"})
     assert r.status_code == 200 and r.json()["pins"][0]["status"] == "ok"
     assert r.json()["pins"][0]["reason_detail"] is None
+
+
+def test_strays_per_request(client, files):
+    """The result says what ``strays`` found; a request may turn the stage off, and a bad value is a 400."""
+    r = client.post("/v1/locate", content=files["ply"], params={"method": "robust"})
+    assert r.status_code == 200 and r.json()["stray_points"] == 0 and r.json()["stray_share"] >= 0
+    r = client.post("/v1/locate", content=files["ply"], params={"method": "robust", "strays": "off"})
+    assert r.status_code == 200 and r.json()["stray_share"] == 0.0
+    r = client.post("/v1/locate", content=files["ply"], params={"method": "robust", "strays": "sometimes"})
+    assert r.status_code == 400 and r.json()["code"] == "BAD_ARGUMENT"

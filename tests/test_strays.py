@@ -27,7 +27,7 @@ def test_stray_points_are_the_isolated_ones():
     surface = surface[rng.random(len(surface)) > 0.45]  # 45 % dropout
     stray = np.column_stack([rng.uniform(0, 60, (30, 2)), rng.uniform(15, 60, 30)])  # far off it
     pts = np.vstack([surface, stray])
-    mask = strays.stray_points(pts)
+    mask = strays.stray_points(pts, 3.0)
     assert not mask[: len(surface)].any() and mask[len(surface):].mean() > 0.9
     # block_counts against a brute-force count of the 3x3x3 blocks
     cell = np.floor((pts - pts.min(0)) / 3.0).astype(int)
@@ -35,11 +35,11 @@ def test_stray_points_are_the_isolated_ones():
     assert np.array_equal(strays.block_counts(pts, 3.0)[::37], brute)
     assert np.array_equal(mask, strays.block_counts(pts, 3.0) < 3)  # the shortcut, the same answer
     w = rng.integers(1, 4, len(pts))  # weighted: a voxel stands for its points
-    assert np.array_equal(strays.stray_points(pts, weights=w), strays.block_counts(pts, 3.0, weights=w) < 3)
+    assert np.array_equal(strays.stray_points(pts, 3.0, weights=w), strays.block_counts(pts, 3.0, weights=w) < 3)
     assert strays.stray_points(np.zeros((0, 3))).shape == (0,)
     # a cloud thinned to 7 mm before it came here: every point looks alone, so none is called stray
     sparse = np.column_stack([rng.uniform(0, 600, (5000, 2)), np.zeros(5000)])
-    assert not strays.stray_points(sparse).any()
+    assert not strays.stray_points(sparse, 3.0).any()
 
 
 def test_a_scan_with_stray_returns_has_them_dropped_and_a_clean_one_is_untouched():
@@ -51,7 +51,7 @@ def test_a_scan_with_stray_returns_has_them_dropped_and_a_clean_one_is_untouched
 
     pts, pick, far = _with_stray_returns(s["points"], 0.01, seed=2)
     f = strays.filter_cloud(pts)
-    assert f.active and 0.006 < f.share < 0.015  # about the 1 % moved (those moved little stay on a surface)
+    assert f.active and strays.STRAY_SHARE_MAX < f.share < 0.012  # most of the 1 % moved (those moved little stay by a surface)
     assert (~f.keep[far]).mean() > 0.85 and f.keep[~pick].mean() > 0.998
     # the voxels come with the kept points: each kept point's voxel holds it, first point first
     kept = pts[f.keep]
