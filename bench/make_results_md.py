@@ -258,13 +258,19 @@ points moved up to 60 mm along their rays (stray returns: a camera without an ou
 `bin=2` every other row and column (a quarter of the pixels); `multipath=1.5` the plate read up to
 1.5 mm deeper at the pin's foot; `smooth=1.5` a Gaussian smoothing filter of 1.5 pixels (edges
 kept where it would move a pixel more than 5 mm); `edge=2` an edge filter that drops 2 pixels on
-each side of every depth jump over 5 mm. Nothing was tuned on these copies (two stray-return
-filters found on the `outliers` copy were withdrawn by their pre-registered tests,
-docs/model-card.md). Rows named `test, ...` are the test set's, `fresh 51000` a split made at
-stop 27 (`pinpose synth --seed 51000`), `light 43000` the light pins of seed 43000 (24-40 mm pins,
-the 3 MP camera), the others the first 100 scenes of development seed 8600 (`base`: those scenes
-as they are). These ran stop 27's code, but the rows marked *stop 28*: the face rim's silhouette
-refit (its own section above) recovers part of what an edge filter takes.
+each side of every depth jump over 5 mm. Nothing was tuned on these copies but for stray returns
+(stop 27's two filters were withdrawn by their pre-registered tests, docs/model-card.md; stop 29's
+`pinpose.strays` stage was developed on the `outliers` copies of development seed 8600, of seed
+51000 and of the light seed 56000, and judged on fresh splits made after it was written down: seeds
+57000 and 58000, rows in bold). Rows named `test, ...` are the test set's, `fresh 51000` a split
+made at stop 27 (`pinpose synth --seed 51000`), `light 43000` the light pins of seed 43000 (24-40 mm
+pins, the 3 MP camera), `light 56000` / `light 58000` those of seeds 56000 and 58000, the others
+the first 100 scenes of development seed 8600 (`base`: those scenes as they are). These ran stop
+27's code, but the rows marked *stop 28* (the face rim's silhouette refit, its own section above,
+recovers part of what an edge filter takes) and *stop 29* (the stray-return stage: a scan whose
+share of stray points, alone in their 2 mm block with a surface on their ray, exceeds 0.6 % has
+every point alone in its block dropped before the network; below that nothing changes, as on every
+scene of the test set). Rows *stop 28's code* on a stop-29 copy show what that stage buys.
 
 {table_md(entries)}
 
@@ -272,9 +278,10 @@ What to set on the camera: the effects that move or thin the points evenly (quan
 binning, multipath at the foot) cost little; an **edge filter** and a strong **smoothing filter**
 take the outermost ring of the end face on the side where it stands in front of the plate, so the
 rim's circle moves toward the seen side of the pin: switch such filters off (or to their mildest
-setting) for pin captures. Keep the camera's **outlier filter** on: among stray returns the
-network loses most joints, and some of the poses robust still accepts are wrong (rows
-`outliers=0.01`).
+setting) for pin captures. Among stray returns (rows `outliers=0.01`) the network lost most
+joints and some of the poses robust still accepted were wrong until stop 29; with the stray stage
+as many pins are located as without them, or one fewer. It stays off below about 0.6 % of stray
+points: keep the camera's outlier filter on all the same.
 """
 
 

@@ -35,20 +35,27 @@ STRAY_CELL_MM = 2.0
 #: The test stands down in a cloud too sparse for it: its median block holds fewer than this many
 #: times ``STRAY_MIN_POINTS`` (a scan thinned to a few mm before it came here would be all "stray")
 STRAY_DENSE_FACTOR = 4
-#: A scan holds stray returns when more than this share of its points are alone in their block of
-#: ``SHARE_CELL_MM`` cells (:func:`has_strays`). Chosen on 874 development scenes of the simulator
-#: (27 splits, both pin families, every camera preset) and two development copies with 1 % of the
-#: points moved up to 60 mm along their rays (200 scenes; stop 29): without stray returns the
-#: share's median is 0.04 %, 8 scenes (0.9 %, all far and dark: sparse returns) lie above 0.35 %;
-#: with them every scene lay at 0.41 % or more (median 0.75 %).
-STRAY_SHARE_MAX = 0.0035
-#: The share is measured with blocks of 3×3×3 cells of this size: stray returns float far enough
-#: off the surfaces to be alone in them, while a dark or far surface's sparse returns (alone in a
-#: block of 2 mm cells: the 2 mm share of such clean scenes reached 2.5 %) have neighbours there
-SHARE_CELL_MM = 4.0
-#: Input points sampled for the share (:func:`scan`): its standard error at a share of 1 % is
-#: about 0.1 %; the exact test of every voxel runs only where the share says it is needed
-SHARE_SAMPLES = 8000
+#: A scan holds stray returns when more than this share of its points are stray (alone in their
+#: block and a surface on their ray; :func:`has_strays`). Chosen on 729 development scenes of the
+#: simulator (6 splits, every camera preset) and three development copies with 1 % of the points
+#: moved up to 60 mm along their rays (260 scenes, both pin families; stop 29): without stray
+#: returns the share's median is 0.07 %, the largest 0.61 % (clutter: a depth edge's mixed pixels
+#: are alone, with the surface behind them on their rays); with them 0.67 % or more but on a cloud
+#: too sparse for the test (median 0.95 %).
+STRAY_SHARE_MAX = 0.006
+#: A point alone in its block is a stray return when a surface lies on its ray (:func:`surface_on_ray`):
+#: a cell of ``RAY_CELL_MM`` with ``RAY_MIN_POINTS`` points or more, ``RAY_NEAR_MM`` to ``RAY_FAR_MM``
+#: from it either way, looked up every ``RAY_STEP_MM``. A dark or far surface's sparse returns are
+#: alone in a block of 2 mm cells too (the share of such clean scenes reached 2.5 % without this
+#: test), but nothing lies on their rays: air in front, themselves in the way behind
+RAY_CELL_MM = 4.0
+RAY_MIN_POINTS = 2
+RAY_NEAR_MM = 8.0
+RAY_FAR_MM = 120.0
+RAY_STEP_MM = 3.0
+#: Input points sampled for the share (:func:`scan`): its standard error at a share of 0.6 % is
+#: about 0.06 %; the exact test of every voxel runs only where the share says it is needed
+SHARE_SAMPLES = 16000
 
 
 def _cells(points: np.ndarray, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
@@ -168,9 +175,58 @@ class Strays(NamedTuple):
     voxels: np.ndarray  # (V,) bool: the stray voxels (all False unless ``active``)
 
 
+def _ray_offsets(near_mm: float = RAY_NEAR_MM, far_mm: float = RAY_FAR_MM, step_mm: float = RAY_STEP_MM) -> np.ndarray:
+    """Distances along the ray, both ways, at which :func:`surface_on_ray` looks."""
+    d = np.arange(near_mm, far_mm + 1e-9, step_mm)
+    return np.concatenate([-d[::-1], d])
+
+
+def surface_on_ray(points_mm: np.ndarray, pool_mm: np.ndarray, counts: np.ndarray,
+                   cell_mm: float = RAY_CELL_MM, min_points: int = RAY_MIN_POINTS) -> np.ndarray:
+    """Whether a surface lies on each point's ray from the camera, in front of it or behind it.
+
+    Parameters
+    ----------
+    points_mm : (M, 3) the points asked about, mm, camera frame (the camera at the origin).
+    pool_mm, counts : the scan's voxels (one point each) and their points.
+    cell_mm, min_points : a surface is a cell of ``cell_mm`` holding ``min_points`` points or more.
+
+    Returns
+    -------
+    (M,) bool: True where one of the cells the ray passes through between ``RAY_NEAR_MM`` and
+    ``RAY_FAR_MM`` from the point (either way) holds a surface. A stray return is a pixel's false
+    match moved along its ray: the surface its pixel saw, and its neighbours', lie on that ray.
+    A real point alone in its block (a dark or far surface's sparse returns) has air in front of
+    it and itself in the way behind.
+    """
+    if len(points_mm) == 0:
+        return np.zeros(0, bool)
+    lo = col_min(pool_mm)
+    ijk = np.floor((pool_mm - lo) / cell_mm).astype(np.int64)
+    dims = col_max(ijk) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    order = np.argsort(key)
+    ks = key[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    cnt = np.add.reduceat(np.asarray(counts)[order], starts)  # points per occupied cell
+    surf = ks[starts][cnt >= min_points]
+    if not len(surf):
+        return np.zeros(len(points_mm), bool)
+    p = np.asarray(points_mm, dtype=np.float64)
+    ray = p / np.linalg.norm(p, axis=1, keepdims=True)
+    q = p[:, None, :] + _ray_offsets()[None, :, None] * ray[:, None, :]  # (M, K, 3)
+    qi = np.floor((q - lo) / cell_mm).astype(np.int64)
+    inside = np.all((qi >= 0) & (qi < dims), axis=2)
+    qk = (qi[..., 0] * dims[1] + qi[..., 1]) * dims[2] + qi[..., 2]
+    pi = np.floor((p - lo) / cell_mm).astype(np.int64)
+    own = (pi[:, 0] * dims[1] + pi[:, 1]) * dims[2] + pi[:, 2]  # the point's own cell is not "on its ray"
+    j = np.minimum(np.searchsorted(surf, qk), len(surf) - 1)
+    return np.any(inside & (surf[j] == qk) & (qk != own[:, None]), axis=1)
+
+
 def scan(pool_mm: np.ndarray, counts: np.ndarray, mode: str = "auto", seed: int = 0,
-         cell_mm: float = STRAY_CELL_MM, min_points: int = STRAY_MIN_POINTS, n_samples: int = SHARE_SAMPLES,
-         share_cell_mm: float = SHARE_CELL_MM) -> Strays:
+         cell_mm: float = STRAY_CELL_MM, min_points: int = STRAY_MIN_POINTS,
+         n_samples: int = SHARE_SAMPLES, grid=None) -> Strays:
     """Stray returns among a scan's voxels: how many, and (when they are to be dropped) which.
 
     Parameters
@@ -179,35 +235,47 @@ def scan(pool_mm: np.ndarray, counts: np.ndarray, mode: str = "auto", seed: int 
     counts : (V,) the scan's points in each voxel.
     mode : ``"auto"``, ``"on"`` or ``"off"`` (:func:`has_strays`).
     seed : seed of the sample the share is estimated on.
-    cell_mm : the cells of the block test that picks the stray voxels (the voxels' size).
-    min_points, n_samples : :func:`stray_points`' threshold; input points sampled for the share.
-    share_cell_mm : the cells of the block test that the share is measured with (coarser: a dark
-        or far surface's sparse returns have neighbours within a block of these).
+    cell_mm, min_points : a voxel is alone when its 3×3×3 block of ``cell_mm`` cells holds fewer
+        than ``min_points`` points (:func:`stray_points`).
+    n_samples : input points sampled for the share.
+    grid : the voxels' :class:`pinpose.segment.data.VoxelGrid` when ``cell_mm`` is their size (its
+        sorted keys serve the share's block test without another sort), or None.
 
     Returns
     -------
-    Strays. The share is the fraction of ``n_samples`` input points, drawn with replacement, whose
-    voxel's 3×3×3 block of ``share_cell_mm`` cells holds fewer than ``min_points`` points; when it
-    says the scan holds stray returns, the stray voxels are those of :func:`stray_points` with
-    ``cell_mm`` cells (what the network's 2 mm pool would hold alone). A cloud too sparse for the test
-    (:func:`stray_points`) has share 0 and is never filtered, not even with ``mode="on"``: every
-    point of it would look alone.
+    Strays. The share is the fraction of ``n_samples`` input points, drawn with replacement, in
+    voxels that are alone and have a surface on their ray (:func:`surface_on_ray`: a stray return;
+    a dark or far surface's sparse returns are alone too, with nothing on their rays). When it says
+    the scan holds stray returns, every voxel alone in its block is a stray one (``voxels``). A
+    cloud too sparse for the block test (:func:`stray_points`) has share 0 and is never
+    filtered, not even with ``mode="on"``: every point of it would look alone.
     """
     n = len(pool_mm)
     none = np.zeros(n, bool)
     if n == 0 or mode == "off":
         return Strays(0.0, False, none)
     counts = np.asarray(counts, np.int64)
-    cells, cnt, dims, vcell = _pool_cells(pool_mm, counts, share_cell_mm)
+    if grid is None:
+        cells, cnt, dims, vcell = _pool_cells(pool_mm, counts, cell_mm)
+    else:  # the voxels are the cells: their keys are sorted already
+        cells, dims, vcell = grid.keys, grid.dims, grid.at
+        cnt = np.empty(n, np.int64)
+        cnt[vcell] = counts
     rng = np.random.default_rng(seed)
     step = max(1, n // 2000)
-    if np.median(_block_sums(cells, cnt, dims, vcell[::step])) < STRAY_DENSE_FACTOR * min_points:
+    if np.median(_block_sums(cells, cnt, dims, np.sort(vcell[::step]))) < STRAY_DENSE_FACTOR * min_points:
         return Strays(0.0, False, none)
     cum = np.cumsum(counts)
     pick = np.searchsorted(cum, rng.integers(0, cum[-1], n_samples), side="right")  # voxels, by their points
-    share = float(np.mean(_block_sums(cells, cnt, dims, np.sort(vcell[pick])) < min_points))
+    pick = np.sort(pick[cnt[vcell[pick]] < min_points])  # a block holds its own cell: only these can be alone
+    alone = pick[_block_sums(cells, cnt, dims, vcell[pick]) < min_points]
+    share = float(np.count_nonzero(surface_on_ray(pool_mm[alone], pool_mm, counts)) / n_samples)
     if not has_strays(share, mode):
         return Strays(share, False, none)
+    # dropped: every voxel alone in its block. Among stray returns a dark face's sparse returns
+    # cannot be told from the stray points in front of it (the face too sparse to be a surface on
+    # their rays), and keeping those put a wrong pose through on a development copy (dev 8600
+    # scene 19 with 1 % stray returns: 3.3 mm off, where dropping them all refuses the pin)
     return Strays(share, True, stray_points(pool_mm, cell_mm, min_points, weights=counts))
 
 
@@ -252,14 +320,16 @@ def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel
     voxel's points are all dropped, so every kept voxel keeps its first point): the segmentation
     reuses it instead of voxelizing again.
     """
-    from .segment.data import FINE_VOXEL_MM, voxel_downsample  # noqa: PLC0415  (numpy only)
+    from .segment.data import FINE_VOXEL_MM, voxel_grid  # noqa: PLC0415  (numpy only)
 
     voxel_mm = FINE_VOXEL_MM if voxel_mm is None else float(voxel_mm)
-
     pts = np.asarray(points_mm, dtype=np.float64)
-    vox, inv = voxel_downsample(pts, voxel_mm, return_inverse=True)
-    counts = np.bincount(inv, minlength=len(vox))
-    found = scan(pts[vox], counts, mode, seed, cell_mm=voxel_mm)
+    if len(pts) == 0:
+        e = np.zeros(0, np.int64)
+        return Filtered(np.zeros(0, bool), 0.0, False, e, e)
+    grid = voxel_grid(pts, voxel_mm)
+    vox, inv, counts = grid.first, grid.inverse, grid.counts
+    found = scan(pts[vox], counts, mode, seed, cell_mm=voxel_mm, grid=grid)
     if not found.active or not found.voxels.any():
         return Filtered(np.ones(len(pts), bool), found.share, found.active, vox, inv)
     keep = ~found.voxels[inv]

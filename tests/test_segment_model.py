@@ -244,6 +244,12 @@ def test_voxel_downsample_keeps_the_first_point_of_each_voxel():
     expect = sorted({kk: i for i, kk in reversed(list(enumerate(keys)))}.values())  # first index per voxel
     assert first.tolist() == expect and np.array_equal(D.voxel_downsample(pts, 4.0), first)
     assert all(keys[first[inv[i]]] == keys[i] for i in range(0, 5000, 7))  # every point maps to its voxel
+    g = D.voxel_grid(pts, 4.0)  # the same voxels, with their sorted keys and counts for neighbour lookups
+    assert np.array_equal(g.first, first) and np.array_equal(g.inverse, inv)
+    assert np.array_equal(g.counts, np.bincount(inv)) and np.all(np.diff(g.keys) > 0)
+    ijk = (k[first] + 1)  # a border of one empty voxel all round
+    assert np.array_equal(g.keys[g.at], (ijk[:, 0] * g.dims[1] + ijk[:, 1]) * g.dims[2] + ijk[:, 2])
+    assert np.all(ijk.max(0) + 1 < g.dims)
 
 
 def test_the_segmentation_search_gives_a_missed_joint_a_crop_and_its_plate():

@@ -118,3 +118,23 @@ def test_the_shipped_network_finds_the_pin_among_stray_returns():
     assert lab.shape == (len(pts),) and info["stray_points"] > 0.85 * far.sum()
     pin = (s["labels"] == 2) & ~pick
     assert (lab[pin] == 2).mean() > 0.9 and (lab[far] == 0).mean() > 0.95
+
+
+def test_a_sparse_surface_is_no_stray_return_but_a_point_off_a_surface_on_its_ray_is():
+    """Alone in its 2 mm block is not enough: a dark surface's sparse returns have nothing on their
+    rays, a stray return has the surface its pixel saw."""
+    g = np.arange(-50.0, 50.0, 0.5)
+    dense = np.column_stack([*(a.ravel() for a in np.meshgrid(g, g)), np.full(len(g) ** 2, 500.0)])
+    s = np.arange(-100.0, 100.0, 4.0)
+    sparse = np.column_stack([*(a.ravel() + 300.0 for a in np.meshgrid(s, s)), np.full(len(s) ** 2, 1000.0)])
+    pts = np.vstack([dense, sparse])
+    vox, inv = voxel_downsample(pts, FINE_VOXEL_MM, return_inverse=True)
+    counts = np.bincount(inv)
+    alone = strays.stray_points(pts[vox], weights=counts)
+    assert alone[inv][len(dense):].all() and not alone[inv][: len(dense)].any()  # the block test alone
+    assert strays.scan(pts[vox], counts).share == 0.0  # ... but no surface on their rays
+    ahead = np.array([[10.0, 5.0, 470.0], [-20.0, 30.0, 560.0]])  # on rays through the dense plane
+    loose = np.array([[0.0, 400.0, 700.0]])  # nothing on its ray
+    hit = strays.surface_on_ray(np.vstack([ahead, loose]), pts[vox], counts)
+    assert hit.tolist() == [True, True, False]
+    assert strays.surface_on_ray(np.zeros((0, 3)), pts[vox], counts).shape == (0,)

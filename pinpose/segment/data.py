@@ -44,6 +44,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -154,6 +155,34 @@ def load_scene(scene_dir: str | os.PathLike) -> Scene:
 
 
 # --------------------------------------------------------------------------- sampling
+def _voxel_keys(points: np.ndarray, voxel: float, origin: np.ndarray | None, border: int = 0):
+    """Each point's voxel key and the key space's shape (``border`` empty voxels all round)."""
+    # column by column: reductions along the long axis of an (N, 3) array are several times slower
+    cols = []
+    for c in range(3):
+        x = points[:, c]
+        o = x.min() if origin is None else origin[c]
+        kc = np.floor((x - o) / voxel).astype(np.int64)
+        kc -= kc.min() - border
+        cols.append(kc)
+    dims = np.array([int(kc.max()) + 1 + border for kc in cols])
+    return (cols[0] * dims[1] + cols[1]) * dims[2] + cols[2], dims
+
+
+def _first_points(key: np.ndarray):
+    """Group equal keys: the sort order, the sorted keys, where each group starts, and each group's
+    first point (in key order)."""
+    # an unstable (faster) sort; each voxel's first point is the smallest index in its group,
+    # whatever order the sort left the group in
+    order = np.argsort(key)
+    ks = key[order]
+    new = np.empty(len(ks), bool)
+    new[0] = True
+    np.not_equal(ks[1:], ks[:-1], out=new[1:])
+    starts = np.flatnonzero(new)
+    return order, ks, new, starts, np.minimum.reduceat(order, starts)
+
+
 def voxel_downsample(points: np.ndarray, voxel: float, origin: np.ndarray | None = None, return_inverse: bool = False):
     """Indices of one point per occupied voxel: the first in array order; sorted ascending.
 
@@ -162,33 +191,35 @@ def voxel_downsample(points: np.ndarray, voxel: float, origin: np.ndarray | None
     if len(points) == 0:
         e = np.zeros(0, dtype=np.int64)
         return (e, e) if return_inverse else e
-    # column by column: reductions along the long axis of an (N, 3) array are several times slower
-    cols = []
-    for c in range(3):
-        x = points[:, c]
-        o = x.min() if origin is None else origin[c]
-        kc = np.floor((x - o) / voxel).astype(np.int64)
-        kc -= kc.min()
-        cols.append(kc)
-    dims = [int(kc.max()) + 1 for kc in cols]
-    key = (cols[0] * dims[1] + cols[1]) * dims[2] + cols[2]
-    # group equal keys with an unstable (faster) sort; each voxel's first point is the smallest
-    # index in its group, whatever order the sort left the group in
-    order = np.argsort(key)
-    ks = key[order]
-    new = np.empty(len(ks), bool)
-    new[0] = True
-    np.not_equal(ks[1:], ks[:-1], out=new[1:])
-    starts = np.flatnonzero(new)
-    first = np.minimum.reduceat(order, starts)  # voxels in key order
-    if not return_inverse:
-        return np.sort(first)
+    if return_inverse:
+        g = voxel_grid(points, voxel, origin)
+        return g.first, g.inverse
+    return np.sort(_first_points(_voxel_keys(points, voxel, origin)[0])[4])
+
+
+class VoxelGrid(NamedTuple):
+    """A cloud's voxels (:func:`voxel_grid`)."""
+
+    first: np.ndarray  # (V,) the first point of every voxel, ascending (what voxel_downsample gives)
+    inverse: np.ndarray  # (N,) the voxel of every point
+    counts: np.ndarray  # (V,) points in each voxel
+    keys: np.ndarray  # (V,) the voxels' keys, sorted (an empty voxel all round: neighbours never wrap)
+    at: np.ndarray  # (V,) each voxel's position in ``keys``
+    dims: np.ndarray  # (3,) the key space's shape
+
+
+def voxel_grid(points: np.ndarray, voxel: float, origin: np.ndarray | None = None) -> VoxelGrid:
+    """:func:`voxel_downsample` with the inverse, and the voxels' sorted keys and counts for
+    neighbour lookups (:func:`pinpose.strays.scan`), from the one sort of the points' keys."""
+    key, dims = _voxel_keys(points, voxel, origin, border=1)
+    order, ks, new, starts, first = _first_points(key)
     inv = np.empty(len(key), np.int64)
     inv[order] = np.cumsum(new) - 1  # each point's voxel, in key order
     by_first = np.argsort(first)  # voxels in order of their first point
     rank = np.empty_like(by_first)
     rank[by_first] = np.arange(len(by_first))
-    return first[by_first], rank[inv]
+    counts = np.diff(np.append(starts, len(key)))
+    return VoxelGrid(first[by_first], rank[inv], counts[by_first], ks[starts], by_first, dims)
 
 
 def coarse_voxel_size(points: np.ndarray, n_points: int = N_POINTS, min_voxel: float = FINE_VOXEL_MM) -> float:
