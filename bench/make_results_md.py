@@ -280,8 +280,9 @@ take the outermost ring of the end face on the side where it stands in front of 
 rim's circle moves toward the seen side of the pin: switch such filters off (or to their mildest
 setting) for pin captures. Among stray returns (rows `outliers=0.01`) the network lost most
 joints and some of the poses robust still accepted were wrong until stop 29; with the stray stage
-as many pins are located as without them, or one fewer. It stays off below about 0.6 % of stray
-points: keep the camera's outlier filter on all the same.
+as many pins are located as without them, or up to three fewer (light 56000: 56 against 59), and
+no more accepted wrong. It stays off below about 0.6 % of stray points: keep the camera's outlier
+filter on all the same.
 """
 
 
