@@ -211,6 +211,9 @@ class VoxelGrid(NamedTuple):
 def voxel_grid(points: np.ndarray, voxel: float, origin: np.ndarray | None = None) -> VoxelGrid:
     """:func:`voxel_downsample` with the inverse, and the voxels' sorted keys and counts for
     neighbour lookups (:func:`pinpose.strays.scan`), from the one sort of the points' keys."""
+    if len(points) == 0:
+        e = np.zeros(0, dtype=np.int64)
+        return VoxelGrid(e, e, e, e, e, np.ones(3, np.int64))
     key, dims = _voxel_keys(points, voxel, origin, border=1)
     order, ks, new, starts, first = _first_points(key)
     inv = np.empty(len(key), np.int64)
