@@ -112,6 +112,11 @@ def test_segment_command(weights, tmp_path):
     assert r.exit_code == 2
     r = runner.invoke(app, ["segment", str(tmp_path / "c.ply"), "--unit", "m", "--weights", str(tmp_path / "no.safetensors"), "--out", str(out)])
     assert r.exit_code == 2 and "FILE_NOT_FOUND" in r.output
+    r = runner.invoke(app, ["segment", str(tmp_path / "c.ply"), "--unit", "m", "--weights", str(weights), "--out",
+                            str(tmp_path / "s.npy"), "--strays", "off"])
+    assert r.exit_code == 0 and len(np.load(tmp_path / "s.npy")) == len(lab)
+    r = runner.invoke(app, ["segment", str(tmp_path / "c.ply"), "--weights", str(weights), "--out", str(out), "--strays", "x"])
+    assert r.exit_code == 2 and "BAD_ARGUMENT" in r.output
 
 
 def test_torchrun_two_processes(ds, tmp_path):

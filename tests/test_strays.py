@@ -138,3 +138,23 @@ def test_a_sparse_surface_is_no_stray_return_but_a_point_off_a_surface_on_its_ra
     hit = strays.surface_on_ray(np.vstack([ahead, loose]), pts[vox], counts)
     assert hit.tolist() == [True, True, False]
     assert strays.surface_on_ray(np.zeros((0, 3)), pts[vox], counts).shape == (0,)
+
+
+def test_the_cli_warns_of_stray_returns(tmp_path):
+    """``pinpose locate`` prints the warning under its table, and the JSON carries the counts."""
+    import json
+    import subprocess
+    import sys
+
+    from pinpose.io import write_ply
+
+    s = analytic_scene(seed=3, tilt_deg=(20, 5, 10), diameter_mm=55, protrusion_mm=30, width=960, height=720)
+    pts, _, _ = _with_stray_returns(s["points"], 0.01, seed=3)
+    write_ply(tmp_path / "strays.ply", pts)
+    run = [sys.executable, "-m", "pinpose", "locate", str(tmp_path / "strays.ply"), "--segmentation", "none"]
+    r = subprocess.run(run, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "warning:" in r.stdout and "stray returns" in r.stdout
+    r = subprocess.run([*run, "--json"], capture_output=True, text=True, timeout=120)
+    d = json.loads(r.stdout)
+    assert d["stray_points"] > 0 and d["stray_share"] > strays.STRAY_SHARE_MAX and d["pins"][0]["status"] == "ok"

@@ -160,6 +160,8 @@ def _print_table(result, truth_pins) -> None:
         console.print(table)
         console.print(_quality_line(pin))
     console.print("timing ms: " + ", ".join(f"{k} {v:.1f}" for k, v in result.timing_ms.items()))
+    for w in result.warnings:
+        console.print(f"[yellow]warning:[/] {w}", highlight=False)
 
 
 def _row(name: str, value: float, base=None, truth=None) -> list[str]:
