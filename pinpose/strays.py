@@ -41,7 +41,9 @@ STRAY_DENSE_FACTOR = 4
 #: moved up to 60 mm along their rays (260 scenes, both pin families; stop 29): without stray
 #: returns the share's median is 0.07 %, the largest 0.61 % (clutter: a depth edge's mixed pixels
 #: are alone, with the surface behind them on their rays); with them 0.67 % or more but on a cloud
-#: too sparse for the test (median 0.95 %).
+#: too sparse for the test (median 0.95 %). Checked after (this code, prereg29.md): 3 of 3,600
+#: unperturbed scenes of 36 splits above it (the test set's 200 all under it, its largest 0.575 %),
+#: every scene of five copies with 1 % stray returns above it but the one too sparse.
 STRAY_SHARE_MAX = 0.006
 #: A point alone in its block is a stray return when a surface lies on its ray (:func:`surface_on_ray`):
 #: a cell of ``RAY_CELL_MM`` with ``RAY_MIN_POINTS`` points or more, ``RAY_NEAR_MM`` to ``RAY_FAR_MM``
