@@ -281,8 +281,10 @@ rim's circle moves toward the seen side of the pin: switch such filters off (or 
 setting) for pin captures. Among stray returns (rows `outliers=0.01`) the network lost most
 joints and some of the poses robust still accepted were wrong until stop 29; with the stray stage
 as many pins are located as without them, or up to three fewer (light 56000: 56 against 59), and
-no more accepted wrong. It stays off below about 0.6 % of stray points: keep the camera's outlier
-filter on all the same.
+no more accepted wrong. It stays off below about 0.6 % of stray points, and at half that rate of
+stray returns (rows `outliers=0.005`, measured after the judgement) it fires on few standard scenes
+and on no light-pin scene: 59 of 67 standard pins and 26 of 52 light pins located (none accepted
+wrong), fewer than at 1 %, where it fires. Keep the camera's outlier filter on.
 """
 
 
