@@ -55,9 +55,16 @@ RAY_MIN_POINTS = 2
 RAY_NEAR_MM = 8.0
 RAY_FAR_MM = 120.0
 RAY_STEP_MM = 3.0
+#: What ``strays`` (``LocateOptions.strays``, ``--strays``) may be
+MODES = ("auto", "on", "off")
 #: Input points sampled for the share (:func:`scan`): its standard error at a share of 0.6 % is
 #: about 0.06 %; the exact test of every voxel runs only where the share says it is needed
 SHARE_SAMPLES = 16000
+
+
+def _key(ijk: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """The key of integer cell coordinates ``ijk`` (..., 3) in a key space of shape ``dims``."""
+    return (ijk[..., 0] * dims[1] + ijk[..., 1]) * dims[2] + ijk[..., 2]
 
 
 def _cells(points: np.ndarray, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
@@ -65,7 +72,24 @@ def _cells(points: np.ndarray, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
     space's shape."""
     ijk = np.floor((points - col_min(points)) / cell_mm).astype(np.int64) + 1
     dims = col_max(ijk) + 2
-    return (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], dims
+    return _key(ijk, dims), dims
+
+
+def _cell_counts(points: np.ndarray, cell_mm: float, weights: np.ndarray | None = None):
+    """Sorted occupied cell keys, the points in each (``weights`` summed, or 1 per point), the key
+    space's shape, and each point's cell (an index into the keys)."""
+    key, dims = _cells(points, cell_mm)
+    cells, inv = np.unique(key, return_inverse=True)
+    inv = inv.reshape(-1)
+    cnt = np.bincount(inv, weights=weights, minlength=len(cells)).astype(np.int64)
+    return cells, cnt, dims, inv
+
+
+def _too_sparse(cells: np.ndarray, cnt: np.ndarray, dims: np.ndarray, vcell: np.ndarray, min_points: int) -> bool:
+    """Whether a cloud is too sparse for the block test: the median block, over about 2,000 of its
+    points (``vcell``: each point's cell), holds fewer than ``STRAY_DENSE_FACTOR`` × ``min_points``."""
+    step = max(1, len(vcell) // 2000)
+    return bool(np.median(_block_sums(cells, cnt, dims, np.sort(vcell[::step]))) < STRAY_DENSE_FACTOR * min_points)
 
 
 def _block_sums(cells: np.ndarray, cnt: np.ndarray, dims: np.ndarray, which: np.ndarray) -> np.ndarray:
@@ -98,11 +122,7 @@ def block_counts(points: np.ndarray, cell_mm: float, weights: np.ndarray | None 
     their 26 neighbours looked up in the sorted keys; no dense grid (a whole scene's bounding box
     holds 10^8 cells).
     """
-    key, dims = _cells(points, cell_mm)
-    cells, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    if weights is not None:
-        cnt = np.bincount(inv, weights=weights, minlength=len(cells)).astype(np.int64)
+    cells, cnt, dims, inv = _cell_counts(points, cell_mm, weights)
     return _block_sums(cells, cnt, dims, np.arange(len(cells)))[inv]
 
 
@@ -136,13 +156,8 @@ def stray_points(points: np.ndarray, cell_mm: float = STRAY_CELL_MM, min_points:
     """
     if len(points) == 0:
         return np.zeros(0, bool)
-    key, dims = _cells(points, cell_mm)
-    cells, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    if weights is not None:
-        cnt = np.bincount(inv, weights=weights, minlength=len(cells)).astype(np.int64)
-    step = max(1, len(points) // 2000)
-    if np.median(_block_sums(cells, cnt, dims, inv[::step])) < STRAY_DENSE_FACTOR * min_points:
+    cells, cnt, dims, inv = _cell_counts(points, cell_mm, weights)
+    if _too_sparse(cells, cnt, dims, inv, min_points):
         return np.zeros(len(points), bool)
     pending = np.flatnonzero(cnt < min_points)
     total = cnt[pending].astype(np.int64)
@@ -159,14 +174,6 @@ def stray_points(points: np.ndarray, cell_mm: float = STRAY_CELL_MM, min_points:
     stray_cell = np.zeros(len(cells), bool)
     stray_cell[pending] = True
     return stray_cell[inv]
-
-
-def _pool_cells(pool_mm: np.ndarray, counts: np.ndarray, cell_mm: float):
-    """Sorted occupied cell keys, their point counts, the key space's shape and each voxel's cell."""
-    key, dims = _cells(pool_mm, cell_mm)
-    cells, inv = np.unique(key, return_inverse=True)
-    inv = inv.reshape(-1)
-    return cells, np.bincount(inv, weights=counts, minlength=len(cells)).astype(np.int64), dims, inv
 
 
 class Strays(NamedTuple):
@@ -206,7 +213,7 @@ def surface_on_ray(points_mm: np.ndarray, pool_mm: np.ndarray, counts: np.ndarra
     lo = col_min(pool_mm)
     ijk = np.floor((pool_mm - lo) / cell_mm).astype(np.int64)
     dims = col_max(ijk) + 1
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    key = _key(ijk, dims)
     order = np.argsort(key)
     ks = key[order]
     starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
@@ -219,9 +226,8 @@ def surface_on_ray(points_mm: np.ndarray, pool_mm: np.ndarray, counts: np.ndarra
     q = p[:, None, :] + _ray_offsets()[None, :, None] * ray[:, None, :]  # (M, K, 3)
     qi = np.floor((q - lo) / cell_mm).astype(np.int64)
     inside = np.all((qi >= 0) & (qi < dims), axis=2)
-    qk = (qi[..., 0] * dims[1] + qi[..., 1]) * dims[2] + qi[..., 2]
-    pi = np.floor((p - lo) / cell_mm).astype(np.int64)
-    own = (pi[:, 0] * dims[1] + pi[:, 1]) * dims[2] + pi[:, 2]  # the point's own cell is not "on its ray"
+    qk = _key(qi, dims)
+    own = _key(np.floor((p - lo) / cell_mm).astype(np.int64), dims)  # the point's own cell is not "on its ray"
     j = np.minimum(np.searchsorted(surf, qk), len(surf) - 1)
     return np.any(inside & (surf[j] == qk) & (qk != own[:, None]), axis=1)
 
@@ -258,15 +264,14 @@ def scan(pool_mm: np.ndarray, counts: np.ndarray, mode: str = "auto", seed: int 
         return Strays(0.0, False, none)
     counts = np.asarray(counts, np.int64)
     if grid is None:
-        cells, cnt, dims, vcell = _pool_cells(pool_mm, counts, cell_mm)
+        cells, cnt, dims, vcell = _cell_counts(pool_mm, cell_mm, counts)
     else:  # the voxels are the cells: their keys are sorted already
         cells, dims, vcell = grid.keys, grid.dims, grid.at
         cnt = np.empty(n, np.int64)
         cnt[vcell] = counts
-    rng = np.random.default_rng(seed)
-    step = max(1, n // 2000)
-    if np.median(_block_sums(cells, cnt, dims, np.sort(vcell[::step]))) < STRAY_DENSE_FACTOR * min_points:
+    if _too_sparse(cells, cnt, dims, vcell, min_points):
         return Strays(0.0, False, none)
+    rng = np.random.default_rng(seed)
     cum = np.cumsum(counts)
     pick = np.searchsorted(cum, rng.integers(0, cum[-1], n_samples), side="right")  # voxels, by their points
     pick = np.sort(pick[cnt[vcell[pick]] < min_points])  # a block holds its own cell: only these can be alone
@@ -290,8 +295,8 @@ def has_strays(share: float, mode: str = "auto", share_max: float = STRAY_SHARE_
     mode : ``"auto"`` (when ``share`` exceeds ``share_max``), ``"on"`` (always), ``"off"`` (never).
     share_max : the share a scan without stray returns stays under.
     """
-    if mode not in ("auto", "on", "off"):
-        raise ValueError(f"mode must be auto, on or off, got {mode!r}")
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     return mode == "on" or (mode == "auto" and share > share_max)
 
 

@@ -43,23 +43,24 @@ def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int 
     """
     from .infer import segment  # noqa: PLC0415  (torch is heavy: import on first use)
 
+    def run(pts, vox):
+        return segment(pts, weights=weights, seed=seed, origins=origins, refine=refine, search=search,
+                       voxels=vox, info=info)
+
     if voxels is not None:
-        return segment(points_mm, weights=weights, seed=seed, origins=origins, refine=refine, search=search,
-                       voxels=voxels, info=info)
+        return run(points_mm, voxels)
     from ..strays import filter_cloud  # noqa: PLC0415
 
     pts = np.asarray(points_mm, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or not len(pts) or not np.isfinite(pts).all():
-        return segment(pts, weights=weights, seed=seed, info=info)  # its own clear error
+        return run(pts, None)  # segment's own clear error
     flt = filter_cloud(pts, strays, seed)
     if info is not None:
         info["stray_share"], info["stray_points"] = flt.share, int((~flt.keep).sum())
     if not flt.active:
-        return segment(pts, weights=weights, seed=seed, origins=origins, refine=refine, search=search,
-                       voxels=(flt.voxels, flt.inverse), info=info)
+        return run(pts, (flt.voxels, flt.inverse))
     out = np.zeros(len(pts), np.uint8)  # stray returns are background
-    out[flt.keep] = segment(pts[flt.keep], weights=weights, seed=seed, origins=origins, refine=refine,
-                            search=search, voxels=(flt.voxels, flt.inverse), info=info)
+    out[flt.keep] = run(pts[flt.keep], (flt.voxels, flt.inverse))
     return out
 
 
