@@ -183,6 +183,7 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
         pts = pts[flt.keep]
         warnings.append(f"stray returns: about {100 * flt.share:.1f} % of the points float alone off the "
                         f"surfaces; {n_in - len(pts)} dropped (is the camera's outlier filter off?)")
+    n_strays = n_in - len(pts)  # before the paper's data1 cut below (its background is not stray)
     if opts.segmentation == "auto":
         with timer.stage("model"):  # loading and the first pass: once per process and weights file
             load_segmenter(opts)
@@ -212,7 +213,7 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
                 p.reason_detail = confidence.why(f["quality"], opts.min_pin_diameter_mm) or None
     timer.ms["total"] = (time.perf_counter() - t0) * 1e3
     return LocateResult(method=opts.method, pins=pins, timing_ms=timer.ms, n_points=n_in, warnings=warnings,
-                        stray_share=round(flt.share, 5), stray_points=n_in - len(pts))
+                        stray_share=round(flt.share, 5), stray_points=n_strays)
 
 
 def _takes(fn: MethodFn, name: str) -> bool:

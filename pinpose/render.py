@@ -3,7 +3,8 @@
 * :func:`render_locate` — the scene from the camera's viewpoint, coloured by segment (plate,
   pin band by slab, background), each pin's plate outline, the densest slab or the fitted pin
   circle, the end-face centre,
-  the X'Y'Z' axes and the numbers.
+  the X'Y'Z' axes and the numbers; the stray returns the pipeline dropped, as such
+  (:func:`dropped_strays`).
 * :func:`render_slices` — points per slab (the paper's Eq. 14 histogram), the chosen slab marked.
 * :func:`render_cloud` — any cloud, coloured by labels when given, with truth markers
   (``pinpose view``).
@@ -256,7 +257,7 @@ def _draw_axes(ax, cam: _Camera, pin: dict, length: float) -> None:
 
 def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Optional[np.ndarray] = None,
                   intrinsics=None, title: Optional[str] = None, dpi: int = 120,
-                  truth: Optional[dict] = None) -> Path:
+                  truth: Optional[dict] = None, dropped: Optional[np.ndarray] = None) -> Path:
     """Draw a located scene from the camera's viewpoint and write a PNG.
 
     Parameters
@@ -271,11 +272,24 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
         Draw in pixels; otherwise in normalised image coordinates.
     truth : dict, optional
         A truth.json (``{"pins": [{"center_mm", "normal"}, ...]}``): drawn in magenta.
+    dropped : bool array over the finite points, optional
+        The points the located result did not use: the stray returns the ``strays`` stage dropped
+        (:func:`dropped_strays`). Drawn as such, and left out of the plate and pin colouring (one
+        floating above the plate would otherwise take the pin's colour).
     """
     plt = _plt()
     pts = np.asarray(points, dtype=float).reshape(-1, 3)
     pts = pts[np.isfinite(pts).all(axis=1)]
     res = _as_dict(result)
+    strays_uv = None
+    if dropped is not None and np.any(dropped):
+        dropped = np.asarray(dropped, bool).reshape(-1)
+        if len(dropped) != len(pts):
+            raise PinposeError("BAD_ARGUMENT", f"dropped: {len(dropped)} flags for {len(pts)} finite points")
+        if labels is not None and len(labels) == len(pts):
+            labels = np.asarray(labels).reshape(-1)[~dropped]
+        strays_uv = _Camera(intrinsics)(pts[dropped][_subsample(int(dropped.sum()), 20000)])
+        pts = pts[~dropped]
     pins = res.get("pins") or []
     cam = _Camera(intrinsics)
     fig, ax = plt.subplots(figsize=(10, 7.5))
@@ -330,6 +344,9 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
         else:  # no pose to act on: where it was found, and why not (the numbers below)
             ax.plot(*o, marker="X", ms=11, mfc="white", mec="#e31a1c", mew=1.8, zorder=9,
                     label="rejected pin (no pose)")
+    if strays_uv is not None:
+        ax.scatter(strays_uv[:, 0], strays_uv[:, 1], s=1.2, c="#17becf", lw=0, zorder=0.5,
+                   label=f"stray return, dropped ({int(np.count_nonzero(dropped))})", rasterized=True)
     _draw_truth(ax, cam, truth)
     if pins:
         text = "\n\n".join(_numbers(res, p) for p in pins)
@@ -346,6 +363,30 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
     ax.set_title(title or "pinpose locate — camera view")
     _legend(ax)
     return _save(fig, plt, path, dpi)
+
+
+def dropped_strays(points: np.ndarray, result: Any) -> Optional[np.ndarray]:
+    """The points of ``points`` that the ``strays`` stage dropped before ``result`` was located.
+
+    Parameters
+    ----------
+    points : (N, 3) array, mm: the cloud handed to ``locate`` (its non-finite rows are skipped,
+        as ``locate`` skips them).
+    result : its LocateResult or ``model_dump()`` dict.
+
+    Returns
+    -------
+    (M,) bool over the finite points, or None when nothing was dropped. Where the stage dropped
+    points it dropped every voxel alone in its block (:func:`pinpose.strays.stray_points`, no
+    sampling): the same test run again gives the same points.
+    """
+    from . import strays
+
+    if not int(_as_dict(result).get("stray_points") or 0):
+        return None
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    return ~strays.filter_cloud(pts, mode="on").keep
 
 
 def _scatter_labels(ax, uv: np.ndarray, labels: np.ndarray, keep: np.ndarray, n_points: int, counts: bool) -> None:

@@ -118,6 +118,31 @@ def test_the_shipped_network_finds_the_pin_among_stray_returns():
     assert lab.shape == (len(pts),) and info["stray_points"] > 0.85 * far.sum()
     pin = (s["labels"] == 2) & ~pick
     assert (lab[pin] == 2).mean() > 0.9 and (lab[far] == 0).mean() > 0.95
+    # the paper method keeps only the points labelled pin or plate: its stray_points still counts
+    # the stray returns dropped, not the background it left out (stop 29 counted the background)
+    res = pinpose.locate(pts, method="paper", pin_range_mm=(29.0, 41.0))
+    assert res.stray_points == info["stray_points"] and any("stray returns" in w for w in res.warnings)
+    assert pinpose.locate(s["points"], method="paper", pin_range_mm=(29.0, 41.0)).stray_points == 0
+
+
+def test_the_render_draws_the_dropped_stray_returns_as_such(tmp_path):
+    """``pinpose locate --render``: the points the result did without are found again (the same
+    test, no sampling) and drawn as stray returns, not coloured as plate or pin."""
+    from pinpose import render
+
+    s = analytic_scene(seed=5, tilt_deg=(10.0, 5.0, 0.0), width=960, height=720)
+    pts, _, far = _with_stray_returns(s["points"], 0.01, seed=5)
+    res = pinpose.locate(pts, method="robust", segmentation="none")
+    dropped = render.dropped_strays(pts, res)
+    assert dropped.sum() == res.stray_points > 0.85 * far.sum()
+    assert render.dropped_strays(pts, res.model_dump()).sum() == res.stray_points  # from the JSON too
+    png = render.render_locate(pts, res, tmp_path / "strays.png", dropped=dropped)
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    clean = pinpose.locate(s["points"], method="robust", segmentation="none")
+    assert render.dropped_strays(s["points"], clean) is None
+    with pytest.raises(pinpose.PinposeError) as e:
+        render.render_locate(pts, res, tmp_path / "bad.png", dropped=dropped[:-1])
+    assert e.value.code == "BAD_ARGUMENT"
 
 
 def test_a_sparse_surface_is_no_stray_return_but_a_point_off_a_surface_on_its_ray_is():

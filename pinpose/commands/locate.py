@@ -112,8 +112,8 @@ def _pictures(points, result, render, render_slices, intrinsics) -> None:
         return
     from .. import render as rd
 
-    if render is not None:
-        rd.render_locate(points, result, render, intrinsics=intrinsics)
+    if render is not None:  # the stray returns the result did without drawn as such
+        rd.render_locate(points, result, render, intrinsics=intrinsics, dropped=rd.dropped_strays(points, result))
     if render_slices is not None:
         rd.render_slices(result, render_slices)
 
