@@ -213,7 +213,8 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
                 p.reason_detail = confidence.why(f["quality"], opts.min_pin_diameter_mm) or None
     timer.ms["total"] = (time.perf_counter() - t0) * 1e3
     return LocateResult(method=opts.method, pins=pins, timing_ms=timer.ms, n_points=n_in, warnings=warnings,
-                        stray_share=round(flt.share, 5), stray_points=n_strays)
+                        stray_share=round(flt.share, 5), stray_points=n_strays,
+                        stray_share_max=round(flt.gate, 5))
 
 
 def _takes(fn: MethodFn, name: str) -> bool:

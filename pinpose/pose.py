@@ -11,6 +11,7 @@ from pydantic import BaseModel, Field
 
 from .errors import PinposeError
 from .frame import euler_zyx_deg, quaternion_xyzw
+from .strays import STRAY_SHARE_MAX
 
 
 class EulerDeg(BaseModel):
@@ -63,9 +64,11 @@ class LocateResult(BaseModel):
     n_points: int = 0
     warnings: list[str] = Field(default_factory=list)
     #: the estimated share of the scan's points that are stray returns (:mod:`pinpose.strays`), and
-    #: how many points were dropped as such (0 unless the share says the scan holds them)
+    #: how many points were dropped as such (0 unless the share exceeds ``stray_share_max``, the
+    #: gate of this scan's density, or ``strays`` is "on")
     stray_share: float = 0.0
     stray_points: int = 0
+    stray_share_max: float = STRAY_SHARE_MAX
 
 
 def make_pin_pose(center_mm: np.ndarray, rotation: np.ndarray, quality: dict, pin_id: int = 0,

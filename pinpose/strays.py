@@ -4,9 +4,10 @@ A structured-light camera's false phase matches put single points in front of an
 steel. Off a surface each is alone in space: its 3×3×3 block of small cells holds only itself,
 where a surface puts several points into the same block even at a sparse camera's pixel spacing.
 :func:`stray_points` is that test (on the segmentation's 2 mm voxels); :func:`scan` measures the
-share of a scan's points that are alone in blocks of coarser cells (a dark or far surface's sparse
-returns are alone at 2 mm but not at 4 mm), which says whether the scan holds stray returns at all;
-:func:`filter_cloud` drops them when it does.
+share of a scan's points that are alone in their blocks with a surface on their rays
+(:func:`surface_on_ray`: a dark or far surface's sparse returns are alone too, with air in front of
+them), and against a gate that follows the scan's density (:func:`share_gate`) says whether the
+scan holds stray returns at all; :func:`filter_cloud` drops them when it does.
 
 The segmentation network learnt its scenes with the simulator's own few isolated points (flying
 pixels at depth edges, sparse dark surfaces) and reads a scene worse when they are taken out
@@ -35,16 +36,28 @@ STRAY_CELL_MM = 2.0
 #: The test stands down in a cloud too sparse for it: its median block holds fewer than this many
 #: times ``STRAY_MIN_POINTS`` (a scan thinned to a few mm before it came here would be all "stray")
 STRAY_DENSE_FACTOR = 4
-#: A scan holds stray returns when more than this share of its points are stray (alone in their
-#: block and a surface on their ray; :func:`has_strays`). Chosen on 729 development scenes of the
-#: simulator (6 splits, every camera preset) and three development copies with 1 % of the points
-#: moved up to 60 mm along their rays (260 scenes, both pin families; stop 29): without stray
-#: returns the share's median is 0.07 %, the largest 0.61 % (clutter: a depth edge's mixed pixels
-#: are alone, with the surface behind them on their rays); with them 0.67 % or more but on a cloud
-#: too sparse for the test (median 0.95 %). Checked after (this code, prereg29.md): 3 of 3,600
-#: unperturbed scenes of 36 splits above it (the test set's 200 all under it, its largest 0.575 %),
-#: every scene of five copies with 1 % stray returns above it but the one too sparse.
+#: A scan holds stray returns when more than its gate's share of its points are stray (alone in
+#: their block and a surface on their ray; :func:`has_strays`). The gate follows the scan's density
+#: (:func:`share_gate`): ``STRAY_BLOCK_SHARE`` over the points in a typical point's 3×3×3 block of
+#: 2 mm cells (the block's lower quartile), between ``STRAY_SHARE_MIN`` and ``STRAY_SHARE_MAX``. A
+#: clean scan's own lone points (a dark or far surface's sparse returns, a depth edge's mixed pixels
+#: with the surface behind on their rays) are the fewer the denser it is sampled, while a camera's
+#: stray returns are a share of its points whatever the density: at 0.5 % stray returns a dense
+#: 3-megapixel scan's share (0.36–0.66 %) lay under the 0.6 % a sparse clean one reaches. Chosen on
+#: development data (stop 30): the clean shares and densities of 461 of 3,400 unperturbed scenes of
+#: 36 splits (every one whose share exceeds 0.12 %; the test set not looked at), 120 scenes copied
+#: with 0.25 / 0.5 / 1 % stray returns; the gate fires on 4 of the 3,400 (3 with stop 29's fixed
+#: 0.6 %) and on 51, 60, 60 of 60 light-pin copies at 0.25, 0.5, 1 % (stop 29's: 0, 2, 60).
 STRAY_SHARE_MAX = 0.006
+#: The lowest gate (the densest scans): 9 of 1,690 clean light-pin scans exceed 0.15 %
+STRAY_SHARE_MIN = 0.0015
+#: The gate of a scan whose typical block holds ``D`` points is ``STRAY_BLOCK_SHARE / D`` (a share):
+#: the stray points per typical surface block a scan must hold to be filtered
+STRAY_BLOCK_SHARE = 0.6
+#: The density's quantile (percent) of the sampled points' block counts, and how many of the
+#: sampled points it is taken over
+DENSITY_QUANTILE = 25
+DENSITY_SAMPLES = 2000
 #: A point alone in its block is a stray return when a surface lies on its ray (:func:`surface_on_ray`):
 #: a cell of ``RAY_CELL_MM`` with ``RAY_MIN_POINTS`` points or more, ``RAY_NEAR_MM`` to ``RAY_FAR_MM``
 #: from it either way, looked up every ``RAY_STEP_MM``. A dark or far surface's sparse returns are
@@ -182,6 +195,26 @@ class Strays(NamedTuple):
     share: float  # estimated share of the scan's points that are stray (0 for a cloud too sparse to tell)
     active: bool  # whether they are dropped (``has_strays``)
     voxels: np.ndarray  # (V,) bool: the stray voxels (all False unless ``active``)
+    gate: float = STRAY_SHARE_MAX  # the share over which this scan is filtered (:func:`share_gate`)
+
+
+def share_gate(density: float, block_share: float = STRAY_BLOCK_SHARE, lo: float = STRAY_SHARE_MIN,
+               hi: float = STRAY_SHARE_MAX) -> float:
+    """The stray share over which a scan of ``density`` holds stray returns.
+
+    Parameters
+    ----------
+    density : points in a typical point's 3×3×3 block of 2 mm cells (the lower quartile over the
+        scan's points, :func:`scan`).
+    block_share : the gate is ``block_share / density``: a scan is filtered when its stray points
+        number more than ``block_share`` per typical block.
+    lo, hi : the gate's bounds (the densest scans; the sparsest).
+
+    Returns
+    -------
+    float, a share in ``[lo, hi]``.
+    """
+    return float(np.clip(block_share / max(float(density), 1e-9), lo, hi))
 
 
 def _ray_offsets(near_mm: float = RAY_NEAR_MM, far_mm: float = RAY_FAR_MM, step_mm: float = RAY_STEP_MM) -> np.ndarray:
@@ -253,8 +286,9 @@ def scan(pool_mm: np.ndarray, counts: np.ndarray, mode: str = "auto", seed: int 
     -------
     Strays. The share is the fraction of ``n_samples`` input points, drawn with replacement, in
     voxels that are alone and have a surface on their ray (:func:`surface_on_ray`: a stray return;
-    a dark or far surface's sparse returns are alone too, with nothing on their rays). When it says
-    the scan holds stray returns, every voxel alone in its block is a stray one (``voxels``). A
+    a dark or far surface's sparse returns are alone too, with nothing on their rays); the gate is
+    :func:`share_gate` of the lower quartile of the block counts of ``DENSITY_SAMPLES`` of those
+    points. When the share exceeds the gate, every voxel alone in its block is a stray one (``voxels``). A
     cloud too sparse for the block test (:func:`stray_points`) has share 0 and is never
     filtered, not even with ``mode="on"``: every point of it would look alone.
     """
@@ -274,16 +308,18 @@ def scan(pool_mm: np.ndarray, counts: np.ndarray, mode: str = "auto", seed: int 
     rng = np.random.default_rng(seed)
     cum = np.cumsum(counts)
     pick = np.searchsorted(cum, rng.integers(0, cum[-1], n_samples), side="right")  # voxels, by their points
+    some = np.sort(vcell[pick[:DENSITY_SAMPLES]])  # the density: a typical point's block
+    gate = share_gate(np.percentile(_block_sums(cells, cnt, dims, some), DENSITY_QUANTILE))
     pick = np.sort(pick[cnt[vcell[pick]] < min_points])  # a block holds its own cell: only these can be alone
     alone = pick[_block_sums(cells, cnt, dims, vcell[pick]) < min_points]
     share = float(np.count_nonzero(surface_on_ray(pool_mm[alone], pool_mm, counts)) / n_samples)
-    if not has_strays(share, mode):
-        return Strays(share, False, none)
+    if not has_strays(share, mode, gate):
+        return Strays(share, False, none, gate)
     # dropped: every voxel alone in its block. Among stray returns a dark face's sparse returns
     # cannot be told from the stray points in front of it (the face too sparse to be a surface on
     # their rays), and keeping those put a wrong pose through on a development copy (dev 8600
     # scene 19 with 1 % stray returns: 3.3 mm off, where dropping them all refuses the pin)
-    return Strays(share, True, stray_points(pool_mm, cell_mm, min_points, weights=counts))
+    return Strays(share, True, stray_points(pool_mm, cell_mm, min_points, weights=counts), gate)
 
 
 def has_strays(share: float, mode: str = "auto", share_max: float = STRAY_SHARE_MAX) -> bool:
@@ -291,9 +327,9 @@ def has_strays(share: float, mode: str = "auto", share_max: float = STRAY_SHARE_
 
     Parameters
     ----------
-    share : the scan's :func:`stray_share` on its 2 mm voxels.
+    share : the scan's stray share on its 2 mm voxels (:func:`scan`).
     mode : ``"auto"`` (when ``share`` exceeds ``share_max``), ``"on"`` (always), ``"off"`` (never).
-    share_max : the share a scan without stray returns stays under.
+    share_max : the share a scan without stray returns stays under (its :func:`share_gate`).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -308,6 +344,7 @@ class Filtered(NamedTuple):
     active: bool  # whether stray returns were dropped
     voxels: np.ndarray  # the first point of every kept 2 mm voxel, as indices into the kept points
     inverse: np.ndarray  # the voxel (into ``voxels``) of every kept point
+    gate: float = STRAY_SHARE_MAX  # :attr:`Strays.gate`
 
 
 def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel_mm: float | None = None) -> Filtered:
@@ -338,8 +375,8 @@ def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel
     vox, inv, counts = grid.first, grid.inverse, grid.counts
     found = scan(pts[vox], counts, mode, seed, cell_mm=voxel_mm, grid=grid)
     if not found.active or not found.voxels.any():
-        return Filtered(np.ones(len(pts), bool), found.share, found.active, vox, inv)
+        return Filtered(np.ones(len(pts), bool), found.share, found.active, vox, inv, found.gate)
     keep = ~found.voxels[inv]
     new_point = np.cumsum(keep) - 1  # a kept point's index in the kept cloud
     new_voxel = np.cumsum(~found.voxels) - 1  # a kept voxel's index among the kept voxels
-    return Filtered(keep, found.share, True, new_point[vox[~found.voxels]], new_voxel[inv[keep]])
+    return Filtered(keep, found.share, True, new_point[vox[~found.voxels]], new_voxel[inv[keep]], found.gate)

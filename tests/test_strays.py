@@ -72,6 +72,24 @@ def test_a_scan_with_stray_returns_has_them_dropped_and_a_clean_one_is_untouched
         strays.has_strays(0.1, "sometimes")
 
 
+def test_the_gate_follows_the_scans_density():
+    """A dense scan is filtered at a lower share than a sparse one: 0.5 % stray returns on a
+    0.3-megapixel scan (share about 0.48 %, under the sparse scans' 0.6 %) are found and dropped."""
+    assert strays.share_gate(1.0) == strays.STRAY_SHARE_MAX and strays.share_gate(1e6) == strays.STRAY_SHARE_MIN
+    d = np.array([20.0, 100.0, 150.0, 250.0, 400.0, 800.0])
+    g = np.array([strays.share_gate(x) for x in d])
+    assert np.all(np.diff(g) <= 0) and np.isclose(strays.share_gate(200.0), strays.STRAY_BLOCK_SHARE / 200.0)
+    s = analytic_scene(seed=2, tilt_deg=(15.0, 5.0, 0.0), width=960, height=720)
+    clean = strays.filter_cloud(s["points"])
+    assert strays.STRAY_SHARE_MIN < clean.gate < strays.STRAY_SHARE_MAX and not clean.active
+    pts, pick, far = _with_stray_returns(s["points"], 0.005, seed=2)
+    f = strays.filter_cloud(pts)
+    assert f.gate < f.share < strays.STRAY_SHARE_MAX and f.active and (~f.keep[far]).mean() > 0.85
+    assert abs(f.gate - clean.gate) < 0.1 * clean.gate  # stray returns hardly move the density
+    res = pinpose.locate(pts, method="robust", segmentation="none")
+    assert res.stray_share_max == round(f.gate, 5) and res.stray_points == (~f.keep).sum()
+
+
 def test_a_sparse_cloud_is_never_filtered():
     rng = np.random.default_rng(1)
     sparse = np.column_stack([rng.uniform(-600, 600, (30000, 2)), np.full(30000, 800.0)])  # 7 mm apart

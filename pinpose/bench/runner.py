@@ -224,7 +224,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
                 "euler_deg": p.euler_deg.model_dump(), "confidence": p.confidence,
                 "timing_ms": {**res.timing_ms}, "load_ms": load_ms, "n_points": len(pts),
                 "n_pins_returned": len(res.pins), "conditions": conds,
-                "stray_share": res.stray_share, "stray_points": res.stray_points,
+                "stray_share": res.stray_share, "stray_points": res.stray_points, "stray_share_max": res.stray_share_max,
                 "quality": _small(p.quality),
             }
             rec["errors"] = pose_errors(p.center_mm, p.normal, tp)

@@ -56,7 +56,7 @@ def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int 
         return run(pts, None)  # segment's own clear error
     flt = filter_cloud(pts, strays, seed)
     if info is not None:
-        info["stray_share"], info["stray_points"] = flt.share, int((~flt.keep).sum())
+        info["stray_share"], info["stray_points"], info["stray_share_max"] = flt.share, int((~flt.keep).sum()), flt.gate
     if not flt.active:
         return run(pts, (flt.voxels, flt.inverse))
     out = np.zeros(len(pts), np.uint8)  # stray returns are background
