@@ -270,7 +270,9 @@ the first 100 scenes of development seed 8600 (`base`: those scenes as they are)
 recovers part of what an edge filter takes) and *stop 29* (the stray-return stage: a scan whose
 share of stray points, alone in their 2 mm block with a surface on their ray, exceeds 0.6 % has
 every point alone in its block dropped before the network; below that nothing changes, as on every
-scene of the test set). Rows *stop 28's code* on a stop-29 copy show what that stage buys.
+scene of the test set). Rows *stop 28's code* on a stop-29 copy show what that stage buys. Rows
+*stop 30* (fresh seeds 60000 and 61000, made after the rule was written down) have the gate follow
+the scan's density (0.6 / the points in a typical 3×3×3 block, 0.15–0.6 %), *stop 29's code* beside them.
 
 {table_md(entries)}
 

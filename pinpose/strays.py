@@ -47,7 +47,9 @@ STRAY_DENSE_FACTOR = 4
 #: development data (stop 30): the clean shares and densities of 461 of 3,400 unperturbed scenes of
 #: 36 splits (every one whose share exceeds 0.12 %; the test set not looked at), 120 scenes copied
 #: with 0.25 / 0.5 / 1 % stray returns; the gate fires on 4 of the 3,400 (3 with stop 29's fixed
-#: 0.6 %) and on 51, 60, 60 of 60 light-pin copies at 0.25, 0.5, 1 % (stop 29's: 0, 2, 60).
+#: 0.6 %) and on 50, 60, 60 of 60 light-pin copies at 0.25, 0.5, 1 % (stop 29's: 0, 2, 60). Judged
+#: on fresh splits made after it was written down (prereg30.md): with 0.5 % stray returns 37 of 41
+#: light pins located (stop 29's gate: 16) and 45 of 46 standard (42); none of the 200 test scenes fires.
 STRAY_SHARE_MAX = 0.006
 #: The lowest gate (the densest scans): 9 of 1,690 clean light-pin scans exceed 0.15 %
 STRAY_SHARE_MIN = 0.0015
