@@ -86,6 +86,9 @@ def test_bench_cli_end_to_end(dataset, tmp_path):
     report = (out / "report.md").read_text()
     assert "success 1.5 mm/1.5°" in report and "`fpfh-icp`" in report
     assert "| whole rim in the image | `paper` | 2 | 100.0%" in (out / "frame_table.md").read_text()
+    # what the strays stage found, per scene: nothing dropped from these clean scans
+    assert all(x["stray_points"] == 0 and 0 < x["stray_share_max"] <= 0.006 for x in recs)
+    assert "stray returns dropped on 0 of 2 scenes" in report and "| none dropped | `paper` | 2 | 100.0%" in report
     for png in ("errors.png", "axis_errors.png", "success_by_condition.png"):
         assert (out / png).stat().st_size > 1000
 

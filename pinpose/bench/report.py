@@ -139,6 +139,34 @@ def frame_table(records: dict[str, list[dict]], methods: list[str]) -> str:
                    "reported failures"], rows)
 
 
+def stray_table(records: dict[str, list[dict]], methods: list[str]) -> str:
+    """What the strays stage found per scene (records' ``stray_share``, ``stray_share_max``,
+    ``stray_points``) and success on the scenes where it dropped stray returns and where it did not."""
+    lines, dropped = [], {}
+    for m in methods:
+        scenes: dict[str, tuple] = {}
+        for r in records[m]:
+            if r.get("stray_share") is not None:
+                scenes[r["scene"]] = (r["stray_share"], r.get("stray_share_max"), r.get("stray_points") or 0)
+        if not scenes:
+            continue
+        v = np.array([(a, np.nan if b is None else b, c) for a, b, c in scenes.values()], float)
+        dropped[m] = {sc for sc, t in scenes.items() if t[2] > 0}
+        lines.append(f"- `{m}`: stray returns dropped on {len(dropped[m])} of {len(scenes)} scenes; share median "
+                     f"{100 * np.median(v[:, 0]):.3f} %, largest {100 * v[:, 0].max():.3f} %; the scans' gates "
+                     f"{100 * np.nanmin(v[:, 1]):.3f}–{100 * np.nanmax(v[:, 1]):.3f} %")
+    if not lines:
+        return "(no stray-return figures in these records)"
+    bins = [("stray returns dropped", 1, 2), ("none dropped", 0, 1)]
+    rows = [[label, f"`{m}`", str(s["n"]), *(_pct(s["success"][f"{a:g}/{b:g}"]["rate"]) for a, b in TOLERANCES),
+             str(s["failures"])]
+            for label, m, s in _binned(records, [m for m in methods if m in dropped], bins,
+                                       lambda r: None if r.get("stray_share") is None
+                                       else int(r["scene"] in dropped[r["method"]]))]
+    return "\n".join(lines) + "\n\n" + _table(["scenes", "method", "pins", "success 1.5/1.5", "success 0.5/0.5",
+                                                 "reported failures"], rows)
+
+
 def plot_errors(records: dict[str, list[dict]], path: Path) -> None:
     """Cumulative distributions of the centre and normal errors per method (failures at +∞)."""
     import matplotlib
@@ -250,6 +278,7 @@ def write_report(out: str | Path, run: Optional[dict] = None, records: Optional[
     has_share = any(r.get("end_face_in_image") is not None for rs in records.values() for r in rs)
     t["frame"] = frame_table(records, methods) if has_share else "(no camera in the truth)"
     (out / "frame_table.md").write_text(t["frame"] + "\n")
+    t["strays"] = stray_table(records, methods)
     n_scenes = len(run["scenes"])
     text = f"""# pinpose bench report
 
@@ -272,6 +301,9 @@ the angle (paper §3.6); reported failures are never successes. MSE/MAE are over
 
 ## By end face in the image (share of the true rim that projects inside the frame, truth.json `camera`)
 {t['frame']}
+
+## Stray returns (points floating alone off the surfaces: a camera's outlier filter off; `pinpose.strays`)
+{t['strays']}
 
 ## Reported failures
 {t['failures']}

@@ -207,7 +207,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
                 continue
             if not res.pins:
                 out.append(_error_record(folder.name, pid, m, "NO_PIN", "the method returned no pin", conds,
-                                         load_ms, len(pts)))
+                                         load_ms, len(pts)) | _strays_of(res))
                 continue
             p = min(res.pins, key=lambda q: float(np.linalg.norm(np.subtract(q.center_mm, tp["center_mm"]))))
             gate = match_gate_mm(tp)
@@ -216,7 +216,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
                 # (with the oracle the method saw this pin's points only: its answer is this pin's,
                 # however far off, and is scored as a wrong pose)
                 out.append(_error_record(folder.name, pid, m, "MISSED", f"no returned pin within {gate:.0f} mm",
-                                         conds, load_ms, len(pts)))
+                                         conds, load_ms, len(pts)) | _strays_of(res))
                 continue
             rec = {
                 "scene": folder.name, "pin_id": pid, "method": m, "status": p.status, "code": None,
@@ -224,8 +224,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
                 "euler_deg": p.euler_deg.model_dump(), "confidence": p.confidence,
                 "timing_ms": {**res.timing_ms}, "load_ms": load_ms, "n_points": len(pts),
                 "n_pins_returned": len(res.pins), "conditions": conds,
-                "stray_share": res.stray_share, "stray_points": res.stray_points, "stray_share_max": res.stray_share_max,
-                "quality": _small(p.quality),
+                **_strays_of(res), "quality": _small(p.quality),
             }
             rec["errors"] = pose_errors(p.center_mm, p.normal, tp)
             if p.status != "ok":
@@ -311,6 +310,11 @@ def _not_visible_record(scene, pid, method, n_pin, conds, load_ms=0.0, in_image=
     rec["status"] = "not_visible"
     rec["end_face_in_image"] = in_image
     return rec
+
+
+def _strays_of(res) -> dict:
+    """What the strays stage found in a scene (a :class:`~pinpose.pose.LocateResult`'s stray keys)."""
+    return {"stray_share": res.stray_share, "stray_points": res.stray_points, "stray_share_max": res.stray_share_max}
 
 
 def _error_record(scene, pid, method, code, message, conds, load_ms=0.0, n_points=0) -> dict:
