@@ -181,8 +181,9 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
         flt = strays.filter_cloud(pts, opts.strays, opts.seed)
     if flt.active and not flt.keep.all():
         pts = pts[flt.keep]
-        warnings.append(f"stray returns: about {100 * flt.share:.1f} % of the points float alone off the "
-                        f"surfaces; {n_in - len(pts)} dropped (is the camera's outlier filter off?)")
+        why = f"over this scan's gate of {100 * flt.gate:.2f} %" if flt.share > flt.gate else "strays='on'"
+        warnings.append(f"stray returns: about {100 * flt.share:.2f} % of the points float alone off the "
+                        f"surfaces ({why}); {n_in - len(pts)} dropped (is the camera's outlier filter off?)")
     n_strays = n_in - len(pts)  # before the paper's data1 cut below (its background is not stray)
     if opts.segmentation == "auto":
         with timer.stage("model"):  # loading and the first pass: once per process and weights file
