@@ -93,6 +93,29 @@ def test_bench_cli_end_to_end(dataset, tmp_path):
         assert (out / png).stat().st_size > 1000
 
 
+def test_strays_census_on_a_dataset_and_a_cloud_file(dataset, tmp_path):
+    """bench/strays_census.py: each scan's share, gate and decision, clean and with stray returns."""
+    script = Path(__file__).resolve().parents[1] / "bench" / "strays_census.py"
+    out = tmp_path / "census.jsonl"
+    r = subprocess.run([sys.executable, str(script), str(dataset), str(dataset / "scene_0000" / "cloud.ply"),
+                        "--rates", "0,0.01", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert len(rows) == 6 and {x["rate"] for x in rows} == {0.0, 0.01}
+    for x in rows:
+        assert 0.0015 <= x["stray_share_max"] <= 0.006 and x["dropped"] == (x["stray_points"] > 0)
+    clean = [x for x in rows if x["rate"] == 0]
+    assert not any(x["dropped"] for x in clean)
+    assert all(x["stray_share"] > y["stray_share"] for x, y in zip([x for x in rows if x["rate"]], clean))
+    assert "| stray rate |" in r.stdout and "| 1 % |" in r.stdout
+    bad = subprocess.run([sys.executable, str(script), str(tmp_path / "missing")], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 2 and "no such file or folder" in bad.stderr and "Traceback" not in bad.stderr
+    bad = subprocess.run([sys.executable, str(script), str(dataset), "--rates", "2"], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 2 and "--rates" in bad.stderr
+
+
 def test_bench_workers_and_limit(dataset, tmp_path):
     from pinpose.bench import BenchConfig, run_bench
 
