@@ -187,6 +187,7 @@ REASON_TEXT: dict[str, str] = {
     "END_FACE_OUT_OF_FRAME": "the end face runs out of the image: aim the camera at the pin",
     "NOT_A_PIN": "the candidate stands less than 5 mm off the plate",
     "TOO_SMALL": "the round part found is smaller than any pin (min_pin_diameter_mm, 21 mm by default): a bolt or a rod's end",
+    "TOO_LARGE": "the round part found is larger than any pin of the cell (max_pin_diameter_mm): a boss, a hub or a flange",
     "END_FACE_IS_A_RING": "the face found is a ring (a washer or a retaining ring), not a pin's end",
     "END_FACE_NOT_A_DISC": "the points lie well inside the fitted circle (a dome inside a washer)",
     "END_FACE_UNBOUNDED": "the flat goes on past the fitted rim: a cut from a larger surface",
@@ -260,9 +261,11 @@ RULES: tuple[Rule, ...] = (
 )
 
 
-def limits_for(quality: dict, min_pin_diameter_mm: float | None = None, both: bool | None = None) -> list[Limit]:
+def limits_for(quality: dict, min_pin_diameter_mm: float | None = None, both: bool | None = None,
+               max_pin_diameter_mm: float | None = None) -> list[Limit]:
     """The hard limits that apply to one pose, in :data:`HARD_LIMITS`' order, with its own
-    adjustments: ``TOO_SMALL`` at ``min_pin_diameter_mm`` when given, ``END_FACE_IS_A_RING`` at
+    adjustments: ``TOO_SMALL`` at ``min_pin_diameter_mm`` when given, then ``TOO_LARGE`` on
+    ``diameter_mm`` at ``max_pin_diameter_mm`` when given (none by default), ``END_FACE_IS_A_RING`` at
     :data:`GEOMETRY_ONLY_MIN_FILL` where geometry alone found the pose (no network vote for a pin
     there: a disc, plainly), and no limit on how much of the rim was seen (:data:`RIM_LIMITS`) for a
     rim corroborated by the side wall (:func:`corroborated`; ``both``, when already known)."""
@@ -276,6 +279,8 @@ def limits_for(quality: dict, min_pin_diameter_mm: float | None = None, both: bo
         if lim.code == "END_FACE_IS_A_RING" and quality.get("geometry_only"):
             lim = lim._replace(limit=max(lim.limit, GEOMETRY_ONLY_MIN_FILL))
         out.append(lim)
+        if lim.code == "TOO_SMALL" and max_pin_diameter_mm is not None:
+            out.append(Limit("diameter_mm", ">", float(max_pin_diameter_mm), "TOO_LARGE"))
     return out
 
 
@@ -323,7 +328,8 @@ def _rule_check(rule: Rule, quality: dict) -> Check:
     return Check("rule", rule.code, rule.keys, not rule.test(quality), figures)
 
 
-def explain(quality: dict, min_pin_diameter_mm: float | None = None) -> list[Check]:
+def explain(quality: dict, min_pin_diameter_mm: float | None = None,
+            max_pin_diameter_mm: float | None = None) -> list[Check]:
     """Every verdict on one pose: each hard limit that applies (:func:`limits_for`), each rule
     (:data:`RULES`), then each ramp (:func:`ramps_for`; ``factor``, passed when 1), in the order
     :func:`score` checks them. The first failed limit or rule is the pose's reason code.
@@ -333,7 +339,8 @@ def explain(quality: dict, min_pin_diameter_mm: float | None = None) -> list[Che
     >>> [c.text for c in explain({"end_face_fill": 0.2}) if not c.passed]
     ['end_face_fill 0.2 < 0.35']
     """
-    out = [_limit_check(lim, quality) for lim in limits_for(quality, min_pin_diameter_mm)]
+    out = [_limit_check(lim, quality) for lim in limits_for(quality, min_pin_diameter_mm,
+                                                            max_pin_diameter_mm=max_pin_diameter_mm)]
     out += [_rule_check(rule, quality) for rule in RULES]
     for r in ramps_for(quality):
         if r.key in quality:
@@ -342,10 +349,10 @@ def explain(quality: dict, min_pin_diameter_mm: float | None = None) -> list[Che
     return out
 
 
-def why(quality: dict, min_pin_diameter_mm: float | None = None) -> str:
+def why(quality: dict, min_pin_diameter_mm: float | None = None, max_pin_diameter_mm: float | None = None) -> str:
     """What refused a pose, in figures: the first failed limit or rule, or the ramps below 1 when the
     confidence fell below :data:`THRESHOLD`; ``""`` for an accepted pose."""
-    checks = explain(quality, min_pin_diameter_mm)
+    checks = explain(quality, min_pin_diameter_mm, max_pin_diameter_mm)
     failed = next((c for c in checks if c.kind != "ramp" and not c.passed), None)
     if failed is not None:
         return failed.text
@@ -358,16 +365,17 @@ def why(quality: dict, min_pin_diameter_mm: float | None = None) -> str:
     return "; ".join(f"{c.text} → {c.factor:.2f}" for c in ramps if c.factor < 1.0)
 
 
-def score(quality: dict, min_pin_diameter_mm: float | None = None) -> tuple[float, str | None]:
+def score(quality: dict, min_pin_diameter_mm: float | None = None,
+          max_pin_diameter_mm: float | None = None) -> tuple[float, str | None]:
     """Confidence of one pin and the reason code when it is rejected (``None`` when accepted).
 
     The hard limits that apply (:func:`limits_for`) and the rules (:data:`RULES`) are checked in
     order, the first that fails gives the code (confidence 0); else the confidence is the product
     of the ramps (:func:`ramps_for`) and ``LOW_CONFIDENCE`` below :data:`THRESHOLD`.
     ``min_pin_diameter_mm``: the ``TOO_SMALL`` limit on ``pin_span_mm`` (None: the default in
-    :data:`HARD_LIMITS`)."""
+    :data:`HARD_LIMITS`); ``max_pin_diameter_mm``: a ``TOO_LARGE`` limit on ``diameter_mm`` (None: none)."""
     both = corroborated(quality)
-    for lim in limits_for(quality, min_pin_diameter_mm, both):
+    for lim in limits_for(quality, min_pin_diameter_mm, both, max_pin_diameter_mm):
         if broken(lim, quality):
             return 0.0, reason_code(lim, quality)
     for rule in RULES:

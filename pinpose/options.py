@@ -65,6 +65,11 @@ class LocateOptions(BaseModel):
         refused ``TOO_SMALL`` (a bolt's or a rod's end). Default 21: pins of 24 mm and more; the
         circle fits take faces down to 7 mm in radius, so pins under about 18 mm are not located.
         Raise it to the smallest pin of the cell to refuse larger bolts too.
+    max_pin_diameter_mm : float or None
+        ``robust``: a round part larger than this across (``quality.diameter_mm``, the diameter
+        reported) is refused ``TOO_LARGE``: a boss, a hub or a flange on a plate taken for a pin.
+        None (default): no limit. Set it a few mm above the cell's largest pin (a hammered pin's
+        mushroomed lip widens its face).
     strays : {"auto", "on", "off"}
         Stray returns (points floating alone off the surfaces: a camera's outlier filter off).
         ``"auto"`` (default): dropped, before every other stage, from a scan that holds markedly
@@ -91,6 +96,7 @@ class LocateOptions(BaseModel):
     further_joints: bool = False
     segment_search: bool = True
     min_pin_diameter_mm: float = Field(MIN_PIN_DIAMETER_MM, ge=0.0)
+    max_pin_diameter_mm: Optional[float] = Field(None, gt=0.0)
     strays: Literal["auto", "on", "off"] = "auto"
 
     @field_validator("slice_thickness_mm", "ransac_threshold_mm")
@@ -115,6 +121,9 @@ class LocateOptions(BaseModel):
                 raise PinposeError("BAD_ARGUMENT", f"pin range needs a < b, got a={a}, b={b}")
             if a < 0:
                 raise PinposeError("BAD_ARGUMENT", f"pin range needs a >= 0 (height above the plate), got a={a}")
+        if self.max_pin_diameter_mm is not None and not self.max_pin_diameter_mm > self.min_pin_diameter_mm:
+            raise PinposeError("BAD_ARGUMENT", f"max_pin_diameter_mm ({self.max_pin_diameter_mm}) must exceed "
+                                               f"min_pin_diameter_mm ({self.min_pin_diameter_mm})")
         if self.model_dims_mm is not None and min(self.model_dims_mm) <= 0:
             raise PinposeError("BAD_ARGUMENT", f"model dims must be > 0, got {self.model_dims_mm}")
         return self

@@ -211,7 +211,7 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
             p.reason = f.get("reason")
             p.confidence = f.get("confidence")
             if p.reason and f.get("quality"):
-                p.reason_detail = confidence.why(f["quality"], opts.min_pin_diameter_mm) or None
+                p.reason_detail = confidence.why(f["quality"], opts.min_pin_diameter_mm, opts.max_pin_diameter_mm) or None
     timer.ms["total"] = (time.perf_counter() - t0) * 1e3
     return LocateResult(method=opts.method, pins=pins, timing_ms=timer.ms, n_points=n_in, warnings=warnings,
                         stray_share=round(flt.share, 5), stray_points=n_strays,

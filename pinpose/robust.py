@@ -1066,7 +1066,7 @@ def score_pins(found: list[dict], opts: LocateOptions, timer: Timer, search: str
         m["quality"]["search"] = search
         m["quality"]["geometry_only"] = bool(geometry_only)
         m["quality"]["rim_in_view"] = rim_in_view(m["center_mm"], z, 0.5 * m["quality"]["diameter_mm"], bounds)
-        conf, reason = confidence.score(m["quality"], opts.min_pin_diameter_mm)
+        conf, reason = confidence.score(m["quality"], opts.min_pin_diameter_mm, opts.max_pin_diameter_mm)
         results.append({"center_mm": m["center_mm"], "rotation": fr.rotation, "quality": m["quality"],
                         "confidence": conf, "status": "ok" if reason is None else "rejected", "reason": reason})
     return results

@@ -152,6 +152,10 @@ def test_locate_min_pin_diameter(files):
     pin = json.loads(r.stdout)["pins"][0]
     assert pin["status"] == "rejected" and pin["reason"] == "TOO_SMALL"
     assert pin["reason_detail"].startswith("pin_span_mm ") and pin["reason_detail"].endswith(" < 80")
+    r = run("locate", files / "scene.ply", "--segmentation", "none", "--max-pin-diameter", "40", "--json")
+    assert r.returncode == 0, r.stderr
+    pin = json.loads(r.stdout)["pins"][0]
+    assert pin["status"] == "rejected" and pin["reason"] == "TOO_LARGE" and pin["reason_detail"].endswith(" > 40")
     bad = run("locate", files / "scene.ply", "--segmentation", "none", "--min-pin-diameter", "-3", "--json")
     assert bad.returncode != 0 and "Traceback" not in bad.stderr
     assert bad.returncode == 2 and json.loads(bad.stdout)["code"] == "BAD_ARGUMENT"

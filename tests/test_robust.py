@@ -573,6 +573,11 @@ def test_explain_gives_every_verdict_in_order_and_why_names_the_one_that_refused
     assert confidence.why({**good, "pin_span_mm": 25.0}) == ""
     assert confidence.why({**good, "pin_span_mm": 25.0}, min_pin_diameter_mm=30.0) == "pin_span_mm 25 < 30"
     assert confidence.score({**good, "pin_span_mm": 25.0}, 30.0) == (0.0, "TOO_SMALL")
+    # a part larger than any pin of the cell, only where a largest pin is given
+    big = {**good, "diameter_mm": 98.7}
+    assert confidence.score(big)[1] is None and confidence.score(big, max_pin_diameter_mm=70.0) == (0.0, "TOO_LARGE")
+    assert confidence.why(big, max_pin_diameter_mm=70.0) == "diameter_mm 98.7 > 70"
+    assert sum(c.kind == "limit" for c in confidence.explain(big, max_pin_diameter_mm=70.0)) == len(confidence.HARD_LIMITS) + 1
     ring = {**good, "end_face_fill": 0.45}
     assert confidence.why(ring) == "" and confidence.why({**ring, "geometry_only": True}) == "end_face_fill 0.45 < 0.5"
     # a rule names its figures; low confidence names the ramps below 1 and their factors
@@ -809,6 +814,19 @@ def test_min_pin_diameter_sets_the_too_small_limit():
     assert q.status == "rejected" and q.reason == "TOO_SMALL"
     with pytest.raises(pinpose.PinposeError):
         pinpose.locate(big["points"], method="robust", segmentation="none", min_pin_diameter_mm=-1)
+
+
+def test_max_pin_diameter_refuses_a_part_larger_than_any_pin():
+    """A cell whose pins are at most 50 mm refuses a 60 mm round part TOO_LARGE; at 70 mm it is a pin."""
+    s = analytic_scene(seed=5, tilt_deg=(10, -5, 0), diameter_mm=60, protrusion_mm=30)
+    p = pinpose.locate(s["points"], method="robust", segmentation="none", max_pin_diameter_mm=70).pins[0]
+    assert p.status == "ok" and _err(p, s) < 0.3
+    q = pinpose.locate(s["points"], method="robust", segmentation="none", max_pin_diameter_mm=50).pins[0]
+    assert q.status == "rejected" and q.reason == "TOO_LARGE" and q.reason_detail.endswith("> 50")
+    for bad in (-5, 20):  # not positive; not above min_pin_diameter_mm (21)
+        with pytest.raises(pinpose.PinposeError) as e:
+            pinpose.locate(s["points"], method="robust", segmentation="none", max_pin_diameter_mm=bad)
+        assert e.value.code == "BAD_ARGUMENT"
 
 
 def test_rim_short_share_sees_a_circle_pulled_off_the_face_but_not_a_missing_part():

@@ -423,6 +423,10 @@ def test_min_pin_diameter_per_request(client, files):
     r = client.post("/v1/locate", content=files["ply"], params={"method": "robust"})
     assert r.status_code == 200 and r.json()["pins"][0]["status"] == "ok"
     assert r.json()["pins"][0]["reason_detail"] is None
+    r = client.post("/v1/locate", content=files["ply"], params={"method": "robust", "max_pin_diameter_mm": 30})
+    assert r.status_code == 200 and all(p["reason"] == "TOO_LARGE" for p in r.json()["pins"])
+    r = client.post("/v1/locate", content=files["ply"], params={"method": "robust", "max_pin_diameter_mm": 10})
+    assert r.status_code == 400 and r.json()["code"] == "BAD_ARGUMENT"  # not above min_pin_diameter_mm
 
 
 def test_strays_per_request(client, files):

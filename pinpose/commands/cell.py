@@ -78,6 +78,7 @@ def serve_cmd(
     further_joints: bool = typer.Option(False, "--further-joints", help="Default for robust: also search the whole cloud by geometry, a pin found there kept when the network confirms it (about 0.15 s more per shot; see pinpose locate --help)."),
     segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="Default for every method: the segmentation's search by geometry (joints every network pass missed; off: about 30-50 ms faster per shot; see pinpose locate --help)."),
     min_pin_diameter: float = typer.Option(MIN_PIN_DIAMETER_MM, "--min-pin-diameter", help="Default for robust: refuse round parts smaller than this across at the top, mm (TOO_SMALL; see pinpose locate --help)."),
+    max_pin_diameter: Optional[float] = typer.Option(None, "--max-pin-diameter", help="Default for robust: refuse round parts larger than this across, mm (TOO_LARGE; default no limit; see pinpose locate --help)."),
     strays: str = typer.Option("auto", "--strays", help="Default for every method: stray returns dropped from a scan that holds many (auto), always (on) or never (off); see pinpose locate --help."),
 ) -> None:
     """Serve pinpose over HTTP (POST /v1/locate, GET /healthz, GET /v1/info, /docs) and optionally TCP."""
@@ -90,7 +91,7 @@ def serve_cmd(
         check_euler(euler)
     defaults = {"segmentation": segmentation, "weights": weights, "method": method, "slice_thickness_mm": slice_thickness,
                 "further_joints": further_joints, "segment_search": segment_search,
-                "min_pin_diameter_mm": min_pin_diameter, "strays": strays}
+                "min_pin_diameter_mm": min_pin_diameter, "max_pin_diameter_mm": max_pin_diameter, "strays": strays}
     if pin_range:
         defaults["pin_range_mm"] = parse_range(pin_range)
     engine = Engine(

@@ -33,6 +33,7 @@ def locate_cmd(
     further_joints: bool = typer.Option(False, "--further-joints", help="robust with the network: also search the whole cloud by geometry and keep a pin found there when a network pass centred on it calls it pin (joints the network's passes missed; about 0.2 s more)."),
     segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="With the network: also search the scene for pins by geometry, give a joint every network pass missed a fine crop centred on its pin (kept when the network calls its face pin there), and refine the plate labels on the plates found under confirmed pins (default on; off: about 50 ms faster)."),
     min_pin_diameter: float = typer.Option(MIN_PIN_DIAMETER_MM, "--min-pin-diameter", help="robust: refuse round parts smaller than this across at the top, mm (TOO_SMALL: a bolt's end; default 21 for pins of 24 mm and more; raise it to your smallest pin to refuse larger bolts too)."),
+    max_pin_diameter: Optional[float] = typer.Option(None, "--max-pin-diameter", help="robust: refuse round parts larger than this across, mm (TOO_LARGE: a boss, a hub or a flange taken for a pin; default no limit; set it a few mm above the cell's largest pin, a hammered lip widens the face)."),
     strays: str = typer.Option("auto", "--strays", help="Stray returns (points floating alone off the surfaces: the camera's outlier filter off): auto drops them from a scan that holds markedly more than the scenes the network learnt on (the JSON's stray_share, stray_points say what was found, dropped), on drops them always, off keeps them."),
     orientation: str = typer.Option("plate", "--orientation", help="robust: pose orientation from the plate normal or the end-face normal (plate|end-face)."),
     model_dims: Optional[str] = typer.Option(None, "--model-dims", help="fpfh-ransac, fpfh-icp, ppf: the model pin's DIAMETER:PROTRUSION, mm (default 60:35)."),
@@ -55,7 +56,7 @@ def locate_cmd(
             result, truth_pins, points = _run(
                 cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations,
                 seed, base_from_camera, truth, orientation, robot_pose, euler, intrinsics, topic, index, weights,
-                model_dims, segment_origins, further_joints, segment_search, min_pin_diameter, strays)
+                model_dims, segment_origins, further_joints, segment_search, min_pin_diameter, strays, max_pin_diameter)
             _pictures(points, result, render, render_slices, intrinsics)
         except PinposeError as exc:
             fail(exc, as_json, out)
@@ -72,7 +73,7 @@ def locate_cmd(
 def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations, seed,
          base_from_camera, truth, orientation="plate", robot_pose=None, euler=None, intrinsics=None, topic=None, index=0,
          weights=None, model_dims=None, segment_origins=None, further_joints=False, segment_search=True,
-         min_pin_diameter=MIN_PIN_DIAMETER_MM, strays="auto"):
+         min_pin_diameter=MIN_PIN_DIAMETER_MM, strays="auto", max_pin_diameter=None):
     from ..calib import load_hand_eye, resolve_base_from_camera
     from ..io_cell import load_any
     from ..options import make_options, parse_range
@@ -93,6 +94,7 @@ def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_t
         further_joints=further_joints,
         segment_search=segment_search,
         min_pin_diameter_mm=min_pin_diameter,
+        max_pin_diameter_mm=max_pin_diameter,
         strays=strays,
     )
     calibration = load_hand_eye(base_from_camera) if base_from_camera else None
