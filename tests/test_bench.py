@@ -116,6 +116,23 @@ def test_strays_census_on_a_dataset_and_a_cloud_file(dataset, tmp_path):
     assert bad.returncode == 2 and "--rates" in bad.stderr
 
 
+def test_bench_passes_the_cells_pin_sizes_to_every_method(dataset, tmp_path):
+    """``--max-pin-diameter`` / ``--min-pin-diameter`` reach robust (here: the 60 mm pins refused
+    TOO_LARGE at 40 mm), are kept in run.json, and a bad value fails before any scene runs."""
+    out = tmp_path / "res"
+    r = subprocess.run([sys.executable, "-m", "pinpose", "bench", "--data", str(dataset), "--methods", "robust",
+                        "--max-pin-diameter", "40", "--out", str(out), "--no-progress"], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    recs = [json.loads(line) for line in (out / "predictions-robust.jsonl").read_text().splitlines()]
+    assert [x["message"] for x in recs] == ["TOO_LARGE", "TOO_LARGE"] and all(x["status"] == "rejected" for x in recs)
+    assert json.loads((out / "run.json").read_text())["config"]["options"] == {"max_pin_diameter_mm": 40.0}
+    bad = subprocess.run([sys.executable, "-m", "pinpose", "bench", "--data", str(dataset), "--methods", "robust",
+                          "--max-pin-diameter", "10", "--out", str(tmp_path / "bad"), "--no-progress"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "max_pin_diameter_mm" in bad.stderr and not (tmp_path / "bad").exists()
+
+
 def test_bench_workers_and_limit(dataset, tmp_path):
     from pinpose.bench import BenchConfig, run_bench
 

@@ -56,6 +56,8 @@ class BenchConfig:
     further_joints: bool = False
     segment_search: bool = True
     strays: str = "auto"
+    #: further :class:`~pinpose.options.LocateOptions` for every method (``min_pin_diameter_mm``, ...)
+    options: dict = field(default_factory=dict)
     scenes: list[str] = field(default_factory=list)
 
 
@@ -144,12 +146,14 @@ TAKES_FURTHER_JOINTS = frozenset({"robust"})
 
 
 def method_options(method: str, pin: dict, segmentation: str, seed: int, weights: Optional[str],
-                   further_joints: bool = False, segment_search: bool = True, strays: str = "auto") -> dict:
+                   further_joints: bool = False, segment_search: bool = True, strays: str = "auto",
+                   options: Optional[dict] = None) -> dict:
     """What the bench tells a method about a pin: the paper its range, the baselines their model,
     pinpose's robust method nothing (it finds the end face itself; ``further_joints`` is passed
-    to it; ``segment_search`` and ``strays`` to every method, as :class:`~pinpose.options.LocateOptions`
-    has them)."""
-    opts = dict(segmentation=segmentation, seed=seed, weights=weights, segment_search=segment_search, strays=strays)
+    to it; ``segment_search``, ``strays`` and the further ``options`` to every method, as
+    :class:`~pinpose.options.LocateOptions` has them)."""
+    opts = dict(options or {}, segmentation=segmentation, seed=seed, weights=weights, segment_search=segment_search,
+                strays=strays)
     if further_joints and method in TAKES_FURTHER_JOINTS:
         opts["further_joints"] = True
     if method in NEEDS_PIN_RANGE:
@@ -161,7 +165,7 @@ def method_options(method: str, pin: dict, segmentation: str, seed: int, weights
 
 def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
               weights: Optional[str] = None, further_joints: bool = False, segment_search: bool = True,
-              strays: str = "auto") -> list[dict]:
+              strays: str = "auto", options: Optional[dict] = None) -> list[dict]:
     """Every method on every pin of one scene; one record per (pin, method)."""
     from ..pipeline import locate
     from .metrics import pose_errors
@@ -192,7 +196,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
         else:
             pts = scene["points"]
         for m in methods:
-            opts = method_options(m, tp, segmentation, seed, weights, further_joints, segment_search, strays)
+            opts = method_options(m, tp, segmentation, seed, weights, further_joints, segment_search, strays, options)
             key = (m, segmentation == "none" and pid)  # a whole-scene, range-free run serves every pin
             try:
                 if key not in cache or "pin_range_mm" in opts or "model_dims_mm" in opts:
@@ -234,7 +238,7 @@ def run_scene(folder: str, methods: Sequence[str], segmentation: str, seed: int,
         for m in methods:
             # every pin out of view: the methods that need nothing of a pin still run once, so an
             # accepted pose on this scene is counted
-            opts = method_options(m, {}, segmentation, seed, weights, further_joints, segment_search, strays) \
+            opts = method_options(m, {}, segmentation, seed, weights, further_joints, segment_search, strays, options) \
                 if m not in NEEDS_PIN_RANGE | NEEDS_MODEL else None
             if opts is not None and truth["pins"] and len(hidden) == len(truth["pins"]):
                 try:
@@ -441,6 +445,10 @@ def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[in
         raise PinposeError("BAD_ARGUMENT", f"--segmentation must be none or auto, got {cfg.segmentation!r}")
     if cfg.workers < 1:
         raise PinposeError("BAD_ARGUMENT", f"--workers must be >= 1, got {cfg.workers}")
+    if cfg.options:
+        from ..options import make_options
+
+        make_options(**cfg.options)  # a bad option fails here, not once per scene
     scenes = list_scenes(cfg.data, cfg.limit)
     if cfg.segmentation == "auto":
         _check_segmentation(cfg.weights)
@@ -463,12 +471,12 @@ def run_bench(cfg: BenchConfig, out: str | Path, progress: Optional[Callable[[in
         if cfg.workers == 1 and not CRASH_PRONE & set(methods):
             for i, s in enumerate(scenes):
                 take(run_scene(str(s), methods, cfg.segmentation, cfg.seed, cfg.weights, cfg.further_joints,
-                               cfg.segment_search, cfg.strays), s.name, i + 1)
+                               cfg.segment_search, cfg.strays, cfg.options), s.name, i + 1)
         else:
             threads = max(1, (os.cpu_count() or 1) // cfg.workers)
             scene_job = partial(run_scene, segmentation=cfg.segmentation, seed=cfg.seed, weights=cfg.weights,
                                 further_joints=cfg.further_joints, segment_search=cfg.segment_search,
-                                strays=cfg.strays)
+                                strays=cfg.strays, options=cfg.options)
 
             def crashed(folder: str) -> list[dict]:
                 # the scene killed its process twice: each method alone, so a crashing method loses only its records

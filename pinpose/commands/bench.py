@@ -27,6 +27,8 @@ def bench_cmd(
     further_joints: bool = typer.Option(False, "--further-joints", help="robust, --segmentation auto: pinpose locate --further-joints (the whole cloud searched too, pins found there confirmed by the network)."),
     segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="--segmentation auto: pinpose locate --segment-search (the default) or --no-segment-search, for every method."),
     strays: str = typer.Option("auto", "--strays", help="pinpose locate --strays (auto, on, off) for every method."),
+    min_pin_diameter: Optional[float] = typer.Option(None, "--min-pin-diameter", help="robust: pinpose locate --min-pin-diameter (mm; default 21)."),
+    max_pin_diameter: Optional[float] = typer.Option(None, "--max-pin-diameter", help="robust: pinpose locate --max-pin-diameter (mm; default no limit)."),
     scenes: int = typer.Option(0, "--scenes", help="Ablations: scenes drawn (0: the ablation's default)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
 ) -> None:
@@ -58,7 +60,9 @@ def bench_cmd(
 
     cfg = BenchConfig(data=str(data), methods=names, segmentation=segmentation, seed=seed, workers=workers, limit=limit,
                       weights=str(weights) if weights else None, further_joints=further_joints,
-                      segment_search=segment_search, strays=strays)
+                      segment_search=segment_search, strays=strays,
+                      options={k: v for k, v in (("min_pin_diameter_mm", min_pin_diameter),
+                                                 ("max_pin_diameter_mm", max_pin_diameter)) if v is not None})
     if progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
