@@ -68,8 +68,9 @@ class LocateOptions(BaseModel):
     max_pin_diameter_mm : float or None
         ``robust``: a round part larger than this across (``quality.diameter_mm``, the diameter
         reported) is refused ``TOO_LARGE``: a boss, a hub or a flange on a plate taken for a pin.
-        None (default): no limit. Set it a few mm above the cell's largest pin (a hammered pin's
-        mushroomed lip widens its face).
+        None (default): no limit. Set it 10 mm or 30 % above the cell's largest pin, whichever is
+        more: a hammered pin's mushroomed lip widens it (correct poses of 3,061 development pins
+        measured up to 9.2 mm, 28 %, over their nominal diameter; stop 30).
     strays : {"auto", "on", "off"}
         Stray returns (points floating alone off the surfaces: a camera's outlier filter off).
         ``"auto"`` (default): dropped, before every other stage, from a scan that holds markedly
