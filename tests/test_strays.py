@@ -197,7 +197,8 @@ def test_the_cli_warns_of_stray_returns(tmp_path):
     run = [sys.executable, "-m", "pinpose", "locate", str(tmp_path / "strays.ply"), "--segmentation", "none"]
     r = subprocess.run(run, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-    assert "warning:" in r.stdout and "stray returns" in r.stdout
+    assert "warning:" in r.stdout and "stray returns" in r.stdout and "gate" in r.stdout  # the scan's gate named
     r = subprocess.run([*run, "--json"], capture_output=True, text=True, timeout=120)
     d = json.loads(r.stdout)
     assert d["stray_points"] > 0 and d["stray_share"] > strays.STRAY_SHARE_MAX and d["pins"][0]["status"] == "ok"
+    assert strays.STRAY_SHARE_MIN <= d["stray_share_max"] <= strays.STRAY_SHARE_MAX

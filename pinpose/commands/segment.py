@@ -174,5 +174,6 @@ def segment_cmd(
         f"({info['timing_ms']['total']:.0f} ms) -> {out}"
     )
     if info.get("stray_points"):
-        err_console.print(f"warning: {info['stray_points']} stray returns (about {100 * info['stray_share']:.1f} % of "
-                          "the points float alone off the surfaces) dropped before the network, labelled background")
+        err_console.print(f"warning: {info['stray_points']} stray returns (about {100 * info['stray_share']:.2f} % of "
+                          f"the points float alone off the surfaces; this scan's gate {100 * info['stray_share_max']:.2f} %) "
+                          "dropped before the network, labelled background")
