@@ -281,6 +281,7 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
     pts = np.asarray(points, dtype=float).reshape(-1, 3)
     pts = pts[np.isfinite(pts).all(axis=1)]
     res = _as_dict(result)
+    cam = _Camera(intrinsics)
     strays_uv = None
     if dropped is not None and np.any(dropped):
         dropped = np.asarray(dropped, bool).reshape(-1)
@@ -288,10 +289,9 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
             raise PinposeError("BAD_ARGUMENT", f"dropped: {len(dropped)} flags for {len(pts)} finite points")
         if labels is not None and len(labels) == len(pts):
             labels = np.asarray(labels).reshape(-1)[~dropped]
-        strays_uv = _Camera(intrinsics)(pts[dropped][_subsample(int(dropped.sum()), 20000)])
+        strays_uv = cam(pts[dropped][_subsample(int(dropped.sum()), 20000)])
         pts = pts[~dropped]
     pins = res.get("pins") or []
-    cam = _Camera(intrinsics)
     fig, ax = plt.subplots(figsize=(10, 7.5))
     keep = _subsample(len(pts))
     uv = cam(pts[keep])

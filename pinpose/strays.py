@@ -84,10 +84,10 @@ def _key(ijk: np.ndarray, dims: np.ndarray) -> np.ndarray:
 
 def _cells(points: np.ndarray, cell_mm: float) -> tuple[np.ndarray, np.ndarray]:
     """Each point's cell key (cells of ``cell_mm`` with an empty border all round) and the key
-    space's shape."""
-    ijk = np.floor((points - col_min(points)) / cell_mm).astype(np.int64) + 1
-    dims = col_max(ijk) + 2
-    return _key(ijk, dims), dims
+    space's shape: the voxel keys of :func:`pinpose.segment.data.voxel_grid`."""
+    from .segment.data import _voxel_keys  # noqa: PLC0415  (numpy only)
+
+    return _voxel_keys(points, cell_mm, None, border=1)
 
 
 def _cell_counts(points: np.ndarray, cell_mm: float, weights: np.ndarray | None = None):
@@ -336,6 +336,15 @@ def has_strays(share: float, mode: str = "auto", share_max: float = STRAY_SHARE_
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     return mode == "on" or (mode == "auto" and share > share_max)
+
+
+def check_mode(mode: str, name: str = "--strays") -> str:
+    """``mode`` when it is one of :data:`MODES`, else ``BAD_ARGUMENT`` naming the option ``name``."""
+    from .errors import PinposeError  # noqa: PLC0415
+
+    if mode not in MODES:
+        raise PinposeError("BAD_ARGUMENT", f"{name} must be {', '.join(MODES[:-1])} or {MODES[-1]}, got {mode!r}")
+    return mode
 
 
 class Filtered(NamedTuple):

@@ -36,12 +36,11 @@ def bench_cmd(
     from rich.console import Console
 
     from ..errors import PinposeError
-    from ..strays import MODES
+    from ..strays import check_mode
 
     console = Console(stderr=True)
     names = tuple(m.strip() for m in methods.split(",") if m.strip())
-    if strays not in MODES:
-        raise PinposeError("BAD_ARGUMENT", f"--strays must be {', '.join(MODES[:-1])} or {MODES[-1]}, got {strays!r}")
+    check_mode(strays)
     if limit is not None and limit < 1:
         raise PinposeError("BAD_ARGUMENT", f"--limit must be >= 1, got {limit}")
     if ablation is not None:

@@ -156,12 +156,11 @@ def segment_cmd(
 
     from ..io import atomic_write, load_cloud  # noqa: PLC0415
     from ..segment import segment_points  # noqa: PLC0415
-    from ..strays import MODES  # noqa: PLC0415
+    from ..strays import check_mode  # noqa: PLC0415
 
     if out.suffix != ".npy":
         raise PinposeError("BAD_ARGUMENT", f"--out {out}: labels are written as .npy")
-    if strays not in MODES:
-        raise PinposeError("BAD_ARGUMENT", f"--strays must be {', '.join(MODES[:-1])} or {MODES[-1]}, got {strays!r}")
+    check_mode(strays)
     cl = load_cloud(cloud, unit.value)
     info: dict = {}
     labels = segment_points(cl.points, weights=str(weights) if weights else None, seed=seed, refine=refine,
