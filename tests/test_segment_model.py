@@ -197,6 +197,32 @@ def test_coarse_views_are_shifted_only_when_augmented(fake_dir):
     assert max(mean_plain) < 0.3 and max(mean_shift) > 0.5  # normalised units (SCALE_MM = 100 mm)
 
 
+def test_stray_return_augmentation(fake_dir):
+    """--stray-returns: views given stray returns carry extra background points off the surfaces,
+    at the drawn share; with it off the views are exactly those of before (no random draw)."""
+    rng = np.random.default_rng(3)
+    pts = np.column_stack([rng.uniform(-200, 200, 4000), rng.uniform(-200, 200, 4000), np.full(4000, 700.0)])
+    keep = np.arange(4000)
+    extra = D.stray_returns(pts, keep, 0.2, 150.0, rng)
+    assert len(extra) == 1000  # 20 % of the result
+    off = np.abs(extra[:, 2] - 700.0)
+    assert np.median(off) > 5.0 and np.quantile(off, 0.8) < 160.0  # along the rays, mostly within the spread
+    assert len(D.stray_returns(pts, keep, 0.0, 150.0, rng)) == 0
+    lab = np.ones(4000, np.uint8)
+    p2, l2, k2 = D._with_strays(pts, lab, keep, D.Augment(stray_prob=1.0, stray_share_max=0.4), rng, fine=False)
+    assert len(p2) == len(l2) == len(k2) > 4000 and (l2[4000:] == 0).all() and (l2[:4000] == 1).all()
+    assert D._with_strays(pts, lab, keep, D.Augment(), rng, fine=False)[0] is pts
+    base = dict(rotate=False, scale=(1, 1), jitter_mm=0.0, dropout=0.0, crop_prob=0.0)
+    plain = D.SegDataset(fake_dir, n_points=512, augment=D.Augment(**base), p_fine=0.0, seed=1)
+    off_ = D.SegDataset(fake_dir, n_points=512, augment=D.Augment(**base, stray_prob=0.0), p_fine=0.0, seed=1)
+    stray = D.SegDataset(fake_dir, n_points=512, augment=D.Augment(**base, stray_prob=1.0), p_fine=0.0, seed=1)
+    for i in range(len(plain)):
+        assert np.array_equal(plain[i][0], off_[i][0]) and np.array_equal(plain[i][1], off_[i][1])
+    bg_plain = np.mean([(plain[i][1] == 0).mean() for i in range(len(plain))])
+    bg_stray = np.mean([(stray[i][1] == 0).mean() for i in range(len(stray))])
+    assert bg_stray > bg_plain + 0.05
+
+
 class _CentreModel(torch.nn.Module):
     """A stand-in network with the bias the real one learnt: it calls pin whatever lies within
     100 mm of the view's origin, background elsewhere."""

@@ -54,6 +54,8 @@ def train_cmd(
     normals: bool = typer.Option(False, "--normals", help="Per-point normals as extra input features (estimated per view)."),
     p_background: float = typer.Option(0.0, "--p-background", help="Share of fine views centred on background far from any pin."),
     coarse_shift_mm: float = typer.Option(0.0, "--coarse-shift-mm", help="Move coarse views' origin at random by up to this (mm), so pins off the view's centre are learnt too (0: off; see docs/model-card.md)."),
+    stray_prob: float = typer.Option(0.0, "--stray-returns", help="Share of training views given stray returns (flying pixels, labelled background; 0: off; see docs/model-card.md)."),
+    stray_share_max: float = typer.Option(0.5, "--stray-share-max", help="Largest share of a coarse view's points the stray returns take (fine views: half of it)."),
     threads: int = typer.Option(1, "--threads", help="Torch threads per process."),
     max_steps: int = typer.Option(0, "--max-steps", help="Stop after this many optimizer steps (0: no limit)."),
     cache_dir: Optional[Path] = typer.Option(None, "--cache-dir", help="Where the per-scene caches go (default DATA/.segcache)."),
@@ -68,7 +70,7 @@ def train_cmd(
         data=data, out=str(out), val=val or None, val_fraction=val_fraction, mix=mix or None, synth_data=synth_data,
         synth_seed=synth_seed, synth_n=synth_n, epochs=epochs, batch=batch, lr=lr,
         lr_step=lr_step, lr_gamma=lr_gamma, seed=seed, points=points, preset=preset, variant=variant.value,
-        threads=threads, resume=resume, normals=normals, p_background=p_background, coarse_shift_mm=coarse_shift_mm, init=str(init) if init else None, max_steps=max_steps, cache_dir=str(cache_dir) if cache_dir else None,
+        threads=threads, resume=resume, normals=normals, p_background=p_background, coarse_shift_mm=coarse_shift_mm, stray_prob=stray_prob, stray_share_max=stray_share_max, init=str(init) if init else None, max_steps=max_steps, cache_dir=str(cache_dir) if cache_dir else None,
         progress=progress,
     )
     res = train(cfg, console=Console(stderr=True))

@@ -357,6 +357,69 @@ class Augment:
     #: always aims at joint 0, so without it the network learns "pins sit at the view's centre" and
     #: labels further joints (and any pin off-centre, as on a real cell) background.
     coarse_shift_mm: float = 0.0
+    #: Stray returns (flying pixels, multipath): the share of views given them (0: off, the
+    #: default, and then no random number is drawn for them). A view given them gets a share
+    #: drawn uniformly up to ``stray_share_max`` (coarse views; fine views half of it) of extra
+    #: points, labelled background, each a kept point moved along its camera ray by a distance
+    #: drawn log-uniformly in [2 mm, ``stray_spread_mm``] toward or away from the camera, and a
+    #: tenth of them anywhere in the view's bounding box (:func:`stray_returns`).
+    stray_prob: float = 0.0
+    stray_share_max: float = 0.5
+    stray_spread_mm: float = 200.0
+
+
+def stray_returns(pts: np.ndarray, keep: np.ndarray, share: float, spread_mm: float,
+                  rng: np.random.Generator) -> np.ndarray:
+    """Points a camera might return off every surface, for training against stray returns.
+
+    Parameters
+    ----------
+    pts : (N, 3) ndarray
+        A view's points (mm, camera frame: the camera at the origin).
+    keep : (K,) int ndarray
+        The indices of ``pts`` the view keeps; the strays are drawn from these.
+    share : float
+        The strays' share of the result, in [0, 1): ``round(share / (1 - share) * K)`` points.
+    spread_mm : float
+        The largest distance a stray moves along its ray (mm; the smallest is 2 mm).
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    (M, 3) ndarray
+        Nine in ten: a kept point moved along the ray through it, log-uniformly 2 mm to
+        ``spread_mm``, toward or away from the camera, with 1 mm of sideways jitter; the rest
+        uniform in the kept points' bounding box.
+    """
+    m = int(round(share / (1.0 - share) * len(keep))) if len(keep) else 0
+    if m <= 0:
+        return np.zeros((0, 3))
+    base = pts[keep[rng.integers(0, len(keep), m)]]
+    ray = base / np.maximum(np.linalg.norm(base, axis=1, keepdims=True), 1e-9)
+    lo, hi = np.log(2.0), np.log(max(spread_mm, 2.0 + 1e-6))
+    dist = np.exp(rng.uniform(lo, hi, m)) * rng.choice([-1.0, 1.0], m)
+    out = base + ray * dist[:, None] + rng.normal(0, 1.0, (m, 3))
+    wild = rng.random(m) < 0.1
+    if wild.any():
+        p = pts[keep]
+        out[wild] = rng.uniform(p.min(0), p.max(0), (int(wild.sum()), 3))
+    return out
+
+
+def _with_strays(pts: np.ndarray, lab: np.ndarray, keep: np.ndarray, aug: "Augment | None", rng,
+                 fine: bool):
+    """``(pts, lab, keep)`` with a view's stray returns appended (labelled background), when
+    :attr:`Augment.stray_prob` draws them for this view; unchanged (and no draw) when it is 0."""
+    if aug is None or aug.stray_prob <= 0 or rng.random() >= aug.stray_prob:
+        return pts, lab, keep
+    top = aug.stray_share_max * (0.5 if fine else 1.0)
+    extra = stray_returns(pts, keep, rng.uniform(0.0, top), aug.stray_spread_mm, rng)
+    if not len(extra):
+        return pts, lab, keep
+    n = len(pts)
+    pts = np.concatenate([pts, extra])
+    lab = np.concatenate([lab, np.zeros(len(extra), lab.dtype)])
+    return pts, lab, np.concatenate([keep, np.arange(n, n + len(extra))])
 
 
 def coarse_shift(aug: Augment | None, rng: np.random.Generator) -> np.ndarray:
@@ -575,6 +638,7 @@ class SegDataset:
                 d = rng.normal(size=3)
                 center += d / np.linalg.norm(d) * aug.fine_offset_mm * rng.random() ** (1 / 3)
             keep = _dropout(len(pts), aug, rng)
+            pts, lab, keep = _with_strays(pts, lab, keep, aug, rng, fine=True)
             v = fine_view(pts, center, self.n_points, rng, candidates=keep)
             if v is None:  # offset pushed the crop off the cloud: fall back to the pin centre
                 v = fine_view(pts, z[f"crop{j}_center"], self.n_points, rng)
@@ -586,6 +650,7 @@ class SegDataset:
             keep = _dropout(len(pts), aug, rng)
             if aug is not None and rng.random() < aug.crop_prob:
                 keep = _rect_crop(pts, keep, rng)
+            pts, lab, keep = _with_strays(pts, lab, keep, aug, rng, fine=False)
             if len(keep) > self.n_points:
                 # a view smaller than the scene: the points nearest a centre near a pin (half of
                 # the time) or anywhere; at inference the coarse pool (~16k) is seen whole

@@ -90,6 +90,10 @@ class TrainConfig:
     #: Off by default: 400 mm, continued from the shipped weights, cost the coarse pass 17 points of
     #: whole-scene mIoU after 23 epochs (docs/model-card.md).
     coarse_shift_mm: float = 0.0
+    #: Share of training views given stray returns (``Augment.stray_prob``; 0: off) and the largest
+    #: share of a coarse view's points they take (fine views: half of it).
+    stray_prob: float = 0.0
+    stray_share_max: float = 0.5
     #: Per-point normals as input features (in_channels 3); with --init, taken from the weights.
     normals: bool = False
     #: Mix in views from other datasets: {"synth": 0.5} = half of each epoch's views synthetic.
@@ -259,6 +263,8 @@ def train(cfg: TrainConfig, console=None) -> dict:
         raise PinposeError("BAD_ARGUMENT", "--p-background, --p-plate and --p-fine must lie in [0, 1]")
     if not (0.0 <= cfg.coarse_shift_mm <= 5000.0):
         raise PinposeError("BAD_ARGUMENT", f"--coarse-shift-mm {cfg.coarse_shift_mm} outside [0, 5000]")
+    if not (0.0 <= cfg.stray_prob <= 1.0 and 0.0 <= cfg.stray_share_max < 1.0):
+        raise PinposeError("BAD_ARGUMENT", f"--stray-returns {cfg.stray_prob} must lie in [0, 1] and --stray-share-max {cfg.stray_share_max} in [0, 1)")
     if not 0.0 < cfg.val_fraction < 1.0:
         raise PinposeError("BAD_ARGUMENT", f"--val-fraction {cfg.val_fraction}: must be between 0 and 1")
     if cfg.init and cfg.resume:
@@ -282,7 +288,7 @@ def train(cfg: TrainConfig, console=None) -> dict:
         start, _ = load_weights(cfg.init)
     normals = cfg.normals or (start is not None and start.config.in_channels == 3)
     t_cache = time.perf_counter()
-    aug = D.Augment(coarse_shift_mm=cfg.coarse_shift_mm)
+    aug = D.Augment(coarse_shift_mm=cfg.coarse_shift_mm, stray_prob=cfg.stray_prob, stray_share_max=cfg.stray_share_max)
     train_ds = D.SegDataset(scenes=tr_scenes, cache_dir=cache, n_points=cfg.points, augment=aug, p_fine=cfg.p_fine,
                           p_plate=cfg.p_plate, p_background=cfg.p_background, seed=cfg.seed, normals=normals)
     if mix.get("synth", 0.0) > 0:
@@ -485,8 +491,10 @@ def main(argv: list[str] | None = None) -> None:
         ap.add_argument(f"--{name.replace('_', '-')}", default=None)
     for name in ("epochs", "batch", "lr_step", "seed", "points", "threads", "max_steps", "synth_seed", "synth_n"):
         ap.add_argument(f"--{name.replace('_', '-')}", type=int, default=getattr(defaults, name))
-    for name in ("lr", "lr_gamma", "weight_decay", "val_fraction", "p_fine", "p_plate", "p_background", "coarse_shift_mm"):
+    for name in ("lr", "lr_gamma", "weight_decay", "val_fraction", "p_fine", "p_plate", "p_background", "coarse_shift_mm",
+                 "stray_share_max"):
         ap.add_argument(f"--{name.replace('_', '-')}", type=float, default=getattr(defaults, name))
+    ap.add_argument("--stray-returns", dest="stray_prob", type=float, default=defaults.stray_prob)
     ap.add_argument("--preset", default=defaults.preset, choices=sorted(PRESETS))
     ap.add_argument("--variant", default=defaults.variant, choices=["ssg", "msg", "mrg"])
     ap.add_argument("--resume", action="store_true")
