@@ -206,7 +206,7 @@ def test_stray_return_augmentation(fake_dir):
     extra = D.stray_returns(pts, keep, 0.2, 150.0, rng)
     assert len(extra) == 1000  # 20 % of the result
     off = np.abs(extra[:, 2] - 700.0)
-    assert np.median(off) > 5.0 and np.quantile(off, 0.8) < 160.0  # along the rays, mostly within the spread
+    assert np.mean(off > 5.0) > 0.85 and np.quantile(off, 0.8) < 160.0  # along the rays, 8-150 mm (a tenth anywhere)
     assert len(D.stray_returns(pts, keep, 0.0, 150.0, rng)) == 0
     lab = np.ones(4000, np.uint8)
     p2, l2, k2 = D._with_strays(pts, lab, keep, D.Augment(stray_prob=1.0, stray_share_max=0.4), rng, fine=False)

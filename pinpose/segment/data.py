@@ -361,15 +361,19 @@ class Augment:
     #: default, and then no random number is drawn for them). A view given them gets a share
     #: drawn uniformly up to ``stray_share_max`` (coarse views; fine views half of it) of extra
     #: points, labelled background, each a kept point moved along its camera ray by a distance
-    #: drawn log-uniformly in [2 mm, ``stray_spread_mm``] toward or away from the camera, and a
-    #: tenth of them anywhere in the view's bounding box (:func:`stray_returns`).
+    #: drawn log-uniformly in [``stray_min_mm``, ``stray_spread_mm``] toward or away from the
+    #: camera, and a tenth of them anywhere in the view's bounding box (:func:`stray_returns`).
+    #: Not nearer than 8 mm: a point a few mm off a surface is that surface's noise at the coarse
+    #: pass's voxel (6-10 mm), and labelling it background taught the network label noise (a first
+    #: run from 2 mm: training loss three times the plain run's, validation mIoU a point lower).
     stray_prob: float = 0.0
     stray_share_max: float = 0.5
+    stray_min_mm: float = 8.0
     stray_spread_mm: float = 200.0
 
 
 def stray_returns(pts: np.ndarray, keep: np.ndarray, share: float, spread_mm: float,
-                  rng: np.random.Generator) -> np.ndarray:
+                  rng: np.random.Generator, min_mm: float = 8.0) -> np.ndarray:
     """Points a camera might return off every surface, for training against stray returns.
 
     Parameters
@@ -381,13 +385,15 @@ def stray_returns(pts: np.ndarray, keep: np.ndarray, share: float, spread_mm: fl
     share : float
         The strays' share of the result, in [0, 1): ``round(share / (1 - share) * K)`` points.
     spread_mm : float
-        The largest distance a stray moves along its ray (mm; the smallest is 2 mm).
+        The largest distance a stray moves along its ray (mm).
     rng : numpy.random.Generator
+    min_mm : float
+        The smallest (mm).
 
     Returns
     -------
     (M, 3) ndarray
-        Nine in ten: a kept point moved along the ray through it, log-uniformly 2 mm to
+        Nine in ten: a kept point moved along the ray through it, log-uniformly ``min_mm`` to
         ``spread_mm``, toward or away from the camera, with 1 mm of sideways jitter; the rest
         uniform in the kept points' bounding box.
     """
@@ -396,7 +402,7 @@ def stray_returns(pts: np.ndarray, keep: np.ndarray, share: float, spread_mm: fl
         return np.zeros((0, 3))
     base = pts[keep[rng.integers(0, len(keep), m)]]
     ray = base / np.maximum(np.linalg.norm(base, axis=1, keepdims=True), 1e-9)
-    lo, hi = np.log(2.0), np.log(max(spread_mm, 2.0 + 1e-6))
+    lo, hi = np.log(min_mm), np.log(max(spread_mm, min_mm * (1 + 1e-6)))
     dist = np.exp(rng.uniform(lo, hi, m)) * rng.choice([-1.0, 1.0], m)
     out = base + ray * dist[:, None] + rng.normal(0, 1.0, (m, 3))
     wild = rng.random(m) < 0.1
@@ -413,7 +419,7 @@ def _with_strays(pts: np.ndarray, lab: np.ndarray, keep: np.ndarray, aug: "Augme
     if aug is None or aug.stray_prob <= 0 or rng.random() >= aug.stray_prob:
         return pts, lab, keep
     top = aug.stray_share_max * (0.5 if fine else 1.0)
-    extra = stray_returns(pts, keep, rng.uniform(0.0, top), aug.stray_spread_mm, rng)
+    extra = stray_returns(pts, keep, rng.uniform(0.0, top), aug.stray_spread_mm, rng, aug.stray_min_mm)
     if not len(extra):
         return pts, lab, keep
     n = len(pts)
