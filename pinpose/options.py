@@ -75,8 +75,10 @@ class LocateOptions(BaseModel):
         Stray returns (points floating alone off the surfaces: a camera's outlier filter off).
         ``"auto"`` (default): dropped, before every other stage, from a scan that holds markedly
         more of them than the scenes the network learnt on (:mod:`pinpose.strays`; the result's
-        ``stray_share`` and ``stray_points`` say what was found and dropped); ``"on"``: dropped
-        whatever their share; ``"off"``: kept.
+        ``stray_share`` and ``stray_points`` say what was found and dropped), and, where a scan
+        kept them and gave no accepted pin, dropped on a second try whose answer is returned
+        when it accepts a pin (``stray_retry``); ``"on"``: dropped whatever their share;
+        ``"off"``: kept.
     """
 
     model_config = ConfigDict(extra="forbid")

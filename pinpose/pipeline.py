@@ -20,7 +20,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import centre, confidence, frame, pin, plane, strays
-from .errors import PinposeError
+from .errors import NOT_FOUND_CODES, PinposeError
 from .io import check_points
 from .options import LocateOptions, make_options
 from .pose import LocateResult, check_transform, make_pin_pose
@@ -175,13 +175,64 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
     timer = Timer()
     t0 = time.perf_counter()
     pts = check_points(points_mm)
-    n_in = len(pts)
-    labels, seg_info, warnings = None, {}, []
     with timer.stage("strays"):  # a camera's stray returns, dropped where the scan holds them
         flt = strays.filter_cloud(pts, opts.strays, opts.seed)
+    dropped = flt.active and not flt.keep.all()
+    why = f"over this scan's gate of {100 * flt.gate:.2f} %" if flt.share > flt.gate else "strays='on'"
+    try:
+        res, err = _locate_filtered(pts, flt, opts, t_base, timer, t0, why), None
+    except PinposeError as exc:
+        if exc.code not in NOT_FOUND_CODES:
+            raise
+        res, err = None, exc
+    if opts.strays == "auto" and not dropped and (res is None or not _accepts(res)):
+        second = _second_try(pts, opts, t_base, t0, flt)
+        if second is not None:
+            return second
+    if err is not None:
+        raise err
+    return res
+
+
+def _accepts(result: LocateResult) -> bool:
+    """Whether ``result`` holds a pose the cell may use (a pin with status ``ok``)."""
+    return any(p.status == "ok" for p in result.pins)
+
+
+def _second_try(pts: np.ndarray, opts: LocateOptions, t_base, t0: float, first: "strays.Filtered") -> Optional[LocateResult]:
+    """The scan once more with its lone points dropped (``strays="on"``), for a scan that kept them
+    (``strays="auto"``, share under its gate) and gave no accepted pin; the answer when it accepts
+    one (``stray_retry`` true), else None. Stop 31: stray returns under the gate still blind the
+    network on some scans, and dropping lone points always cost correct poses elsewhere
+    (docs/model-card.md); tried only where the first answer had nothing to lose."""
+    timer = Timer()
+    timer.ms["first_try"] = (time.perf_counter() - t0) * 1e3
+    with timer.stage("strays"):
+        flt = strays.filter_cloud(pts, "on", opts.seed)
+    if flt.keep.all():
+        return None
+    why = (f"under this scan's gate of {100 * first.gate:.2f} %, dropped on a second try: "
+           "nothing was accepted with them kept")
+    try:
+        res = _locate_filtered(pts, flt, opts.model_copy(update={"strays": "on"}), t_base, timer, t0, why)
+    except PinposeError as exc:
+        if exc.code in NOT_FOUND_CODES:
+            return None
+        raise
+    if not _accepts(res):
+        return None
+    res.stray_retry = True
+    res.stray_share_max = round(first.gate, 5)
+    return res
+
+
+def _locate_filtered(pts: np.ndarray, flt: "strays.Filtered", opts: LocateOptions, t_base, timer: Timer,
+                     t0: float, why: str) -> LocateResult:
+    """Every stage after the strays stage, on ``pts`` less what ``flt`` drops (``why``: the warning's words)."""
+    n_in = len(pts)
+    labels, seg_info, warnings = None, {}, []
     if flt.active and not flt.keep.all():
         pts = pts[flt.keep]
-        why = f"over this scan's gate of {100 * flt.gate:.2f} %" if flt.share > flt.gate else "strays='on'"
         warnings.append(f"stray returns: about {100 * flt.share:.2f} % of the points float alone off the "
                         f"surfaces ({why}); {n_in - len(pts)} dropped (is the camera's outlier filter off?)")
     n_strays = n_in - len(pts)  # before the paper's data1 cut below (its background is not stray)

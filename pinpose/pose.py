@@ -69,6 +69,9 @@ class LocateResult(BaseModel):
     stray_share: float = 0.0
     stray_points: int = 0
     stray_share_max: float = STRAY_SHARE_MAX
+    #: true when this answer is a second try with the lone points dropped: the share was under the
+    #: gate (nothing dropped) and the first try accepted no pin (``strays="auto"``, stop 31)
+    stray_retry: bool = False
 
 
 def make_pin_pose(center_mm: np.ndarray, rotation: np.ndarray, quality: dict, pin_id: int = 0,

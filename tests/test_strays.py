@@ -202,3 +202,50 @@ def test_the_cli_warns_of_stray_returns(tmp_path):
     d = json.loads(r.stdout)
     assert d["stray_points"] > 0 and d["stray_share"] > strays.STRAY_SHARE_MAX and d["pins"][0]["status"] == "ok"
     assert strays.STRAY_SHARE_MIN <= d["stray_share_max"] <= strays.STRAY_SHARE_MAX
+
+
+def test_a_scan_that_kept_its_lone_points_and_found_nothing_is_tried_again_without_them():
+    """``strays="auto"``, share under the gate: where the first answer accepts no pin, locate tries
+    once more with the lone points dropped and returns that answer when it accepts one (said in
+    ``stray_retry``, a warning and ``timing_ms["first_try"]``); otherwise the first answer stands,
+    and ``"off"`` never tries again. The method is a registered one that accepts only a cloud
+    that lost points, so each path is taken for certain."""
+    from pinpose.pipeline import METHODS, SEGMENT_REQUESTS, register_method
+
+    s = analytic_scene(seed=3, tilt_deg=(20, 5, 10), diameter_mm=55, protrusion_mm=30, width=960, height=720)
+    pts, _, _ = _with_stray_returns(s["points"], 0.002, seed=3)
+    flt = strays.filter_cloud(pts, "auto", 0)
+    assert not flt.active and flt.share < flt.gate  # under this scan's gate: kept at first
+    calls = []
+
+    def only_without_strays(points, opts, timer, fail="rejected"):
+        calls.append(len(points))
+        if len(points) < len(pts):
+            return [{"center_mm": points.mean(0), "rotation": np.eye(3), "quality": {}}]
+        if fail == "raise":
+            raise pinpose.PinposeError("NO_PIN", "nothing here")
+        return [{"center_mm": points.mean(0), "rotation": np.eye(3), "quality": {}, "status": "rejected",
+                 "reason": "LOW_CONFIDENCE"}]
+
+    try:
+        register_method("_only_clean")(only_without_strays)
+        res = pinpose.locate(pts, method="_only_clean", segmentation="none")
+        assert res.stray_retry and res.pins[0].status == "ok" and calls[0] == len(pts) and calls[1] < len(pts)
+        assert 0 < res.stray_points < len(pts) * 0.002 and res.stray_share_max == round(flt.gate, 5)
+        assert any("second try" in w for w in res.warnings) and res.timing_ms["total"] >= res.timing_ms["first_try"] > 0
+        assert res.model_dump()["stray_retry"] is True
+        calls.clear()
+        off = pinpose.locate(pts, method="_only_clean", segmentation="none", strays="off")
+        assert not off.stray_retry and off.pins[0].status == "rejected" and len(calls) == 1
+        calls.clear()  # a clean scan has no lone points to drop: no second try, the first answer stands
+        clean = pinpose.locate(s["points"], method="_only_clean", segmentation="none")
+        assert clean.pins[0].status == "rejected" and not clean.stray_retry and len(calls) == 1
+        METHODS["_only_clean"] = lambda points, opts, timer: only_without_strays(points, opts, timer, "raise")
+        assert pinpose.locate(pts, method="_only_clean", segmentation="none").stray_retry  # NO_PIN first
+        METHODS["_only_clean"] = lambda points, opts, timer: [] if len(points) < len(pts) else only_without_strays(points, opts, timer, "raise")
+        with pytest.raises(pinpose.PinposeError) as e:  # both tries find nothing: the first error
+            pinpose.locate(pts, method="_only_clean", segmentation="none")
+        assert e.value.code == "NO_PIN" and e.value.message == "nothing here"
+    finally:
+        METHODS.pop("_only_clean", None)
+        SEGMENT_REQUESTS.pop("_only_clean", None)

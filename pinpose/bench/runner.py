@@ -318,7 +318,8 @@ def _not_visible_record(scene, pid, method, n_pin, conds, load_ms=0.0, in_image=
 
 def _strays_of(res) -> dict:
     """What the strays stage found in a scene (a :class:`~pinpose.pose.LocateResult`'s stray keys)."""
-    return {"stray_share": res.stray_share, "stray_points": res.stray_points, "stray_share_max": res.stray_share_max}
+    return {"stray_share": res.stray_share, "stray_points": res.stray_points, "stray_share_max": res.stray_share_max,
+            "stray_retry": res.stray_retry}
 
 
 def _error_record(scene, pid, method, code, message, conds, load_ms=0.0, n_points=0) -> dict:
