@@ -71,14 +71,15 @@ class LocateOptions(BaseModel):
         None (default): no limit. Set it 10 mm or 30 % above the cell's largest pin, whichever is
         more: a hammered pin's mushroomed lip widens it (correct poses of 3,061 development pins
         measured up to 9.2 mm, 28 %, over their nominal diameter; stop 30).
-    strays : {"auto", "on", "off"}
+    strays : {"auto", "retry", "on", "off"}
         Stray returns (points floating alone off the surfaces: a camera's outlier filter off).
         ``"auto"`` (default): dropped, before every other stage, from a scan that holds markedly
         more of them than the scenes the network learnt on (:mod:`pinpose.strays`; the result's
-        ``stray_share`` and ``stray_points`` say what was found and dropped), and, where a scan
-        kept them and gave no accepted pin, dropped on a second try whose answer is returned
-        when it accepts a pin (``stray_retry``); ``"on"``: dropped whatever their share;
-        ``"off"``: kept.
+        ``stray_share`` and ``stray_points`` say what was found and dropped); ``"retry"``: as
+        ``"auto"``, and where a scan kept them and gave no accepted pin, dropped on a second try
+        whose answer is returned when it accepts a pin (``stray_retry``; stop 31: no harm found,
+        a pre-registered benefit not shown, so not the default); ``"on"``: dropped whatever their
+        share; ``"off"``: kept.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -100,7 +101,7 @@ class LocateOptions(BaseModel):
     segment_search: bool = True
     min_pin_diameter_mm: float = Field(MIN_PIN_DIAMETER_MM, ge=0.0)
     max_pin_diameter_mm: Optional[float] = Field(None, gt=0.0)
-    strays: Literal["auto", "on", "off"] = "auto"
+    strays: Literal["auto", "retry", "on", "off"] = "auto"
 
     @field_validator("slice_thickness_mm", "ransac_threshold_mm")
     @classmethod

@@ -185,7 +185,7 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
         if exc.code not in NOT_FOUND_CODES:
             raise
         res, err = None, exc
-    if opts.strays == "auto" and not dropped and (res is None or not _accepts(res)):
+    if opts.strays == "retry" and not dropped and (res is None or not _accepts(res)):
         second = _second_try(pts, opts, t_base, t0, flt)
         if second is not None:
             return second
@@ -201,7 +201,7 @@ def _accepts(result: LocateResult) -> bool:
 
 def _second_try(pts: np.ndarray, opts: LocateOptions, t_base, t0: float, first: "strays.Filtered") -> Optional[LocateResult]:
     """The scan once more with its lone points dropped (``strays="on"``), for a scan that kept them
-    (``strays="auto"``, share under its gate) and gave no accepted pin; the answer when it accepts
+    (``strays="retry"``, share under its gate) and gave no accepted pin; the answer when it accepts
     one (``stray_retry`` true), else None. Stop 31: stray returns under the gate still blind the
     network on some scans, and dropping lone points always cost correct poses elsewhere
     (docs/model-card.md); tried only where the first answer had nothing to lose."""

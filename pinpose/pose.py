@@ -70,7 +70,7 @@ class LocateResult(BaseModel):
     stray_points: int = 0
     stray_share_max: float = STRAY_SHARE_MAX
     #: true when this answer is a second try with the lone points dropped: the share was under the
-    #: gate (nothing dropped) and the first try accepted no pin (``strays="auto"``, stop 31)
+    #: gate (nothing dropped) and the first try accepted no pin (``strays="retry"``, stop 31)
     stray_retry: bool = False
 
 

@@ -71,7 +71,7 @@ RAY_NEAR_MM = 8.0
 RAY_FAR_MM = 120.0
 RAY_STEP_MM = 3.0
 #: What ``strays`` (``LocateOptions.strays``, ``--strays``) may be
-MODES = ("auto", "on", "off")
+MODES = ("auto", "retry", "on", "off")
 #: Input points sampled for the share (:func:`scan`): its standard error at a share of 0.6 % is
 #: about 0.06 %; the exact test of every voxel runs only where the share says it is needed
 SHARE_SAMPLES = 16000
@@ -330,12 +330,14 @@ def has_strays(share: float, mode: str = "auto", share_max: float = STRAY_SHARE_
     Parameters
     ----------
     share : the scan's stray share on its 2 mm voxels (:func:`scan`).
-    mode : ``"auto"`` (when ``share`` exceeds ``share_max``), ``"on"`` (always), ``"off"`` (never).
+    mode : ``"auto"`` and ``"retry"`` (when ``share`` exceeds ``share_max``; ``"retry"`` also tries a
+        scan that kept them and gave no accepted pin once more without them, :func:`pinpose.locate`),
+        ``"on"`` (always), ``"off"`` (never).
     share_max : the share a scan without stray returns stays under (its :func:`share_gate`).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-    return mode == "on" or (mode == "auto" and share > share_max)
+    return mode == "on" or (mode in ("auto", "retry") and share > share_max)
 
 
 def check_mode(mode: str, name: str = "--strays") -> str:

@@ -205,10 +205,10 @@ def test_the_cli_warns_of_stray_returns(tmp_path):
 
 
 def test_a_scan_that_kept_its_lone_points_and_found_nothing_is_tried_again_without_them():
-    """``strays="auto"``, share under the gate: where the first answer accepts no pin, locate tries
+    """``strays="retry"``, share under the gate: where the first answer accepts no pin, locate tries
     once more with the lone points dropped and returns that answer when it accepts one (said in
     ``stray_retry``, a warning and ``timing_ms["first_try"]``); otherwise the first answer stands,
-    and ``"off"`` never tries again. The method is a registered one that accepts only a cloud
+    and ``"auto"`` (the default) and ``"off"`` never try again. The method is a registered one that accepts only a cloud
     that lost points, so each path is taken for certain."""
     from pinpose.pipeline import METHODS, SEGMENT_REQUESTS, register_method
 
@@ -229,22 +229,23 @@ def test_a_scan_that_kept_its_lone_points_and_found_nothing_is_tried_again_witho
 
     try:
         register_method("_only_clean")(only_without_strays)
-        res = pinpose.locate(pts, method="_only_clean", segmentation="none")
+        res = pinpose.locate(pts, method="_only_clean", segmentation="none", strays="retry")
         assert res.stray_retry and res.pins[0].status == "ok" and calls[0] == len(pts) and calls[1] < len(pts)
         assert 0 < res.stray_points < len(pts) * 0.002 and res.stray_share_max == round(flt.gate, 5)
         assert any("second try" in w for w in res.warnings) and res.timing_ms["total"] >= res.timing_ms["first_try"] > 0
         assert res.model_dump()["stray_retry"] is True
-        calls.clear()
-        off = pinpose.locate(pts, method="_only_clean", segmentation="none", strays="off")
-        assert not off.stray_retry and off.pins[0].status == "rejected" and len(calls) == 1
+        for mode in ("auto", "off"):
+            calls.clear()
+            first = pinpose.locate(pts, method="_only_clean", segmentation="none", strays=mode)
+            assert not first.stray_retry and first.pins[0].status == "rejected" and len(calls) == 1
         calls.clear()  # a clean scan has no lone points to drop: no second try, the first answer stands
-        clean = pinpose.locate(s["points"], method="_only_clean", segmentation="none")
+        clean = pinpose.locate(s["points"], method="_only_clean", segmentation="none", strays="retry")
         assert clean.pins[0].status == "rejected" and not clean.stray_retry and len(calls) == 1
         METHODS["_only_clean"] = lambda points, opts, timer: only_without_strays(points, opts, timer, "raise")
-        assert pinpose.locate(pts, method="_only_clean", segmentation="none").stray_retry  # NO_PIN first
+        assert pinpose.locate(pts, method="_only_clean", segmentation="none", strays="retry").stray_retry  # NO_PIN first
         METHODS["_only_clean"] = lambda points, opts, timer: [] if len(points) < len(pts) else only_without_strays(points, opts, timer, "raise")
         with pytest.raises(pinpose.PinposeError) as e:  # both tries find nothing: the first error
-            pinpose.locate(pts, method="_only_clean", segmentation="none")
+            pinpose.locate(pts, method="_only_clean", segmentation="none", strays="retry")
         assert e.value.code == "NO_PIN" and e.value.message == "nothing here"
     finally:
         METHODS.pop("_only_clean", None)

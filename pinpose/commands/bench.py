@@ -26,7 +26,7 @@ def bench_cmd(
     seed: int = typer.Option(0, "--seed", help="Seed of every method's random steps (ablations: the first scene seed)."),
     further_joints: bool = typer.Option(False, "--further-joints", help="robust, --segmentation auto: pinpose locate --further-joints (the whole cloud searched too, pins found there confirmed by the network)."),
     segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="--segmentation auto: pinpose locate --segment-search (the default) or --no-segment-search, for every method."),
-    strays: str = typer.Option("auto", "--strays", help="pinpose locate --strays (auto, on, off) for every method."),
+    strays: str = typer.Option("auto", "--strays", help="pinpose locate --strays (auto, retry, on, off) for every method."),
     min_pin_diameter: Optional[float] = typer.Option(None, "--min-pin-diameter", help="robust: pinpose locate --min-pin-diameter (mm; default 21)."),
     max_pin_diameter: Optional[float] = typer.Option(None, "--max-pin-diameter", help="robust: pinpose locate --max-pin-diameter (mm; default no limit)."),
     scenes: int = typer.Option(0, "--scenes", help="Ablations: scenes drawn (0: the ablation's default)."),

@@ -79,7 +79,7 @@ def serve_cmd(
     segment_search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="Default for every method: the segmentation's search by geometry (joints every network pass missed; off: about 30-50 ms faster per shot; see pinpose locate --help)."),
     min_pin_diameter: float = typer.Option(MIN_PIN_DIAMETER_MM, "--min-pin-diameter", help="Default for robust: refuse round parts smaller than this across at the top, mm (TOO_SMALL; see pinpose locate --help)."),
     max_pin_diameter: Optional[float] = typer.Option(None, "--max-pin-diameter", help="Default for robust: refuse round parts larger than this across, mm (TOO_LARGE; default no limit; see pinpose locate --help)."),
-    strays: str = typer.Option("auto", "--strays", help="Default for every method: stray returns dropped from a scan that holds many (auto), always (on) or never (off); see pinpose locate --help."),
+    strays: str = typer.Option("auto", "--strays", help="Default for every method: stray returns dropped from a scan that holds many (auto), always (on) or never (off), or as auto with a second try without them where nothing was accepted (retry); see pinpose locate --help."),
 ) -> None:
     """Serve pinpose over HTTP (POST /v1/locate, GET /healthz, GET /v1/info, /docs) and optionally TCP."""
     from ..calib import check_euler, load_hand_eye
