@@ -276,7 +276,7 @@ def scan(pool_mm: np.ndarray, counts: np.ndarray, mode: str = "auto", seed: int 
     ----------
     pool_mm : (V, 3) one point per voxel of the scan (the segmentation's 2 mm pool), mm.
     counts : (V,) the scan's points in each voxel.
-    mode : ``"auto"``, ``"on"`` or ``"off"`` (:func:`has_strays`).
+    mode : ``"auto"``, ``"retry"``, ``"on"`` or ``"off"`` (:func:`has_strays`).
     seed : seed of the sample the share is estimated on.
     cell_mm, min_points : a voxel is alone when its 3×3×3 block of ``cell_mm`` cells holds fewer
         than ``min_points`` points (:func:`stray_points`).
@@ -366,7 +366,8 @@ def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel
     Parameters
     ----------
     points_mm : (N, 3) the scan, mm.
-    mode : ``"auto"`` (drop them when :func:`has_strays` says the scan holds them), ``"on"``, ``"off"``.
+    mode : ``"auto"`` and ``"retry"`` (drop them when :func:`has_strays` says the scan holds them),
+        ``"on"``, ``"off"``.
     seed : seed of the share's sample.
     voxel_mm : the voxels; None: the segmentation's pool (:data:`pinpose.segment.data.FINE_VOXEL_MM`,
         2 mm), which it then reuses.
