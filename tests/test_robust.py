@@ -302,6 +302,9 @@ def test_a_flat_going_on_past_one_side_of_the_rim_is_not_an_end_face():
             "centre_source": "face_rim", "end_face_fill": 1.02, "circle_rms_mm": 0.2, "face_beyond_rim": whole}
     assert confidence.score(good) == (1.0, None)
     assert confidence.score({**good, "face_beyond_rim_sector": float(sectors.max())}) == (0.0, "END_FACE_UNBOUNDED")
+    # the limit (stop 31: 0.35) sits above every correct pose of the development records (0.27)
+    assert confidence.score({**good, "face_beyond_rim_sector": 0.3}) == (1.0, None)
+    assert confidence.score({**good, "face_beyond_rim_sector": 0.38}) == (0.0, "END_FACE_UNBOUNDED")
 
 
 def test_a_rim_seen_in_part_is_accepted_when_the_side_wall_agrees():
