@@ -152,7 +152,9 @@ def stray_table(records: dict[str, list[dict]], methods: list[str]) -> str:
             continue
         v = np.array([(a, np.nan if b is None else b, c) for a, b, c in scenes.values()], float)
         dropped[m] = {sc for sc, t in scenes.items() if t[2] > 0}
-        lines.append(f"- `{m}`: stray returns dropped on {len(dropped[m])} of {len(scenes)} scenes; share median "
+        retried = {r["scene"] for r in records[m] if r.get("stray_retry")}
+        second = f" ({len(retried)} of them on a second try, `--strays retry`)" if retried else ""
+        lines.append(f"- `{m}`: stray returns dropped on {len(dropped[m])} of {len(scenes)} scenes{second}; share median "
                      f"{100 * np.median(v[:, 0]):.3f} %, largest {100 * v[:, 0].max():.3f} %; the scans' gates "
                      f"{100 * np.nanmin(v[:, 1]):.3f}–{100 * np.nanmax(v[:, 1]):.3f} %")
     if not lines:
