@@ -75,6 +75,22 @@ def test_train_bad_arguments(ds, tmp_path):
     assert r.exit_code == 2
     r = runner.invoke(app, [*TRAIN, "--data", str(ds), "--out", str(tmp_path / "w.safetensors"), "--resume"])
     assert r.exit_code == 2 and "checkpoint" in r.output
+    r = runner.invoke(app, [*TRAIN, "--data", str(ds), "--out", str(tmp_path / "w.safetensors"), "--stray-returns", "1.5"])
+    assert r.exit_code == 2 and "--stray-returns" in r.output
+
+
+def test_train_with_stray_returns_runs_and_differs(ds, tmp_path):
+    """--stray-returns reaches the training views: same seed, the weights move differently."""
+    from safetensors.torch import load_file
+
+    outs = []
+    for extra in ([], ["--stray-returns", "1.0", "--stray-share-max", "0.4"]):
+        o = tmp_path / f"s{len(outs)}.safetensors"
+        r = runner.invoke(app, [*TRAIN, "--data", str(ds), "--out", str(o), "--epochs", "1", "--seed", "4",
+                                "--max-steps", "2", *extra])
+        assert r.exit_code == 0, r.output
+        outs.append(load_file(o.with_suffix(".last.safetensors")))
+    assert any(not torch.equal(outs[0][k], outs[1][k]) for k in outs[0])
 
 
 def test_evaluate_seg(ds, weights, tmp_path):
