@@ -122,10 +122,10 @@ HARD_LIMITS: tuple[Limit, ...] = (
     # end, its top around a bolt) fills the ring's sectors there. Two such were accepted on a fresh
     # development split (seed 8600) at 0.92 and 1.34, their whole ring at 0.22 and 0.25; the 731
     # correct poses of the calibration, tuning and development splits (seeds 8000, 7000, 8500, 8600,
-    # 8700) scored at most 0.07. Stop 31: 0.5 -> 0.35: the 26,763 correct accepted pose records (a pin counted once per run) of every development
-    # record since scored at most 0.272 (hammered, greased light pins), while two wrong poses of
-    # configurations not shipped scored 0.38 and 0.46 (a 99 mm part on a plate accepted 11.5 mm off
-    # with strays="on", which strays="retry"'s second try runs)
+    # 8700) scored at most 0.07. Stop 31: 0.5 -> 0.35: the 26,763 correct accepted pose records of
+    # every development run since (a pin counted once per run) scored at most 0.272 (hammered, greased
+    # light pins), while two wrong poses of configurations not shipped scored 0.38 and 0.46 (a 99 mm
+    # part on a plate accepted 11.5 mm off with strays="on", which strays="retry"'s second try runs)
     Limit("face_beyond_rim_sector", ">", 0.35, "END_FACE_UNBOUNDED"),
 )
 #: A face circle that rests on part of the rim alone (no side wall in it, less than
