@@ -186,7 +186,7 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
             raise
         res, err = None, exc
     if opts.strays == "retry" and not dropped and (res is None or not _accepts(res)):
-        second = _second_try(pts, opts, t_base, t0, flt)
+        second = _second_try(pts, opts, t_base, t0)
         if second is not None:
             return second
     if err is not None:
@@ -199,7 +199,7 @@ def _accepts(result: LocateResult) -> bool:
     return any(p.status == "ok" for p in result.pins)
 
 
-def _second_try(pts: np.ndarray, opts: LocateOptions, t_base, t0: float, first: "strays.Filtered") -> Optional[LocateResult]:
+def _second_try(pts: np.ndarray, opts: LocateOptions, t_base, t0: float) -> Optional[LocateResult]:
     """The scan once more with its lone points dropped (``strays="on"``), for a scan that kept them
     (``strays="retry"``, share under its gate) and gave no accepted pin; the answer when it accepts
     one (``stray_retry`` true), else None. Stop 31: stray returns under the gate still blind the
@@ -211,7 +211,7 @@ def _second_try(pts: np.ndarray, opts: LocateOptions, t_base, t0: float, first: 
         flt = strays.filter_cloud(pts, "on", opts.seed)
     if flt.keep.all():
         return None
-    why = (f"under this scan's gate of {100 * first.gate:.2f} %, dropped on a second try: "
+    why = (f"under this scan's gate of {100 * flt.gate:.2f} %, dropped on a second try: "
            "nothing was accepted with them kept")
     try:
         res = _locate_filtered(pts, flt, opts.model_copy(update={"strays": "on"}), t_base, timer, t0, why)
@@ -221,8 +221,7 @@ def _second_try(pts: np.ndarray, opts: LocateOptions, t_base, t0: float, first: 
         raise
     if not _accepts(res):
         return None
-    res.stray_retry = True
-    res.stray_share_max = round(first.gate, 5)
+    res.stray_retry = True  # its share and gate are the first try's: the same points, the same seed
     return res
 
 

@@ -343,6 +343,10 @@ def nearest(points_mm: np.ndarray, idx: np.ndarray, center_mm: np.ndarray, n: in
 
 
 # --------------------------------------------------------------------------- augmentation
+#: Stray returns for training come no nearer their surface than this (mm): see ``Augment.stray_min_mm``.
+STRAY_MIN_MM = 8.0
+
+
 @dataclass
 class Augment:
     rotate: bool = True
@@ -368,12 +372,12 @@ class Augment:
     #: run from 2 mm: training loss three times the plain run's, validation mIoU a point lower).
     stray_prob: float = 0.0
     stray_share_max: float = 0.5
-    stray_min_mm: float = 8.0
+    stray_min_mm: float = STRAY_MIN_MM
     stray_spread_mm: float = 200.0
 
 
 def stray_returns(pts: np.ndarray, keep: np.ndarray, share: float, spread_mm: float,
-                  rng: np.random.Generator, min_mm: float = 8.0) -> np.ndarray:
+                  rng: np.random.Generator, min_mm: float = STRAY_MIN_MM) -> np.ndarray:
     """Points a camera might return off every surface, for training against stray returns.
 
     Parameters
