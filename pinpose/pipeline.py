@@ -140,7 +140,8 @@ def segment_scene(points: np.ndarray, opts: LocateOptions, info: dict | None = N
     req = SEGMENT_REQUESTS.get(opts.method, SegmentRequest())
     origins = opts.segment_origins if opts.segment_origins is not None else req.origins
     return segment_points(points, weights=opts.weights, seed=opts.seed, origins=origins, refine=req.refine,
-                          search=opts.segment_search, info=info, strays=opts.strays, voxels=voxels)
+                          search=opts.segment_search, info=info, voxels=voxels,
+                          strays="auto" if opts.strays == "retry" else opts.strays)  # retry's first try is auto
 
 
 def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None, **options) -> LocateResult:

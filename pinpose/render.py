@@ -93,7 +93,9 @@ def segment_points(points: np.ndarray, pin: dict, plate_tol_mm: float = 1.5) -> 
     """Split a cloud with one located pin into plate / band / slab parts.
 
     Returns ``{"height": (N,), "plate": bool (N,), "band": bool (N,), "slab": int (N,) (-1 outside),
-    "plate_offset_mm": float}``. Heights are above the plate, positive toward the camera.
+    "plate_offset_mm": float}``. Heights are above the plate, positive toward the camera. The band is
+    the points between the pin range's ends; for a pin with a fitted diameter and no slabs (robust)
+    only those within 0.6 diameter + 2 mm of its axis (a member at the pin's height is not the pin).
     """
     n = np.asarray(pin["normal"], dtype=float)
     c = np.asarray(pin["center_mm"], dtype=float)
@@ -120,6 +122,12 @@ def segment_points(points: np.ndarray, pin: dict, plate_tol_mm: float = 1.5) -> 
     height = offset - d
     plate = np.abs(height) <= plate_tol_mm
     band = (height > lo) & (height < hi) & ~plate if hi > lo else np.zeros(len(points), bool)
+    diameter = q.get("diameter_mm")
+    if diameter and not edges_mm:  # robust: the pin is a cylinder about its axis, not every point at its
+        # height (a member or a plate edge at that height is not the pin); the paper's band is what its
+        # slabs counted, drawn as such. Margin: a mushroomed lip spreads past the fitted rim
+        radial = np.linalg.norm((points - c) - np.outer(d, n), axis=1)
+        band &= radial <= 0.6 * float(diameter) + 2.0
     slab = np.full(len(points), -1)
     if edges_mm:
         e = np.asarray(edges_mm, dtype=float)
@@ -352,8 +360,11 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
         text = "\n\n".join(_numbers(res, p) for p in pins)
         # below the picture, not on it: a pin in the image's corner (one refused for running out of
         # the frame) stays visible
-        ax.text(0.0, -0.11, text, transform=ax.transAxes, va="top", ha="left", family="monospace", fontsize=8.5,
-                bbox=dict(boxstyle="round", fc="white", ec="0.6", alpha=0.9), zorder=10)
+        # anchored under the x axis's label (not at a fixed axes fraction, which a wide or tall picture
+        # put over the label)
+        ax.annotate(text, xy=(0.0, 0.0), xycoords=(ax.transAxes, ax.xaxis.label), xytext=(0, -8),
+                    textcoords="offset points", va="top", ha="left", family="monospace", fontsize=8.5,
+                    bbox=dict(boxstyle="round", fc="white", ec="0.6", alpha=0.9), zorder=10, annotation_clip=False)
     else:
         ax.text(0.5, 0.5, "no pin located", transform=ax.transAxes, ha="center", fontsize=14, color="red")
     ax.set_aspect("equal")

@@ -349,6 +349,23 @@ def check_mode(mode: str, name: str = "--strays") -> str:
     return mode
 
 
+SEGMENT_MODES = ("auto", "on", "off")  # "retry" needs a pose: only locate and what calls it take it
+
+
+def check_segment_mode(mode: str, name: str = "--strays") -> str:
+    """``mode`` when labels alone can follow it (:data:`SEGMENT_MODES`), else ``BAD_ARGUMENT``.
+
+    ``"retry"`` tries a scan again without its lone points when it gave no accepted pose; a
+    segmentation makes no pose, so it would silently act as ``"auto"``: it is refused by name.
+    """
+    from .errors import PinposeError  # noqa: PLC0415
+
+    if mode == "retry":
+        raise PinposeError("BAD_ARGUMENT", f"{name} retry tries a scan again when it gave no accepted pose; labels "
+                           "make no pose: use auto, on or off here, or retry with pinpose locate")
+    return check_mode(mode, name)
+
+
 class Filtered(NamedTuple):
     """What :func:`filter_cloud` gives: the scan less its stray returns, and its 2 mm voxels."""
 

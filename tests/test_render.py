@@ -136,6 +136,24 @@ def test_the_plate_is_looked_for_at_the_measured_height():
     assert abs(render.segment_points(pts, pin)["plate_offset_mm"] - 48.0) < 0.5
 
 
+def test_a_member_at_the_pins_height_is_not_drawn_as_the_pin():
+    """robust's band is the pin's cylinder: steel at the pin's height beside it stays 'other';
+    the paper's band (its slabs) is every point at those heights, as the method counted them."""
+    rng = np.random.default_rng(3)
+    t = rng.uniform(0, 2 * np.pi, 3000)
+    r = 20.0 * np.sqrt(rng.uniform(0, 1, 3000))
+    face = np.c_[r * np.cos(t), r * np.sin(t), np.full(3000, 470.0)]  # 40 mm face, 30 mm above the plate
+    plate = np.c_[rng.uniform(-80, 80, (8000, 2)), np.full(8000, 500.0)]
+    member = np.c_[rng.uniform(120, 200, 2000), rng.uniform(-40, 40, 2000), np.full(2000, 472.0)]
+    pts = np.vstack([face, plate, member])
+    pin = {"normal": [0.0, 0.0, 1.0], "center_mm": [0.0, 0.0, 470.0],
+           "quality": {"pin_range_mm": [24.0, 36.0], "end_face_height_mm": 30.0, "diameter_mm": 40.0}}
+    band = render.segment_points(pts, pin)["band"]
+    assert band[:3000].all() and not band[3000:].any()
+    paper = {**pin, "quality": {"pin_range_mm": [24.0, 36.0], "slab_edges_mm": [24.0, 30.0, 36.0], "slab_index": 1}}
+    assert render.segment_points(pts, paper)["band"][11000:].all()
+
+
 def test_the_caption_names_a_refusals_reason():
     pin = {"id": 1, "status": "rejected", "reason": "END_FACE_OUT_OF_FRAME", "center_mm": [1.0, 2.0, 500.0],
            "euler_deg": {"roll": 0.0, "pitch": 0.0, "yaw": -90.0}, "quality": {}}

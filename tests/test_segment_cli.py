@@ -133,6 +133,11 @@ def test_segment_command(weights, tmp_path):
     assert r.exit_code == 0 and len(np.load(tmp_path / "s.npy")) == len(lab)
     r = runner.invoke(app, ["segment", str(tmp_path / "c.ply"), "--weights", str(weights), "--out", str(out), "--strays", "x"])
     assert r.exit_code == 2 and "BAD_ARGUMENT" in r.output
+    # retry is decided by an accepted pose, which labels do not make: refused by name, nothing written
+    r = runner.invoke(app, ["segment", str(tmp_path / "c.ply"), "--weights", str(weights), "--out",
+                            str(tmp_path / "r.npy"), "--strays", "retry"])
+    assert r.exit_code == 2 and "BAD_ARGUMENT" in r.output and "retry" in r.output
+    assert not (tmp_path / "r.npy").exists()
 
 
 def test_torchrun_two_processes(ds, tmp_path):

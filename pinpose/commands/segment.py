@@ -151,18 +151,18 @@ def segment_cmd(
     refine: bool = typer.Option(True, "--refine/--no-refine", help="Refine the labels by the joint's geometry: plate labels follow the plate plane that carries the pin, small stray pin clusters become background."),
     origins: Optional[int] = typer.Option(None, "--segment-origins", min=0, max=16, help="More coarse passes with the origin moved over the scene, to find joints far from the image centre (default 4; 0: off, faster by about 65 ms plus the fine crops of the joints they add)."),
     search: bool = typer.Option(True, "--segment-search/--no-segment-search", help="Also search the scene for pins by geometry: a joint every network pass missed gets a fine crop centred on its pin (kept when the network calls its face pin there), and the plate labels are refined on the plates found under confirmed pins (default on; off: about 50 ms faster)."),
-    strays: str = typer.Option("auto", "--strays", help="Stray returns (points floating alone off the surfaces): auto drops them from a scan that holds many before the network, on always, off never; dropped points are labelled background (see pinpose locate --help)."),
+    strays: str = typer.Option("auto", "--strays", help="Stray returns (points floating alone off the surfaces): auto drops them from a scan that holds many before the network, on always, off never; dropped points are labelled background (see pinpose locate --help; its retry needs a pose and is refused here)."),
 ) -> None:
     """Label every finite point: 0 background, 1 lug plate, 2 pin."""
     import numpy as np  # noqa: PLC0415
 
     from ..io import atomic_write, load_cloud  # noqa: PLC0415
     from ..segment import segment_points  # noqa: PLC0415
-    from ..strays import check_mode  # noqa: PLC0415
+    from ..strays import check_segment_mode  # noqa: PLC0415
 
     if out.suffix != ".npy":
         raise PinposeError("BAD_ARGUMENT", f"--out {out}: labels are written as .npy")
-    check_mode(strays)
+    check_segment_mode(strays)
     cl = load_cloud(cloud, unit.value)
     info: dict = {}
     labels = segment_points(cl.points, weights=str(weights) if weights else None, seed=seed, refine=refine,

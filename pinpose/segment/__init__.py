@@ -36,7 +36,9 @@ def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int 
     (how many were dropped).
     ``strays``: ``"auto"`` (default), ``"on"``, ``"off"``: a scan with stray returns (a camera's
     outlier filter off) has them dropped before the network (:func:`pinpose.strays.filter_cloud`);
-    they are labelled background. ``voxels``: the cloud's 2 mm voxels, made by the caller (who
+    they are labelled background. ``"retry"`` is refused (``BAD_ARGUMENT``): its second try is
+    decided by whether a pose was accepted, which labels alone do not give (use
+    :func:`pinpose.locate`). ``voxels``: the cloud's 2 mm voxels, made by the caller (who
     dropped the strays already); ``strays`` is then not looked at.
     The model is loaded once per weights file and cached. Raises
     :class:`pinpose.errors.PinposeError` for bad input or missing weights.
@@ -49,8 +51,9 @@ def segment_points(points_mm: np.ndarray, weights: str | None = None, seed: int 
 
     if voxels is not None:
         return run(points_mm, voxels)
-    from ..strays import filter_cloud  # noqa: PLC0415
+    from ..strays import check_segment_mode, filter_cloud  # noqa: PLC0415
 
+    check_segment_mode(strays, "strays")
     pts = np.asarray(points_mm, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or not len(pts) or not np.isfinite(pts).all():
         return run(pts, None)  # segment's own clear error
