@@ -223,7 +223,7 @@ def _axes_length(points: np.ndarray, pin: dict, band: np.ndarray) -> float:
     c = np.asarray(pin["center_mm"], dtype=float)
     if band.any():
         r = np.linalg.norm(np.cross(points[band] - c, np.asarray(pin["normal"], dtype=float)), axis=1)
-        return float(np.clip(np.percentile(r, 95) * 1.3, 15.0, 150.0))
+        return float(np.clip(np.percentile(r, 95) * 2.2, 25.0, 150.0))  # past the rim, labels clear of it
     return 40.0
 
 
