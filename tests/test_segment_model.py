@@ -355,3 +355,30 @@ def test_the_segmentation_search_crops_a_pin_refused_only_for_running_out_of_the
         {**r, "status": "rejected", "reason": "END_FACE_OUT_OF_FRAME", "confidence": 0.0} for r in score(found, *a, **k)])
     monkeypatch.setattr(infer, "SEARCH_REFUSED_MIN_SHARE", 1.01)
     assert searched_views(look(), pool, np.zeros(len(pool), np.uint8), [], 0, 2) == ([], [])
+
+
+def test_the_segmentation_search_fits_its_planes_with_more_iterations(monkeypatch):
+    """The search only finds joints for crops, and its planes take ``SEARCH_RANSAC_ITERATIONS``
+    (200: Eq. 19's count for a plane of 30 % of a group's points), not the paper's 50 of the pose's
+    plate plane (stop 32: at 50 a development scene's depth-1 plane was a slanted member and a
+    clean pin at the image's edge was missed)."""
+    from pinpose import robust
+    from pinpose.segment import data as D
+    from pinpose.segment import infer
+
+    s = analytic_scene(seed=3, tilt_deg=(12.0, -8.0, 0.0))
+    pts = s["points"]
+    model, _ = infer.get_model()
+    fine = D.voxel_downsample(pts, D.FINE_VOXEL_MM)
+    seen = []
+    find = robust.find_pins
+
+    def spy(points, opts, *a, **k):
+        seen.append(opts.ransac_iterations)
+        return find(points, opts, *a, **k)
+
+    monkeypatch.setattr(robust, "find_pins", spy)
+    look = infer.fine_looker(model, pts, D.N_POINTS, np.random.default_rng(0), candidates=fine)
+    crops, _ = infer.searched_views(look, pts[fine], np.zeros(len(fine), np.uint8), [], 0, 2)
+    assert seen and set(seen) == {infer.SEARCH_RANSAC_ITERATIONS} and infer.SEARCH_RANSAC_ITERATIONS == 200
+    assert len(crops) == 1  # the pin found as before

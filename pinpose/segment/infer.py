@@ -69,6 +69,14 @@ CONFIRM_MIN_PIN_SHARE = 0.5
 CONFIRM_MIN_FACE_POINTS = 20
 SEARCH_COVERED_MM = 40.0
 SEARCH_MAX_CROPS = 2
+#: RANSAC iterations of the search's planes, not the paper's 50 of the pose's plate plane: the
+#: search only finds joints for crops (the poses are fitted after), and the plane of each level of
+#: its recursion must be a plate's, not the slanted member 50 iterations can pick on the 2 mm pool
+#: (development seed 8600 scene 172, a clean pin at the image's edge missed; seed 8500 scene 91 pin
+#: 2). Eq. 19: 200 find a plane holding 30 % of a group's points with probability 0.996 (50: 0.75).
+#: Stop 32, pre-registered and judged on fresh seeds 66000 / 67000 (no record moved, no time added);
+#: on five development runs 2 of 688 pins more, nothing else changed; about 7 ms per scene.
+SEARCH_RANSAC_ITERATIONS = 200
 #: The search also crops pins that geometry refuses for these reasons only: a face that runs out of
 #: the image is a pin all the same (the robot must be told to aim at it), and every pass of the
 #: network, which learnt its joints whole, can miss one cut by the image's edge
@@ -458,7 +466,7 @@ def searched_views(look, pool: np.ndarray, pool_lab: np.ndarray, views: list, se
     (crops, plates): up to ``k`` ``(view, labels)`` pairs, and the local plate plane
     ``(normal, point)`` of every confirmed pin (for :func:`pinpose.segment.refine.refine_labels`).
     """
-    opts = make_options(method="robust", seed=seed)
+    opts = make_options(method="robust", seed=seed, ransac_iterations=SEARCH_RANSAC_ITERATIONS)
     tm = Timer()
     bounds = robust.view_bounds(pool)
     try:
