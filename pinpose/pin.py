@@ -80,7 +80,15 @@ def smoothed_histogram(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
 #: on none, and none of the 1,011 searches on a pin of the calibration, tuning and development
 #: splits (seeds 8000, 7000, 8500, 8600) changed its answer (``bench/end_face_census.py``, run
 #: with 0.3 in place; with 0.1 in place the searches themselves differ: 9 of 109 on seed 32000).
-FACE_MIN_FRACTION = 0.1
+#: Stop 32: 0.1 -> 0.05. A chamfered light pin's flat face (its chamfer takes 3 mm of a 12 mm
+#: radius) holds a tenth of a wide washer's annulus or less, and a plate layer under the washer, when
+#: the pin's group is measured from a plate behind its own, more again. On light 67000, 61000 and
+#: 35000 and std 66000 (941 searches) 0.05 found the true face on 7 more searches on a pin and on
+#: none fewer; it took back a pose accepted at no pin (67000 scene 24). Pre-registered
+#: (/work/data/notes/prereg32.md, entry 2) and judged on fresh seeds 68000 (light) and 69000
+#: (standard): correct poses 57 -> 57 and 62 -> 62, a pose accepted at a pin out of view no longer
+#: accepted (68000 scene 58), nothing else changed.
+FACE_MIN_FRACTION = 0.05
 
 
 #: ... and a larger peak less than ``grease_mm`` below it wins (the face under a layer of grease)

@@ -31,3 +31,19 @@ def test_lower_layer_height_finds_a_washer_top_under_the_face():
     top = lower_layer_height(np.r_[wall, washer, face], 30.0)
     assert top is not None and 5.0 <= top <= 6.0
     assert lower_layer_height(np.r_[wall, face], 30.0) is None
+
+
+def test_a_small_chamfered_face_over_a_wide_washer_is_the_end_face():
+    """The face holds 7 % of the washer's annulus (a light pin's flat face inside its chamfer, a
+    washer 20 mm wider in radius): the highest peak with FACE_MIN_FRACTION (0.05 since stop 32) of the
+    largest is the face, not the washer's top 4 mm under it (0.1 took the washer)."""
+    from pinpose.pin import FACE_MIN_FRACTION, find_end_face_height
+
+    rng = np.random.default_rng(4)
+    washer = rng.normal(7.0, 0.1, 10_000)
+    face = rng.normal(11.0, 0.1, 700)
+    wall = rng.uniform(0.5, 11.0, 320)  # the pin's side wall, thin over every height
+    h = np.concatenate([washer, face, wall])
+    assert FACE_MIN_FRACTION == 0.05
+    assert abs(find_end_face_height(h) - 11.0) < 0.3
+    assert abs(find_end_face_height(h, min_fraction=0.1) - 7.0) < 0.3
