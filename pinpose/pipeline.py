@@ -187,7 +187,7 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
             raise
         res, err = None, exc
     if opts.strays == "retry" and not dropped and (res is None or not _accepts(res)):
-        second = _second_try(pts, opts, t_base, t0)
+        second = _second_try(pts, opts, t_base, t0, flt.grid)
         if second is not None:
             return second
     if err is not None:
@@ -200,7 +200,7 @@ def _accepts(result: LocateResult) -> bool:
     return any(p.status == "ok" for p in result.pins)
 
 
-def _second_try(pts: np.ndarray, opts: LocateOptions, t_base, t0: float) -> Optional[LocateResult]:
+def _second_try(pts: np.ndarray, opts: LocateOptions, t_base, t0: float, grid=None) -> Optional[LocateResult]:
     """The scan once more with its lone points dropped (``strays="on"``), for a scan that kept them
     (``strays="retry"``, share under its gate) and gave no accepted pin; the answer when it accepts
     one (``stray_retry`` true), else None. Stop 31: stray returns under the gate still blind the
@@ -209,7 +209,7 @@ def _second_try(pts: np.ndarray, opts: LocateOptions, t_base, t0: float) -> Opti
     timer = Timer()
     timer.ms["first_try"] = (time.perf_counter() - t0) * 1e3
     with timer.stage("strays"):
-        flt = strays.filter_cloud(pts, "on", opts.seed)
+        flt = strays.filter_cloud(pts, "on", opts.seed, grid=grid)  # the first try's voxels: the same scan
     if flt.keep.all():
         return None
     why = (f"under this scan's gate of {100 * flt.gate:.2f} %, dropped on a second try: "

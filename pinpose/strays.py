@@ -375,9 +375,11 @@ class Filtered(NamedTuple):
     voxels: np.ndarray  # the first point of every kept 2 mm voxel, as indices into the kept points
     inverse: np.ndarray  # the voxel (into ``voxels``) of every kept point
     gate: float = STRAY_SHARE_MAX  # :attr:`Strays.gate`
+    grid: object = None  # the whole scan's VoxelGrid (pinpose.segment.data), for another filter_cloud of it
 
 
-def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel_mm: float | None = None) -> Filtered:
+def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel_mm: float | None = None,
+                 grid=None) -> Filtered:
     """Drop a scan's stray returns when it holds them (:func:`scan` on its ``voxel_mm`` voxels).
 
     Parameters
@@ -388,6 +390,8 @@ def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel
     seed : seed of the share's sample.
     voxel_mm : the voxels; None: the segmentation's pool (:data:`pinpose.segment.data.FINE_VOXEL_MM`,
         2 mm), which it then reuses.
+    grid : the same scan's voxels at ``voxel_mm`` (``Filtered.grid`` of an earlier call on it), so
+        that a second look at one scan (``strays="retry"``'s second try) does not voxelize it again.
 
     Returns
     -------
@@ -402,12 +406,13 @@ def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel
     if len(pts) == 0:
         e = np.zeros(0, np.int64)
         return Filtered(np.zeros(0, bool), 0.0, False, e, e)
-    grid = voxel_grid(pts, voxel_mm)
+    if grid is None or len(grid.inverse) != len(pts):
+        grid = voxel_grid(pts, voxel_mm)
     vox, inv, counts = grid.first, grid.inverse, grid.counts
     found = scan(pts[vox], counts, mode, seed, cell_mm=voxel_mm, grid=grid)
     if not found.active or not found.voxels.any():
-        return Filtered(np.ones(len(pts), bool), found.share, found.active, vox, inv, found.gate)
+        return Filtered(np.ones(len(pts), bool), found.share, found.active, vox, inv, found.gate, grid)
     keep = ~found.voxels[inv]
     new_point = np.cumsum(keep) - 1  # a kept point's index in the kept cloud
     new_voxel = np.cumsum(~found.voxels) - 1  # a kept voxel's index among the kept voxels
-    return Filtered(keep, found.share, True, new_point[vox[~found.voxels]], new_voxel[inv[keep]], found.gate)
+    return Filtered(keep, found.share, True, new_point[vox[~found.voxels]], new_voxel[inv[keep]], found.gate, grid)

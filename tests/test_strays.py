@@ -68,6 +68,11 @@ def test_a_scan_with_stray_returns_has_them_dropped_and_a_clean_one_is_untouched
     assert on.active and on.keep.mean() > 0.99
     # deterministic: the share's sample takes the seed
     assert strays.filter_cloud(pts, seed=3).share == strays.filter_cloud(pts, seed=3).share
+    # a second look at one scan with its first look's voxels (retry's second try) is the same look
+    for scan_, mode in ((s["points"], "on"), (pts, "auto"), (pts, "on")):
+        fresh, again = strays.filter_cloud(scan_, mode), strays.filter_cloud(scan_, mode, grid=clean.grid if scan_ is s["points"] else f.grid)
+        assert fresh.active == again.active and fresh.share == again.share and fresh.gate == again.gate
+        assert all(np.array_equal(a, b) for a, b in zip(fresh[:2] + fresh[3:5], again[:2] + again[3:5]))
     with pytest.raises(ValueError):
         strays.has_strays(0.1, "sometimes")
 
