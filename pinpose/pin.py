@@ -113,11 +113,20 @@ FACE_CORE_RATIO = 4.0
 #: 3 mm over the face is still looked through: at 1.5 the test's layer, 0.5 mm of spread over a face
 #: of 0.3 mm, would pass)
 FACE_SPREAD_RATIO = 1.3
+#: A flat layer above the face so chosen wins when it holds at least this share of the largest
+#: peak (and ``FACE_FLAT_MIN_POINTS`` within 0.75 mm of it) and passes the flat-layer test above
+#: (``core_ratio``, ``spread_ratio``) against the chosen one: steel standing on the "face" is the
+#: face (grease is rougher). Stop 32: a light pin 3.7 mm over a wide washer, its group measured from
+#: the plate behind its own, held 3.5 % of the largest peak (its own plate's layer), and the washer's
+#: top was taken for the face (fresh light 67000 scene 56, accepted 3.7 mm off).
+FACE_FLAT_FRACTION = 0.02
+FACE_FLAT_MIN_POINTS = 50
 
 
 def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fraction: float = FACE_MIN_FRACTION,
                          grease_mm: float = 6.0, sharp_ratio: float = FACE_SHARP_RATIO,
-                         core_ratio: float = FACE_CORE_RATIO, spread_ratio: float = FACE_SPREAD_RATIO) -> float | None:
+                         core_ratio: float = FACE_CORE_RATIO, spread_ratio: float = FACE_SPREAD_RATIO,
+                         flat_fraction: float = FACE_FLAT_FRACTION) -> float | None:
     """Height of the end face above the plate, from the histogram of the pin's heights.
 
     A flat end face is a sharp peak; the side wall spreads thinly over all heights. The end face is
@@ -129,7 +138,9 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
     no more than ``spread_ratio``, :data:`FACE_SPREAD_RATIO`, times the larger peak's; ``core_ratio``
     ``inf``: that second test off, the rule until stop 26). Washers and retaining rings
     are lower than the face, so they are never taken when the face is seen, however much more of
-    them is seen.
+    them is seen. Last, a flat layer above the peak so chosen, with ``flat_fraction``
+    (:data:`FACE_FLAT_FRACTION`) of the largest peak, that passes the flat-layer test against it is
+    the face (the highest such; ``flat_fraction`` ``inf``: off, the rule until stop 32).
     """
     h = height_mm[np.isfinite(height_mm)]
     if len(h) < 10:
@@ -151,10 +162,24 @@ def find_end_face_height(height_mm: np.ndarray, bin_mm: float = 0.5, min_fractio
         lower = max(below, key=lambda i: smooth[i])
         if smooth[best] < sharp_ratio * floor and not _core_sharp(h, mids[best], mids[lower], core_ratio, spread_ratio):
             best = lower  # a spread top (grease): the face is the peak below
+    if math.isfinite(flat_fraction):
+        best = _flat_layer_above(h, smooth, mids, peaks, best, flat_fraction * top, core_ratio, spread_ratio)
     # refine: mean height of the points within ±1 bin of the peak
     centre = mids[best]
     near = np.abs(h - centre) <= 1.5 * bin_mm
     return float(np.median(h[near])) if near.any() else float(centre)
+
+
+def _flat_layer_above(h: np.ndarray, smooth: np.ndarray, mids: np.ndarray, peaks: list[int], best: int,
+                      min_count: float, core_ratio: float, spread_ratio: float) -> int:
+    """The highest peak more than 1.5 mm above ``best`` with ``min_count`` in its smoothed bin,
+    :data:`FACE_FLAT_MIN_POINTS` points within 0.75 mm, and a flat layer over ``best``
+    (:func:`_core_sharp`); else ``best``."""
+    for i in sorted((i for i in peaks if mids[i] > mids[best] + 1.5 and smooth[i] >= min_count), reverse=True):
+        if (np.count_nonzero(np.abs(h - mids[i]) <= 0.75) >= FACE_FLAT_MIN_POINTS
+                and _core_sharp(h, mids[i], mids[best], core_ratio, spread_ratio)):
+            return i
+    return best
 
 
 def _core_sharp(h: np.ndarray, centre: float, lower: float, core_ratio: float, spread_ratio: float) -> bool:

@@ -46,4 +46,23 @@ def test_a_small_chamfered_face_over_a_wide_washer_is_the_end_face():
     h = np.concatenate([washer, face, wall])
     assert FACE_MIN_FRACTION == 0.05
     assert abs(find_end_face_height(h) - 11.0) < 0.3
-    assert abs(find_end_face_height(h, min_fraction=0.1) - 7.0) < 0.3
+    assert abs(find_end_face_height(h, min_fraction=0.1, flat_fraction=np.inf) - 7.0) < 0.3
+
+
+def test_a_flat_face_over_a_plate_layer_and_a_washer_is_the_end_face():
+    """The pin's group measured from a plate behind its own (stop 32, light 67000 scene 56): its own
+    plate (100k points), the washer's top (38k) and the face (3.6k, 3.6 % of the largest) are all
+    layers; the face is the flat layer standing over the washer (FACE_FLAT_FRACTION), a grease dome
+    on the face is not (it is rough)."""
+    from pinpose.pin import find_end_face_height
+
+    rng = np.random.default_rng(5)
+    plate = rng.normal(14.0, 0.1, 100_000)
+    washer = rng.normal(21.5, 0.1, 38_000)
+    face = rng.normal(25.0, 0.1, 3_600)
+    wall = rng.uniform(3.0, 25.0, 8_000)
+    h = np.concatenate([plate, washer, face, wall])
+    assert abs(find_end_face_height(h) - 25.0) < 0.3
+    assert abs(find_end_face_height(h, flat_fraction=np.inf) - 21.5) < 0.3  # the rule before stop 32
+    dome = np.concatenate([plate, washer, rng.uniform(22.0, 26.0, 3_600), wall])  # grease over the washer's top
+    assert abs(find_end_face_height(dome) - 21.5) < 0.3
