@@ -123,7 +123,7 @@ def segment_points(points: np.ndarray, pin: dict, plate_tol_mm: float = 1.5) -> 
     plate = np.abs(height) <= plate_tol_mm
     band = (height > lo) & (height < hi) & ~plate if hi > lo else np.zeros(len(points), bool)
     diameter = q.get("diameter_mm")
-    if diameter and not edges_mm:  # robust: the pin is a cylinder about its axis, not every point at its
+    if diameter is not None and np.isfinite(diameter) and diameter > 0 and not edges_mm:  # robust: the pin is a cylinder about its axis, not every point at its
         # height (a member or a plate edge at that height is not the pin); the paper's band is what its
         # slabs counted, drawn as such. Margin: a mushroomed lip spreads past the fitted rim
         radial = np.linalg.norm((points - c) - np.outer(d, n), axis=1)
