@@ -176,23 +176,24 @@ def _flat_layer_above(h: np.ndarray, smooth: np.ndarray, mids: np.ndarray, peaks
     :data:`FACE_FLAT_MIN_POINTS` points within 0.75 mm, and a flat layer over ``best``
     (:func:`_core_sharp`); else ``best``."""
     for i in sorted((i for i in peaks if mids[i] > mids[best] + 1.5 and smooth[i] >= min_count), reverse=True):
-        if (np.count_nonzero(np.abs(h - mids[i]) <= 0.75) >= FACE_FLAT_MIN_POINTS
-                and _core_sharp(h, mids[i], mids[best], core_ratio, spread_ratio)):
+        if _core_sharp(h, mids[i], mids[best], core_ratio, spread_ratio, min_core=FACE_FLAT_MIN_POINTS):
             return i
     return best
 
 
-def _core_sharp(h: np.ndarray, centre: float, lower: float, core_ratio: float, spread_ratio: float) -> bool:
+def _core_sharp(h: np.ndarray, centre: float, lower: float, core_ratio: float, spread_ratio: float,
+                min_core: int = 0) -> bool:
     """Whether the layer at ``centre`` is a flat steel face over the larger layer at ``lower``: the
-    points within 0.75 mm of it are ``core_ratio`` times those 0.75-2 mm from it (not a grease
-    dome's spread top) and they spread no more than ``spread_ratio`` times as much as the lower
-    layer's (median absolute deviation within 0.75 mm of each: the same sensor sees both steel
-    surfaces alike; grease is rougher)."""
+    points within 0.75 mm of it (at least ``min_core``) are ``core_ratio`` times those 0.75-2 mm
+    from it (not a grease dome's spread top) and they spread no more than ``spread_ratio`` times as
+    much as the lower layer's (median absolute deviation within 0.75 mm of each: the same sensor
+    sees both steel surfaces alike; grease is rougher)."""
     if not math.isfinite(core_ratio):
         return False
     d = np.abs(h - centre)
     core = d <= 0.75
-    if np.count_nonzero(core) < core_ratio * np.count_nonzero((d > 0.75) & (d <= 2.0)):
+    n_core = np.count_nonzero(core)
+    if n_core < min_core or n_core < core_ratio * np.count_nonzero((d > 0.75) & (d <= 2.0)):
         return False
     return _mad(h[core]) <= spread_ratio * max(_mad(h[np.abs(h - lower) <= 0.75]), 0.05)
 
