@@ -178,7 +178,6 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
     pts = check_points(points_mm)
     with timer.stage("strays"):  # a camera's stray returns, dropped where the scan holds them
         flt = strays.filter_cloud(pts, opts.strays, opts.seed)
-    dropped = flt.active and not flt.keep.all()
     why = f"over this scan's gate of {100 * flt.gate:.2f} %" if flt.share > flt.gate else "strays='on'"
     try:
         res, err = _locate_filtered(pts, flt, opts, t_base, timer, t0, why), None
@@ -186,7 +185,7 @@ def locate(points_mm: np.ndarray, base_from_camera: Optional[np.ndarray] = None,
         if exc.code not in NOT_FOUND_CODES:
             raise
         res, err = None, exc
-    if opts.strays == "retry" and not dropped and (res is None or not _accepts(res)):
+    if opts.strays == "retry" and not flt.dropped and (res is None or not _accepts(res)):
         second = _second_try(pts, opts, t_base, t0, flt.grid)
         if second is not None:
             return second
@@ -210,7 +209,7 @@ def _second_try(pts: np.ndarray, opts: LocateOptions, t_base, t0: float, grid=No
     timer.ms["first_try"] = (time.perf_counter() - t0) * 1e3
     with timer.stage("strays"):
         flt = strays.filter_cloud(pts, "on", opts.seed, grid=grid)  # the first try's voxels: the same scan
-    if flt.keep.all():
+    if not flt.dropped:
         return None
     why = (f"under this scan's gate of {100 * flt.gate:.2f} %, dropped on a second try: "
            "nothing was accepted with them kept")
@@ -231,7 +230,7 @@ def _locate_filtered(pts: np.ndarray, flt: "strays.Filtered", opts: LocateOption
     """Every stage after the strays stage, on ``pts`` less what ``flt`` drops (``why``: the warning's words)."""
     n_in = len(pts)
     labels, seg_info, warnings = None, {}, []
-    if flt.active and not flt.keep.all():
+    if flt.dropped:
         pts = pts[flt.keep]
         warnings.append(f"stray returns: about {100 * flt.share:.2f} % of the points float alone off the "
                         f"surfaces ({why}); {n_in - len(pts)} dropped (is the camera's outlier filter off?)")

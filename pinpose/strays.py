@@ -360,10 +360,10 @@ def check_segment_mode(mode: str, name: str = "--strays") -> str:
     """
     from .errors import PinposeError  # noqa: PLC0415
 
-    if mode == "retry":
-        raise PinposeError("BAD_ARGUMENT", f"{name} retry tries a scan again when it gave no accepted pose; labels "
+    if check_mode(mode, name) not in SEGMENT_MODES:
+        raise PinposeError("BAD_ARGUMENT", f"{name} {mode} tries a scan again when it gave no accepted pose; labels "
                            "make no pose: use auto, on or off here, or retry with pinpose locate")
-    return check_mode(mode, name)
+    return mode
 
 
 class Filtered(NamedTuple):
@@ -376,6 +376,11 @@ class Filtered(NamedTuple):
     inverse: np.ndarray  # the voxel (into ``voxels``) of every kept point
     gate: float = STRAY_SHARE_MAX  # :attr:`Strays.gate`
     grid: object = None  # the whole scan's VoxelGrid (pinpose.segment.data), for another filter_cloud of it
+
+    @property
+    def dropped(self) -> bool:
+        """Whether points were dropped (``active`` with no stray voxel found drops none)."""
+        return self.active and not self.keep.all()
 
 
 def filter_cloud(points_mm: np.ndarray, mode: str = "auto", seed: int = 0, voxel_mm: float | None = None,
