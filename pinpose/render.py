@@ -94,8 +94,8 @@ def segment_points(points: np.ndarray, pin: dict, plate_tol_mm: float = 1.5) -> 
 
     Returns ``{"height": (N,), "plate": bool (N,), "band": bool (N,), "slab": int (N,) (-1 outside),
     "plate_offset_mm": float}``. Heights are above the plate, positive toward the camera. The band is
-    the points between the pin range's ends; for a pin with a fitted diameter and no slabs (robust)
-    only those within 0.6 diameter + 2 mm of its axis (a member at the pin's height is not the pin).
+    the points between the pin range's ends; for a pin without slabs (robust) only those near its
+    axis (:func:`_band_reach_mm`: a member at the pin's height is not the pin).
     """
     n = np.asarray(pin["normal"], dtype=float)
     c = np.asarray(pin["center_mm"], dtype=float)
@@ -122,18 +122,30 @@ def segment_points(points: np.ndarray, pin: dict, plate_tol_mm: float = 1.5) -> 
     height = offset - d
     plate = np.abs(height) <= plate_tol_mm
     band = (height > lo) & (height < hi) & ~plate if hi > lo else np.zeros(len(points), bool)
-    diameter = q.get("diameter_mm")
-    if diameter is not None and np.isfinite(diameter) and diameter > 0 and not edges_mm:  # robust: the pin is a cylinder about its axis, not every point at its
+    reach = _band_reach_mm(q) if not edges_mm else None
+    if reach is not None:  # robust: the pin is a cylinder about its axis, not every point at its
         # height (a member or a plate edge at that height is not the pin); the paper's band is what its
-        # slabs counted, drawn as such. Margin: a mushroomed lip spreads past the fitted rim
+        # slabs counted, drawn as such
         radial = np.linalg.norm((points - c) - np.outer(d, n), axis=1)
-        band &= radial <= 0.6 * float(diameter) + 2.0
+        band &= radial <= reach
     slab = np.full(len(points), -1)
     if edges_mm:
         e = np.asarray(edges_mm, dtype=float)
         idx = np.clip(np.searchsorted(e, height, side="right") - 1, 0, len(e) - 2)
         slab[band] = idx[band]
     return {"height": height, "plate": plate, "band": band, "slab": slab, "plate_offset_mm": offset}
+
+
+def _band_reach_mm(quality: dict) -> float | None:
+    """How far from a robust pin's axis its band is drawn, mm: 0.6 of the fitted diameter + 2 mm (a
+    mushroomed lip spreads past the fitted rim); with no rim circle (``diameter_mm`` NaN: a face cut
+    by the image's edge, a refused candidate) 1.2 of how far its face's points reach
+    (``end_face_extent_mm``) + 2 mm; None when neither is known (every point at the pin's heights)."""
+    for key, share in (("diameter_mm", 0.6), ("end_face_extent_mm", 1.2)):
+        v = quality.get(key)
+        if v is not None and np.isfinite(v) and v > 0:
+            return share * float(v) + 2.0
+    return None
 
 
 def own_plate(points: np.ndarray, plate: np.ndarray, pin: dict, others: Sequence[dict] = (),

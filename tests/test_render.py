@@ -150,8 +150,11 @@ def test_a_member_at_the_pins_height_is_not_drawn_as_the_pin():
            "quality": {"pin_range_mm": [24.0, 36.0], "end_face_height_mm": 30.0, "diameter_mm": 40.0}}
     band = render.segment_points(pts, pin)["band"]
     assert band[:3000].all() and not band[3000:].any()
-    no_circle = {**pin, "quality": {**pin["quality"], "diameter_mm": float("nan")}}  # no rim circle: the band as it is
+    no_circle = {**pin, "quality": {**pin["quality"], "diameter_mm": float("nan")}}  # no rim circle, no extent: the band as it is
     assert render.segment_points(pts, no_circle)["band"][:3000].all()
+    no_circle["quality"]["end_face_extent_mm"] = 19.5  # the face's reach bounds it instead
+    band = render.segment_points(pts, no_circle)["band"]
+    assert band[:3000].all() and not band[3000:].any()
     paper = {**pin, "quality": {"pin_range_mm": [24.0, 36.0], "slab_edges_mm": [24.0, 30.0, 36.0], "slab_index": 1}}
     assert render.segment_points(pts, paper)["band"][11000:].all()
 
