@@ -382,3 +382,66 @@ def test_the_segmentation_search_fits_its_planes_with_more_iterations(monkeypatc
     crops, _ = infer.searched_views(look, pts[fine], np.zeros(len(fine), np.uint8), [], 0, 2)
     assert seen and set(seen) == {infer.SEARCH_RANSAC_ITERATIONS} and infer.SEARCH_RANSAC_ITERATIONS == 200
     assert len(crops) == 1  # the pin found as before
+
+
+class _ScriptedNet(torch.nn.Module):
+    """A stand-in network: its n-th call calls pin the points of the given share of its input
+    (in input order), the rest plate; it counts its calls."""
+
+    class config:  # noqa: N801 (the attribute predict_views reads)
+        in_channels = 0
+
+    def __init__(self, shares):
+        super().__init__()
+        self.shares, self.calls = list(shares), 0
+
+    def forward(self, x, shared_geometry=False):
+        b, n = x.shape[0], x.shape[1]
+        out = torch.zeros(b, 3, n)
+        for i in range(b):
+            share = self.shares[min(self.calls, len(self.shares) - 1)]
+            self.calls += 1
+            pin = torch.rand(n, generator=torch.Generator().manual_seed(self.calls)) < share
+            out[i, 1] = 1.0
+            out[i, 2, pin] = 2.0
+        return out
+
+
+def test_a_centred_pass_in_doubt_is_decided_by_five():
+    """A look whose share of the face called pin is in doubt (strictly between 0.05 and 0.95) is
+    re-sampled four times and each point takes its majority label; a clear one is one pass; the
+    extra samplings come from their own generator (the look's own is drawn once either way)."""
+    from pinpose.segment import infer
+
+    rng = np.random.default_rng(0)
+    t = rng.uniform(0, 2 * np.pi, 4000)
+    r = 20.0 * np.sqrt(rng.uniform(0, 1, 4000))
+    pts = np.c_[r * np.cos(t), r * np.sin(t), np.full(4000, 600.0)]
+    c, n = np.array([0.0, 0.0, 600.0]), np.array([0.0, 0.0, 1.0])
+    states = set()
+    for first, more, want_calls, want in ((0.2, 1.0, 5, 1.0), (0.6, 0.0, 5, 0.0), (1.0, 0.0, 1, 1.0), (0.0, 1.0, 1, 0.0)):
+        net = _ScriptedNet([first, more])
+        look_rng = np.random.default_rng(1)
+        view, lab, share, count = infer.centred_pass(net, pts, c, n, 20.0, 1024, look_rng,
+                                                     doubt_rng=np.random.default_rng(2))
+        assert net.calls == want_calls and count > 100
+        assert share == pytest.approx(want, abs=0.02)
+        assert lab.shape == view.index.shape and ((lab == 2).mean() > 0.5) == (want > 0.5)
+        states.add(str(look_rng.bit_generator.state))
+    assert len(states) == 1  # the look's generator moved the same whether the pass was in doubt or not
+    net = _ScriptedNet([0.3, 1.0])
+    assert infer.centred_pass(net, pts, c, n, 20.0, 1024, np.random.default_rng(1), doubt_passes=1)[2] < 0.5
+    assert net.calls == 1  # doubt_passes=1: the first pass alone, as before stop 33
+
+
+def test_majority_labels_ties_go_to_the_first_pass():
+    from pinpose.segment.infer import majority_labels
+
+    idx = np.array([3, 5, 9, 12])
+    first = np.array([2, 1, 0, 2], np.uint8)
+    others = [(np.array([3, 5, 9, 40]), np.array([1, 2, 2, 2], np.uint8)),
+              (np.array([5, 9]), np.array([2, 2], np.uint8))]
+    # 3: pin vs plate, a tie (first's pin); 5: plate, pin, pin -> pin; 9: bg, pin, pin -> pin;
+    # 12: seen once -> pin; 40 is not in the crop
+    assert majority_labels(idx, first, others).tolist() == [2, 2, 2, 2]
+    assert majority_labels(idx, first, []).tolist() == first.tolist()

@@ -89,6 +89,13 @@ SEARCH_REFUSED_MIN_SHARE = 0.8
 #: Refusals that doubt a pose, not that a pin is there: the search takes such a pin as found (the
 #: circle of a greased face can be ambiguous while the face is plainly a pin's; stop 24)
 SEARCH_AS_FOUND = frozenset({"RIM_AMBIGUOUS"})
+#: A centred pass whose share of the face called pin lies strictly inside these bounds is in doubt:
+#: the same crop re-sampled (the network's furthest-point sampling starting elsewhere) can then say
+#: anything (development seeds 8600 / 35000: a true pin 0.09 / 0.63 / 1 / 1 / 1, a member's end
+#: 0.56 / 0 / 0.69 / 0.51 / 0), so :data:`DOUBT_PASSES` passes in all decide it, each point taking
+#: its majority label (:func:`centred_pass`). Shares outside them were the same in every re-sampling.
+DOUBT_SHARES = (0.05, 0.95)
+DOUBT_PASSES = 5
 _LOCK = threading.Lock()
 
 
@@ -382,7 +389,8 @@ def segment(
         plates: list = []
         if search and fine:
             t6 = time.perf_counter()
-            look = fine_looker(model, pts, n_points, rng, candidates=fine_pool, tta=fine_tta)
+            look = fine_looker(model, pts, n_points, rng, candidates=fine_pool, tta=fine_tta,
+                               doubt_rng=np.random.default_rng([seed, 1]))
             more, plates = searched_views(look, pool, pool_lab, views, seed, SEARCH_MAX_CROPS)
             t["search"] = time.perf_counter() - t6
             if more:
@@ -503,7 +511,8 @@ def pin_share_at(points_mm: np.ndarray, center_mm, normal, radius_mm: float, wei
                  seed: int = 0) -> tuple[float, int]:
     """What the network says of a pin found by geometry alone: one fine pass on a crop centred on
     its end face (the view the network knows best: training crops are centred within a few cm
-    of a pin), and the share of the crop's points on that face that it calls pin.
+    of a pin; more when it is in doubt, :func:`centred_pass`), and the share of the crop's points
+    on that face that it calls pin.
 
     Parameters
     ----------
@@ -524,20 +533,28 @@ def pin_share_at(points_mm: np.ndarray, center_mm, normal, radius_mm: float, wei
     model.eval()
     with torch_threads(default_threads()):
         seen = centred_pass(model, np.asarray(points_mm, dtype=np.float64), center_mm, normal, radius_mm, D.N_POINTS,
-                            np.random.default_rng(seed))
+                            np.random.default_rng(seed), doubt_rng=np.random.default_rng([seed, 1]))
     return (0.0, 0) if seen is None else seen[2:]
 
 
 def fine_looker(model, pts: np.ndarray, n_points: int, rng: np.random.Generator,
-                candidates: np.ndarray | None = None, tta: int = 1):
+                candidates: np.ndarray | None = None, tta: int = 1, doubt_rng: np.random.Generator | None = None):
     """:func:`centred_pass` on the scene ``pts`` with this model and sampling, as a function of
     the pin alone: ``look(center_mm, normal, radius_mm)``."""
-    return partial(centred_pass, model, pts, n_points=n_points, rng=rng, candidates=candidates, tta=tta)
+    return partial(centred_pass, model, pts, n_points=n_points, rng=rng, candidates=candidates, tta=tta,
+                   doubt_rng=doubt_rng)
 
 
 def centred_pass(model, pts: np.ndarray, center_mm, normal, radius_mm: float, n_points: int, rng: np.random.Generator,
-                 candidates: np.ndarray | None = None, tta: int = 1):
+                 candidates: np.ndarray | None = None, tta: int = 1, doubt_rng: np.random.Generator | None = None,
+                 doubt_passes: int = DOUBT_PASSES):
     """One fine pass on a crop centred on a pin's end face, and what it says of the face.
+
+    When that pass is in doubt (its share strictly inside :data:`DOUBT_SHARES`), ``doubt_passes``
+    passes in all (the others on further samplings of the same crop, drawn from ``doubt_rng``, so
+    that ``rng``'s later crops are the same whether or not a look was in doubt; default: a generator
+    seeded 0) label it: each point takes the label most of the passes that sampled it gave (ties:
+    the first pass's), and the share is read from those labels.
 
     Returns ``(view, labels, share, points)``: the crop (:func:`pinpose.segment.data.fine_view`,
     from ``candidates`` when given), the network's labels of it, and :func:`face_pin_share` of
@@ -549,7 +566,37 @@ def centred_pass(model, pts: np.ndarray, center_mm, normal, radius_mm: float, n_
         return None
     (lab,) = predict_views(model, [view], tta=tta)
     idx, ulab = _unique_labels(view.index, lab)
-    return (view, lab, *face_pin_share(pts[idx], ulab, c, normal, radius_mm))
+    share, count = face_pin_share(pts[idx], ulab, c, normal, radius_mm)
+    lo, hi = DOUBT_SHARES
+    if doubt_passes > 1 and lo < share < hi:
+        more_rng = doubt_rng if doubt_rng is not None else np.random.default_rng(0)
+        more = [D.fine_view(pts, c, n_points, more_rng, candidates=candidates) for _ in range(doubt_passes - 1)]
+        more = [v for v in more if v is not None]
+        labs = predict_views(model, more, tta=tta)
+        ulab = majority_labels(idx, ulab, [_unique_labels(v.index, lb) for v, lb in zip(more, labs)])
+        lab = ulab[np.searchsorted(idx, view.index)]
+        share, count = face_pin_share(pts[idx], ulab, c, normal, radius_mm)
+    return view, lab, share, count
+
+
+def majority_labels(index: np.ndarray, labels: np.ndarray, others: list[tuple[np.ndarray, np.ndarray]],
+                    n_classes: int = 3) -> np.ndarray:
+    """Per point of ``index`` (sorted, unique), the label most of the passes that saw it gave.
+
+    ``labels``: the first pass's labels of ``index``; ``others``: ``(index, labels)`` of further
+    passes (unique indices each; points outside ``index`` are ignored). Ties go to the first pass.
+    """
+    votes = np.zeros((len(index), n_classes), dtype=np.int64)
+    votes[np.arange(len(index)), labels] += 1
+    for oi, ol in others:
+        pos = np.searchsorted(index, oi)
+        hit = (pos < len(index)) & (index[np.minimum(pos, len(index) - 1)] == oi)
+        np.add.at(votes, (pos[hit], ol[hit].astype(np.int64)), 1)
+    best = votes.max(1)
+    out = np.asarray(labels).copy()
+    move = votes[np.arange(len(index)), labels] < best
+    out[move] = votes[move].argmax(1)
+    return out.astype(np.uint8)
 
 
 def network_confirms(share: float, points: int, min_share: float = CONFIRM_MIN_PIN_SHARE) -> bool:
