@@ -141,6 +141,11 @@ SPLIT_MARGIN_MM = 8.0
 #: A plate that carries a pin is at least this wide (bore plus two ligaments); narrower planes
 #: (a plate's edge, a flange) are not searched for pins.
 MIN_PLATE_WIDTH_MM = 60.0
+#: A candidate group on which no pin can be measured (``measure_pin`` raises) is searched again with
+#: a plane of its own, as a wider group is: a further joint's pin with the part of its plate in view
+#: can form one group no wider than a pin with its washer (``MAX_PIN_EXTENT_MM``). Stop 33,
+#: pre-registered (development light seed 70000 scene 52, pin 1: missed by every search before).
+RECURSE_UNMEASURED = True
 
 
 def scan_subset(points: np.ndarray, n: int = LOCAL_SCAN_POINTS, where: np.ndarray | None = None) -> tuple[int, np.ndarray]:
@@ -840,8 +845,9 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
     a part of), so that a face cut by the image's edge is measured on its rim alone.
 
     Off-plate groups no wider than a pin are measured against their own local plate plane; wider
-    groups (another joint's plate, a member) are searched again with a plane of their own and,
-    with ``votes``, for the clusters the network calls pin inside them (:func:`voted_pins`).
+    groups (another joint's plate, a member), and those on which no pin can be measured
+    (:data:`RECURSE_UNMEASURED`), are searched again with a plane of their own and, for wider
+    groups with ``votes``, for the clusters the network calls pin inside them (:func:`voted_pins`).
     """
     with timer.stage("plane"):
         # the dominant plane only finds the candidates (each pin gets its own local plane): a scan
@@ -913,6 +919,16 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
                 m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth, context=context, bounds=bounds)
         except PinposeError as exc:
             errors.append(exc)
+            if RECURSE_UNMEASURED and depth < 2 and not cut and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
+                # no pin measured on the group: it may be a further joint, its plate and its pin
+                # (a plate no wider than a washer), searched again with a plane of its own
+                try:
+                    more, errs = find_pins(pts, opts, timer, depth + 1, votes=None if votes is None else votes[idx],
+                                           veto=veto, bounds=bounds)
+                    found += more
+                    errors += errs
+                except PinposeError as exc2:
+                    errors.append(exc2)
             continue
         m["plate_normal"] = lp.normal
         m["plate_point"] = lp.point

@@ -928,3 +928,34 @@ def test_a_face_seen_at_an_angle_is_refitted_for_its_silhouettes_erosion(monkeyp
     assert off.quality["rim_erosion_mm"] == 0.0 and 0.05 < on.quality["rim_erosion_mm"] < 0.5
     err_on, err_off = (float(np.linalg.norm(np.subtract(p.center_mm, truth))) for p in (on, off))
     assert err_on < err_off - 0.03
+
+
+def test_a_group_no_pin_is_measured_on_is_searched_with_a_plane_of_its_own(monkeypatch):
+    """A further joint whose pin and the part of its plate in view form one off-plate group no
+    wider than a pin with its washer: measured as one pin, no end face is found on it; searched
+    again with a plane of its own (RECURSE_UNMEASURED), its pin is found. The development scene it
+    was made for (light pins, seed 70000 scene 52, pin 1), its points rounded to float32 as in its
+    file, searched by geometry on the segmentation's 2 mm pool."""
+    from pinpose.options import make_options
+    from pinpose.pipeline import Timer
+    from pinpose.segment import data as D
+    from pinpose.synth import damage as dmg
+    from pinpose.synth.dataset import scene_seed, scene_tags
+    from pinpose.synth.scene import make_scene
+
+    mode, tags = dmg.parse_conditions(None)
+    s = make_scene(scene_seed(70000, 52), conditions=scene_tags(70000, 52, mode, tags), camera="user-3mp",
+                   family="light", nthreads=1, name="scene_0052")
+    pts = s.points.astype(np.float32).astype(np.float64)
+    pool = pts[D.scene_pools(pts, D.N_POINTS)[0]]
+    far = np.asarray(s.truth["pins"][1]["center_mm"])
+    opts = make_options(method="robust", seed=0, ransac_iterations=200)
+
+    def centres():
+        found, _ = robust.find_pins(pool, opts, Timer(), bounds=robust.view_bounds(pool))
+        return [np.linalg.norm(np.subtract(f["center_mm"], far)) for f in found]
+
+    assert robust.RECURSE_UNMEASURED
+    assert min(centres()) < 1.0
+    monkeypatch.setattr(robust, "RECURSE_UNMEASURED", False)  # the rule until stop 33: missed
+    assert min(centres()) > 100.0
