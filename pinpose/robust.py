@@ -146,6 +146,18 @@ MIN_PLATE_WIDTH_MM = 60.0
 #: can form one group no wider than a pin with its washer (``MAX_PIN_EXTENT_MM``). Stop 33,
 #: pre-registered (development light seed 70000 scene 52, pin 1: missed by every search before).
 RECURSE_UNMEASURED = True
+#: How deep :func:`find_pins` searches groups again with planes of their own (the first plane is
+#: depth 0) ...
+SEARCH_DEPTH = 2
+#: ... and how deep a ``deep`` search goes, which also searches again the groups behind the plane
+#: (not pins standing toward the camera, but maybe another joint's plate with its pins): a wall,
+#: the members' faces and the plates can lie behind one another. ``robust``'s whole-cloud fallback
+#: (the network's region gave no accepted pin) searches deep (stop 33, pre-registered: light pins
+#: seen by the standard cameras, seed 77000, 59 -> 63 of 68; no cost on the median scene). Searching
+#: deep everywhere (the segmentation's search too) cost about a third more time on the median scene.
+DEEP_SEARCH_DEPTH = 3
+#: Whether robust's whole-cloud fallback searches deep (False: as until stop 33).
+FALLBACK_DEEP = True
 
 
 def scan_subset(points: np.ndarray, n: int = LOCAL_SCAN_POINTS, where: np.ndarray | None = None) -> tuple[int, np.ndarray]:
@@ -833,7 +845,7 @@ def plate_width_mm(inliers: np.ndarray) -> float:
 
 def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int = 0,
               votes: np.ndarray | None = None, veto: bool = True,
-              bounds: np.ndarray | None = None) -> tuple[list[dict], list[PinposeError]]:
+              bounds: np.ndarray | None = None, deep: bool = False) -> tuple[list[dict], list[PinposeError]]:
     """Pins standing off the dominant plate of ``points``, and those of other plates (recursively).
 
     ``votes`` (the network's labels of ``points``, optional) drop candidates it does not call pin
@@ -843,6 +855,9 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
 
     ``bounds``: the view's extent (:func:`view_bounds` of the whole scan, which ``points`` may be
     a part of), so that a face cut by the image's edge is measured on its rim alone.
+
+    ``deep``: search again down to :data:`DEEP_SEARCH_DEPTH` (else :data:`SEARCH_DEPTH`), the
+    groups behind the plane too.
 
     Off-plate groups no wider than a pin are measured against their own local plate plane; wider
     groups (another joint's plate, a member), and those on which no pin can be measured
@@ -877,19 +892,19 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         idx = cand[grp]
         if votes is not None:  # a pin touching other steel (a keeper bar, a bolt): the network's pins in it
             candidates += [(100 * (k + 1) + j, g, e, True) for j, (g, e) in enumerate(voted_pins(grp, uv, votes[idx]))]
-        pts = points[idx]
-        if depth < 2 and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
-            try:
-                more, errs = find_pins(pts, opts, timer, depth + 1, votes=None if votes is None else votes[idx], veto=veto,
-                                       bounds=bounds)
-                found += more
-                errors += errs
-            except PinposeError as exc:
-                errors.append(exc)
+        more, errs = _search_again(points[idx], opts, timer, depth, votes, idx, veto, bounds, deep)
+        found += more
+        errors += errs
     for k, grp, ext, cut in candidates:
         idx = cand[grp]
         if float(np.median(h[idx])) <= 0:
-            continue  # behind the plate: not a pin standing toward the camera
+            # behind the plate: not a pin standing toward the camera, but it may be another plate
+            # with its own pins (a further joint behind this plane)
+            if deep and not cut:
+                found_b, errs_b = _search_again(points[idx], opts, timer, depth, votes, idx, veto, bounds, deep)
+                found += found_b
+                errors += errs_b
+            continue
         vote = None if votes is None else pin_vote(votes[idx])
         lp = None
         if veto and vote is not None and vote < MIN_PIN_VOTE:
@@ -919,16 +934,12 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
                 m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth, context=context, bounds=bounds)
         except PinposeError as exc:
             errors.append(exc)
-            if RECURSE_UNMEASURED and depth < 2 and not cut and len(pts) >= 500 and plate_width_mm(pts) >= MIN_PLATE_WIDTH_MM:
+            if RECURSE_UNMEASURED and not cut:
                 # no pin measured on the group: it may be a further joint, its plate and its pin
                 # (a plate no wider than a washer), searched again with a plane of its own
-                try:
-                    more, errs = find_pins(pts, opts, timer, depth + 1, votes=None if votes is None else votes[idx],
-                                           veto=veto, bounds=bounds)
-                    found += more
-                    errors += errs
-                except PinposeError as exc2:
-                    errors.append(exc2)
+                more, errs = _search_again(pts, opts, timer, depth, votes, idx, veto, bounds, deep)
+                found += more
+                errors += errs
             continue
         m["plate_normal"] = lp.normal
         m["plate_point"] = lp.point
@@ -936,6 +947,22 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
             m["quality"]["network_pin_vote"] = vote
         found.append(m)
     return found, errors
+
+
+def _search_again(pts: np.ndarray, opts: LocateOptions, timer: Timer, depth: int, votes: np.ndarray | None,
+                  idx: np.ndarray, veto: bool, bounds: np.ndarray | None,
+                  deep: bool = False) -> tuple[list[dict], list[PinposeError]]:
+    """:func:`find_pins` one level deeper on a group's points ``pts`` (``idx`` into the votes), when
+    the depth allows it (:data:`SEARCH_DEPTH`, or :data:`DEEP_SEARCH_DEPTH` when ``deep``) and the
+    group can hold a plate (500 points or more, :data:`MIN_PLATE_WIDTH_MM` wide); nothing otherwise."""
+    if depth + 1 > (DEEP_SEARCH_DEPTH if deep else SEARCH_DEPTH) or len(pts) < 500 \
+            or plate_width_mm(pts) < MIN_PLATE_WIDTH_MM:
+        return [], []
+    try:
+        return find_pins(pts, opts, timer, depth + 1, votes=None if votes is None else votes[idx], veto=veto,
+                         bounds=bounds, deep=deep)
+    except PinposeError as exc:
+        return [], [exc]
 
 
 def voted_plate(points: np.ndarray, votes: np.ndarray, opts: LocateOptions) -> plane.Plane | None:
@@ -1173,7 +1200,7 @@ def locate_robust(points: np.ndarray, opts: LocateOptions, timer: Timer, labels:
             # found pins, a pin found elsewhere by geometry must also be one to the network
             # (further_joints: a further joint every pass labelled background)
             try:
-                more, errs = find_pins(points, opts, timer, bounds=bounds)
+                more, errs = find_pins(points, opts, timer, bounds=bounds, deep=fallback and FALLBACK_DEEP)
             except PinposeError as exc:
                 more, errs = [], [exc]
             # the fallback's pins are geometry's alone; further joints' are confirmed by the network next

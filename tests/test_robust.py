@@ -959,3 +959,32 @@ def test_a_group_no_pin_is_measured_on_is_searched_with_a_plane_of_its_own(monke
     assert min(centres()) < 1.0
     monkeypatch.setattr(robust, "RECURSE_UNMEASURED", False)  # the rule until stop 33: missed
     assert min(centres()) > 100.0
+
+
+def test_a_deep_search_finds_plates_that_lie_behind_its_planes():
+    """Three small pins at 1.1 m whose plates lie behind the planes the search meets first (a wall,
+    the members' faces): at the usual depth they are skipped as 'behind the plate'; the deep search
+    (robust's whole-cloud fallback) searches those groups again and one level deeper, and finds all
+    three. The development scene it was made for (light pins seen by a standard camera, seed 77000
+    scene 46), its points rounded to float32 as in its file."""
+    from pinpose.options import make_options
+    from pinpose.pipeline import Timer
+    from pinpose.synth import damage as dmg
+    from pinpose.synth.dataset import scene_seed, scene_tags
+    from pinpose.synth.scene import make_scene
+
+    mode, tags = dmg.parse_conditions(None)
+    s = make_scene(scene_seed(77000, 46), conditions=scene_tags(77000, 46, mode, tags), family="light", nthreads=1,
+                   name="scene_0046")
+    pts = s.points.astype(np.float32).astype(np.float64)
+    truth = [np.asarray(p["center_mm"]) for p in s.truth["pins"]]
+    opts = make_options(method="robust", seed=0)
+    bounds = robust.view_bounds(pts)
+
+    def found(deep):
+        pins, _ = robust.find_pins(pts, opts, Timer(), bounds=bounds, deep=deep)
+        return sum(any(np.linalg.norm(np.subtract(f["center_mm"], t)) < 1.5 for f in pins) for t in truth)
+
+    assert len(truth) == 3
+    assert found(False) == 0
+    assert found(True) == 3
