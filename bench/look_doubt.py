@@ -34,8 +34,12 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=0, help="first N scenes only (0: all)")
     args = ap.parse_args()
 
+    from rich.progress import track
+
     from pinpose import pipeline
+    from pinpose.errors import PinposeError
     from pinpose.segment import infer
+    from pinpose.segment.data import list_scenes
     from pinpose.synth.dataset import load_scene
 
     original = infer.centred_pass
@@ -57,14 +61,10 @@ def main() -> None:
         return res
 
     infer.centred_pass = logged
-    scenes = sorted(p for p in args.data.glob("scene_*") if (p / "truth.json").exists())
-    if args.limit:
-        scenes = scenes[: args.limit]
     try:
-        from rich.progress import track
-    except ImportError:  # pragma: no cover
-        def track(x, **_):
-            return x
+        scenes = list_scenes(args.data)[: args.limit or None]
+    except PinposeError as exc:
+        raise SystemExit(str(exc)) from None
     rows = []
     with open(args.out, "w") as f:
         for sc in track(scenes, description="looks"):

@@ -35,18 +35,23 @@ def main() -> None:
 
     from pinpose import pipeline
     from pinpose.errors import PinposeError
+    from pinpose.segment.data import list_scenes
     from pinpose.synth.dataset import load_scene
 
     mod_name, _, const = args.flag.rpartition(".")
-    module = importlib.import_module(mod_name)
+    try:
+        module = importlib.import_module(mod_name)
+    except ImportError as exc:
+        raise SystemExit(f"--flag {args.flag}: {exc}") from None
     if not hasattr(module, const):
         raise SystemExit(f"{mod_name} has no {const}")
     values = [ast.literal_eval(v.strip()) for v in args.values.split(",")]
     if len(values) != 2:
         raise SystemExit("--values takes two values")
-    scenes = sorted(p for p in args.data.glob("scene_*") if p.is_dir())[: args.limit or None]
-    if not scenes:
-        raise SystemExit(f"no scene_* folders in {args.data}")
+    try:
+        scenes = list_scenes(args.data)[: args.limit or None]
+    except PinposeError as exc:
+        raise SystemExit(str(exc)) from None
     original = getattr(module, const)
 
     def timed(points) -> float:

@@ -892,7 +892,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         idx = cand[grp]
         if votes is not None:  # a pin touching other steel (a keeper bar, a bolt): the network's pins in it
             candidates += [(100 * (k + 1) + j, g, e, True) for j, (g, e) in enumerate(voted_pins(grp, uv, votes[idx]))]
-        more, errs = _search_again(points[idx], opts, timer, depth, votes, idx, veto, bounds, deep)
+        more, errs = _search_again(points, idx, opts, timer, depth, votes, veto, bounds, deep)
         found += more
         errors += errs
     for k, grp, ext, cut in candidates:
@@ -901,9 +901,9 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
             # behind the plate: not a pin standing toward the camera, but it may be another plate
             # with its own pins (a further joint behind this plane)
             if deep and not cut:
-                found_b, errs_b = _search_again(points[idx], opts, timer, depth, votes, idx, veto, bounds, deep)
-                found += found_b
-                errors += errs_b
+                more, errs = _search_again(points, idx, opts, timer, depth, votes, veto, bounds, deep)
+                found += more
+                errors += errs
             continue
         vote = None if votes is None else pin_vote(votes[idx])
         lp = None
@@ -937,7 +937,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
             if RECURSE_UNMEASURED and not cut:
                 # no pin measured on the group: it may be a further joint, its plate and its pin
                 # (a plate no wider than a washer), searched again with a plane of its own
-                more, errs = _search_again(pts, opts, timer, depth, votes, idx, veto, bounds, deep)
+                more, errs = _search_again(points, idx, opts, timer, depth, votes, veto, bounds, deep)
                 found += more
                 errors += errs
             continue
@@ -949,12 +949,13 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
     return found, errors
 
 
-def _search_again(pts: np.ndarray, opts: LocateOptions, timer: Timer, depth: int, votes: np.ndarray | None,
-                  idx: np.ndarray, veto: bool, bounds: np.ndarray | None,
+def _search_again(points: np.ndarray, idx: np.ndarray, opts: LocateOptions, timer: Timer, depth: int,
+                  votes: np.ndarray | None, veto: bool, bounds: np.ndarray | None,
                   deep: bool = False) -> tuple[list[dict], list[PinposeError]]:
-    """:func:`find_pins` one level deeper on a group's points ``pts`` (``idx`` into the votes), when
+    """:func:`find_pins` one level deeper on a group, ``points[idx]`` (``votes[idx]`` its votes), when
     the depth allows it (:data:`SEARCH_DEPTH`, or :data:`DEEP_SEARCH_DEPTH` when ``deep``) and the
     group can hold a plate (500 points or more, :data:`MIN_PLATE_WIDTH_MM` wide); nothing otherwise."""
+    pts = points[idx]
     if depth + 1 > (DEEP_SEARCH_DEPTH if deep else SEARCH_DEPTH) or len(pts) < 500 \
             or plate_width_mm(pts) < MIN_PLATE_WIDTH_MM:
         return [], []
