@@ -4,7 +4,8 @@
   pin band by slab, background), each pin's plate outline, the densest slab or the fitted pin
   circle, the end-face centre,
   the X'Y'Z' axes and the numbers; the stray returns the pipeline dropped, as such
-  (:func:`dropped_strays`).
+  (:func:`dropped_strays`); a zoom panel beside it for each pin that is small in the view
+  (:func:`zoom_windows`).
 * :func:`render_slices` — points per slab (the paper's Eq. 14 histogram), the chosen slab marked.
 * :func:`render_cloud` — any cloud, coloured by labels when given, with truth markers
   (``pinpose view``).
@@ -25,6 +26,12 @@ from .errors import PinposeError
 from .pin import grid_components
 
 MAX_DRAWN_POINTS = 80_000
+#: :func:`render_locate`: a pin whose face (twice its band's 95th-percentile radius, as the axes
+#: are sized) spans less than this share of the view gets a zoom panel beside it (pins whose panels would overlap share one), at most
+#: ``MAX_ZOOMS`` panels, the first pins of the result first; each draws up to ``MAX_ZOOM_POINTS``.
+ZOOM_BELOW = 0.15
+MAX_ZOOMS = 3
+MAX_ZOOM_POINTS = 60_000
 SEGMENT_COLOURS = {0: "#b0b0b0", 1: "#4c72b0", 2: "#dd8452"}
 SEGMENT_NAMES = {0: "background", 1: "lug plate", 2: "pin"}
 AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")  # X' red, Y' green, Z' blue
@@ -312,13 +319,120 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
         strays_uv = cam(pts[dropped][_subsample(int(dropped.sum()), 20000)])
         pts = pts[~dropped]
     pins = res.get("pins") or []
-    fig, ax = plt.subplots(figsize=(10, 7.5))
-    keep = _subsample(len(pts))
-    uv = cam(pts[keep])
+    uv_all = cam(pts)
+    parts = [segment_points(pts, p) for p in pins]
+    windows = zoom_windows(uv_all, cam, pts, pins, parts)
+    if windows:
+        fig = plt.figure(figsize=(14.5, 7.5))
+        grid = fig.add_gridspec(len(windows), 2, width_ratios=(3.0, 1.15))
+        ax = fig.add_subplot(grid[:, 0])
+        zooms = [fig.add_subplot(grid[k, 1]) for k in range(len(windows))]
+    else:
+        fig, ax = plt.subplots(figsize=(10, 7.5))
+        zooms = []
+    view = dict(cam=cam, pts=pts, uv_all=uv_all, labels=labels, pins=pins, parts=parts, strays_uv=strays_uv,
+                n_dropped=int(np.count_nonzero(dropped)) if strays_uv is not None else 0, truth=truth)
+    _draw_view(ax, keep=_subsample(len(pts)), **view)
+    for k, (zax, (lo, hi, members)) in enumerate(zip(zooms, windows)):
+        inside = np.flatnonzero(((uv_all >= lo) & (uv_all <= hi)).all(axis=1))
+        _draw_view(zax, keep=inside[_subsample(len(inside), MAX_ZOOM_POINTS, seed=k + 1)], **view)
+        zax.set_xlim(lo[0], hi[0])
+        zax.set_ylim(hi[1], lo[1])  # image rows go down
+        zax.set_aspect("equal")
+        zax.tick_params(labelsize=7)
+        names = ", ".join(f"pin {pins[i].get('id', i)}" for i in members)
+        zax.set_title(f"{names} (zoom ×{_zoom_factor(uv_all, lo, hi):.0f})", fontsize=9)
+        ax.indicate_inset((lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]), inset_ax=zax, edgecolor="0.25", lw=1.0)
+    if pins:
+        text = "\n\n".join(_numbers(res, p) for p in pins)
+        # below the picture, not on it: a pin in the image's corner (one refused for running out of
+        # the frame) stays visible
+        # anchored under the x axis's label (not at a fixed axes fraction, which a wide or tall picture
+        # put over the label)
+        ax.annotate(text, xy=(0.0, 0.0), xycoords=(ax.transAxes, ax.xaxis.label), xytext=(0, -8),
+                    textcoords="offset points", va="top", ha="left", family="monospace", fontsize=8.5,
+                    bbox=dict(boxstyle="round", fc="white", ec="0.6", alpha=0.9), zorder=10, annotation_clip=False)
+    else:
+        ax.text(0.5, 0.5, "no pin located", transform=ax.transAxes, ha="center", fontsize=14, color="red")
+    ax.set_aspect("equal")
+    ax.invert_yaxis()  # image rows go down (OpenCV +Y)
+    ax.set_xlabel(f"image u ({cam.unit})")
+    ax.set_ylabel(f"image v ({cam.unit})")
+    ax.set_title(title or "pinpose locate — camera view")
+    _legend(ax, host=zooms[0] if zooms else None)
+    return _save(fig, plt, path, dpi)
+
+
+def zoom_windows(uv: np.ndarray, cam: _Camera, points: np.ndarray, pins: Sequence[dict],
+                 parts: Sequence[dict]) -> list[tuple[np.ndarray, np.ndarray, list[int]]]:
+    """The zoom panels of a located scene: a square window around each pin that is small in the view.
+
+    Parameters
+    ----------
+    uv : (N, 2) ndarray
+        The points' projections (the view).
+    cam : _Camera
+        The projection.
+    points : (N, 3) ndarray
+        The points, mm.
+    pins : sequence of dict
+        The result's pins (``center_mm``, ``normal``, ``quality``).
+    parts : sequence of dict
+        Each pin's :func:`segment_points`.
+
+    Returns
+    -------
+    list of (lo, hi, members)
+        Each window's lower and upper corners in the view's units and the indices of the pins in
+        it; empty when every pin is ``ZOOM_BELOW`` of the view or more (or the view is empty).
+    """
+    if not len(pins) or len(uv) < 2:
+        return []
+    span = float(np.ptp(np.percentile(uv, [1, 99], axis=0), axis=0).max())
+    boxes = []
+    for i, (pin, part) in enumerate(zip(pins, parts)):
+        c = np.asarray(pin["center_mm"], dtype=float)
+        if not np.isfinite(c).all() or c[2] <= 0:
+            continue
+        o = cam(c)[0]
+        length = _axes_length(points, pin, part["band"])  # 2.2 times the face's radius, 25-150 mm
+        half = float(np.linalg.norm(cam(c + np.array([1.35 * length, 0.0, 0.0]))[0] - o))
+        if 0 < 2 * half / (1.35 * 2.2) < ZOOM_BELOW * span:
+            boxes.append([o - half, o + half, [i]])
+    merged = True
+    while merged:  # windows that overlap become one (their union, made square)
+        merged = False
+        for a in range(len(boxes)):
+            for b in range(a + 1, len(boxes)):
+                (lo_a, hi_a, m_a), (lo_b, hi_b, m_b) = boxes[a], boxes[b]
+                if (lo_a <= hi_b).all() and (lo_b <= hi_a).all():
+                    lo, hi = np.minimum(lo_a, lo_b), np.maximum(hi_a, hi_b)
+                    mid, half = (lo + hi) / 2, float((hi - lo).max()) / 2
+                    boxes[a] = [mid - half, mid + half, sorted(m_a + m_b)]
+                    del boxes[b]
+                    merged = True
+                    break
+            if merged:
+                break
+    boxes.sort(key=lambda w: w[2][0])
+    return [(lo, hi, m) for lo, hi, m in boxes[:MAX_ZOOMS]]
+
+
+def _zoom_factor(uv: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """How many times a zoom window magnifies the view (the view's width over the window's)."""
+    return float(np.ptp(np.percentile(uv, [1, 99], axis=0)[:, 0])) / max(float(hi[0] - lo[0]), 1e-12)
+
+
+def _draw_view(ax, cam: _Camera, pts: np.ndarray, uv_all: np.ndarray, keep: np.ndarray, labels, pins: list,
+               parts: list, strays_uv, n_dropped: int, truth: Optional[dict]) -> None:
+    """Draw the located scene on ``ax``: the points ``keep`` (indices into ``pts``, ``uv_all`` their
+    projections) by segment, each pin's band, end face, plate outline, circle, centre and axes, the
+    dropped stray returns and the truth (:func:`render_locate` and each of its zoom panels)."""
+    plt = _plt()
+    uv = uv_all[keep]
     if labels is not None:
         _scatter_labels(ax, uv, labels, keep, len(pts), counts=False)
-    parts = [segment_points(pts, p) for p in pins]
-    if labels is None:
+    else:
         plate = np.zeros(len(pts), bool)
         band = np.zeros(len(pts), bool)
         for s in parts:
@@ -366,26 +480,8 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
                     label="rejected pin (no pose)")
     if strays_uv is not None:
         ax.scatter(strays_uv[:, 0], strays_uv[:, 1], s=1.2, c="#17becf", lw=0, zorder=0.5,
-                   label=f"stray return, dropped ({int(np.count_nonzero(dropped))})", rasterized=True)
+                   label=f"stray return, dropped ({n_dropped})", rasterized=True)
     _draw_truth(ax, cam, truth)
-    if pins:
-        text = "\n\n".join(_numbers(res, p) for p in pins)
-        # below the picture, not on it: a pin in the image's corner (one refused for running out of
-        # the frame) stays visible
-        # anchored under the x axis's label (not at a fixed axes fraction, which a wide or tall picture
-        # put over the label)
-        ax.annotate(text, xy=(0.0, 0.0), xycoords=(ax.transAxes, ax.xaxis.label), xytext=(0, -8),
-                    textcoords="offset points", va="top", ha="left", family="monospace", fontsize=8.5,
-                    bbox=dict(boxstyle="round", fc="white", ec="0.6", alpha=0.9), zorder=10, annotation_clip=False)
-    else:
-        ax.text(0.5, 0.5, "no pin located", transform=ax.transAxes, ha="center", fontsize=14, color="red")
-    ax.set_aspect("equal")
-    ax.invert_yaxis()  # image rows go down (OpenCV +Y)
-    ax.set_xlabel(f"image u ({cam.unit})")
-    ax.set_ylabel(f"image v ({cam.unit})")
-    ax.set_title(title or "pinpose locate — camera view")
-    _legend(ax)
-    return _save(fig, plt, path, dpi)
 
 
 def dropped_strays(points: np.ndarray, result: Any) -> Optional[np.ndarray]:
@@ -424,14 +520,15 @@ def _scatter_labels(ax, uv: np.ndarray, labels: np.ndarray, keep: np.ndarray, n_
             ax.scatter(uv[m, 0], uv[m, 1], s=1.0, c=colour, lw=0, label=name, rasterized=True)
 
 
-def _legend(ax) -> None:
-    """A legend with one entry per name and readable marker sizes (scatter dots are tiny)."""
+def _legend(ax, host=None) -> None:
+    """A legend of ``ax``'s entries, one per name, with readable marker sizes (scatter dots are
+    tiny), beside ``host`` (default ``ax``: the zoom panels' column when there is one)."""
     handles, names = ax.get_legend_handles_labels()
     if not handles:
         return
     uniq = dict(zip(names, handles))
     # beside the picture, not on it: a pin near the image's edge stays visible
-    leg = ax.legend(uniq.values(), uniq.keys(), loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+    leg = (host or ax).legend(uniq.values(), uniq.keys(), loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
                     fontsize=8, framealpha=0.9)
     for h in getattr(leg, "legend_handles", getattr(leg, "legendHandles", [])):
         if hasattr(h, "set_sizes"):

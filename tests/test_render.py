@@ -180,10 +180,34 @@ def test_a_rejected_pin_is_drawn_as_a_refusal_not_a_pose(tmp_path, monkeypatch):
     assert res.pins[0].status == "rejected"
     seen = []
     legend = render._legend
-    monkeypatch.setattr(render, "_legend", lambda ax: (seen.extend(ax.get_legend_handles_labels()[1]), legend(ax)))
+    monkeypatch.setattr(render, "_legend", lambda ax, host=None: (seen.extend(ax.get_legend_handles_labels()[1]), legend(ax, host)))
     _png(render.render_locate(cut, res, tmp_path / "refused.png"))
     assert "rejected pin (no pose)" in seen and "end-face centre" not in seen
     whole = pinpose.locate(pts, method="robust", segmentation="none")
     seen.clear()
     _png(render.render_locate(pts, whole, tmp_path / "whole.png"))
     assert "end-face centre" in seen and "rejected pin (no pose)" not in seen
+
+
+def test_a_pin_small_in_the_view_gets_a_zoom_panel(tmp_path):
+    """A far pin (a few per cent of the view) is drawn again in a zoom panel beside the view; a pin
+    that fills the view gets none; pins whose panels would overlap share one."""
+    s = analytic_scene(seed=2, width=200, height=150, tilt_deg=(12.0, -8.0, 15.0))
+    res = pinpose.locate(s["points"], method="paper", segmentation="none", pin_range_mm=s["pin_range_mm"],
+                         base_from_camera=np.eye(4)).model_dump()
+    pts = s["points"][np.isfinite(s["points"]).all(axis=1)]
+    cam = render._Camera(None)
+    parts = [render.segment_points(pts, p) for p in res["pins"]]
+    assert render.zoom_windows(cam(pts), cam, pts, res["pins"], parts) == []  # fills the view
+    wall = np.mgrid[-1500:1500:6.0, -1100:1100:6.0].reshape(2, -1).T
+    wide = np.vstack([pts, np.column_stack([wall, np.full(len(wall), 1400.0)])])  # a wall 3 m across behind
+    parts = [render.segment_points(wide, p) for p in res["pins"]]
+    (lo, hi, members), = render.zoom_windows(cam(wide), cam, wide, res["pins"], parts)
+    o = cam(np.asarray(res["pins"][0]["center_mm"]))[0]
+    assert members == [0] and (lo < o).all() and (o < hi).all()
+    assert np.isclose(hi[0] - lo[0], hi[1] - lo[1])
+    twin = [res["pins"][0], {**res["pins"][0], "id": 1, "center_mm": list(np.add(res["pins"][0]["center_mm"], [10, 0, 0]))}]
+    (_, _, members), = render.zoom_windows(cam(wide), cam, wide, twin, parts + parts)
+    assert members == [0, 1]
+    img = _png(render.render_locate(wide, res, tmp_path / "far.png"))
+    assert img.shape[1] > 1.5 * img.shape[0]  # the view and its zoom column
