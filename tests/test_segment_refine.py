@@ -276,6 +276,32 @@ def test_a_pin_face_with_a_sector_missing_stays_pin():
     assert (drop_unround_pins(box, np.full(len(box), 2, np.uint8)) == 0).all()
 
 
+def test_a_sparse_disc_stays_pin_and_a_sparse_square_goes():
+    """A far, dark pin's face (development seed 8500 scene 147: 436 points on the 2 mm pool over a
+    60 mm face) leaves many of its outline's directions short of the rim: only about 40 % of the
+    outline lies within 1.5 mm of one circle. Judged with the inward tolerance its point density
+    explains (:func:`sparse_round_share`), a disc of that density stays pin; squares and a
+    rectangle of the same size and density still go, and the tolerance is not used on a face too
+    sparse to tell."""
+    from pinpose.segment.refine import (SPARSE_ROUND_SHARE, _round_outline, drop_unround_pins, outline_fits,
+                                        sparse_round_share)
+
+    rng = np.random.default_rng(3)
+    d = rng.uniform(-30, 30, (3000, 2))
+    disc = d[np.hypot(*d.T) < 30.0][:450] + rng.normal(0, 0.3, (450, 2))
+    first = next(outline_fits(disc))
+    assert first["inliers"].mean() < 0.5  # the 1.5 mm rule alone would drop it
+    face = np.column_stack([disc, 600.0 + rng.normal(0, 0.3, len(disc))])
+    assert (drop_unround_pins(face, np.full(len(face), 2, np.uint8)) == 2).all()
+    for k, size in enumerate([(26, 26), (30, 30), (30, 21)]):
+        sq = np.random.default_rng(10 + k).uniform(-1, 1, (500, 2)) * size
+        assert not _round_outline(sq)
+        box = np.column_stack([sq, np.full(len(sq), 600.0)])
+        assert (drop_unround_pins(box, np.full(len(box), 2, np.uint8)) == 0).all()
+    assert np.isnan(sparse_round_share(disc[:150], np.zeros(2)))  # too sparse to judge
+    assert sparse_round_share(disc, np.zeros(2)) >= SPARSE_ROUND_SHARE
+
+
 def test_a_pin_seen_from_the_side_is_judged_by_its_face_not_its_wall():
     """A pin cluster whose biggest plane is a flat of its side wall (at right angles to its plate):
     without the plate's normal that flat, a rectangle, is judged and the pin goes; with it the face

@@ -41,8 +41,10 @@ Then :func:`drop_stray_pins`: pin-labelled clusters under 30 % of the largest be
 and :func:`drop_unround_pins`: a pin cluster 5 cm or more across whose face is not a disc (a box,
 a bar, a member's end: what a fine crop opened on other steel reads as a pin) becomes background;
 the face's outline is seen from its centroid and then from the fitted circle's centre (a face with
-a wedge missing), and, where the cluster's biggest plane is not parallel to the plate (a pin seen
-from the side), its layer nearest the camera along the plate normal is judged as the face too.
+a wedge missing), a face whose points lie far apart is allowed the gaps inside its rim that its
+density explains (:func:`sparse_round_share`), and, where the cluster's biggest plane is not
+parallel to the plate (a pin seen from the side), its layer nearest the camera along the plate
+normal is judged as the face too.
 :func:`refine_labels` runs them all. Measured with ``pinpose evaluate-seg`` (every point scored,
 the default 4 moved-origin passes), shipped weights, network → refined: validation (seed 2000)
 88.4 → 97.9 %, aimed anywhere (seed 2100) 85.6 → 97.9 %, the test split (seed 9000) 96.2 %
@@ -125,6 +127,15 @@ ROUND_SHARE = 0.5
 #: side (a real pin at 0.49 on seed 2500, 0.90 seen from its fitted centre; the phantom clusters of
 #: seeds 2300 and 2500 at most 0.48 and 0.67).
 ROUND_SHARE_CENTRED = 0.8
+#: ... or, for a face whose points lie far apart (far, dark: the outermost point of a direction is
+#: often inside the rim), ``SPARSE_ROUND_SHARE`` of it between ``SPARSE_GAP_QUANTILE`` of the gaps
+#: its point density leaves inside the rim and 1.5 mm outside (:func:`sparse_round_share`); that
+#: inward tolerance at most ``SPARSE_MAX_TOL_MM`` (a face sparser than that is not judged by it).
+#: Uniform samples with 0.3 mm noise, 60 draws each (stop 34): 60 mm discs of 450-1000 points pass
+#: 59-60 of 60 (the 1.5 mm rule 8-60), 52-60 mm squares and rectangles of 350-3000 points 0.
+SPARSE_ROUND_SHARE = 0.55
+SPARSE_GAP_QUANTILE = 0.75
+SPARSE_MAX_TOL_MM = 5.5
 #: :func:`drop_unround_pins`: a cluster's plane this far off its plate's is not its face; the face is
 #: then its layer this thick nearest the camera, along the plate normal.
 FACE_OFF_AXIS_DEG = 30.0
@@ -484,8 +495,9 @@ def drop_unround_pins(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, 
     face's outline (its outermost point in each of 72 directions) must lie on a circle. A face
     ``ROUND_EXTENT_MM`` or more across whose outline is not (:func:`_round_outline`: for
     ``ROUND_SHARE`` of it seen from the face's centroid, or ``ROUND_SHARE_CENTRED`` seen from the
-    circle's centre, within 1.5 mm of one circle, 8–70 mm in radius) is a box, a bar or a member's
-    end that the network read as a pin; a smaller cluster has too few points to judge and stays.
+    circle's centre, within 1.5 mm of one circle, 8–70 mm in radius; or ``SPARSE_ROUND_SHARE`` of
+    it with the inward gaps its point density explains, :func:`sparse_round_share`) is a box, a bar
+    or a member's end that the network read as a pin; a smaller cluster has too few points to judge and stays.
 
     ``axis``: the normal of the plate the pins stand on, when known (:func:`refine_plate`). A pin's
     face is parallel to its plate; where the plane of most of a cluster's points is not (more than
@@ -548,13 +560,52 @@ def outline_fits(uv: np.ndarray, seed: int = 0):
         centre = fit["centre"]
 
 
+def sparse_round_share(uv: np.ndarray, centre: np.ndarray, bins: int = 72) -> float:
+    """The share of a face's outline on a circle about ``centre``, with an inward tolerance that the
+    face's point density explains; NaN where that tolerance would exceed ``SPARSE_MAX_TOL_MM``.
+
+    The outline is :func:`pinpose.centre.rim_samples` in ``bins`` directions, the circle's radius
+    ``R`` the 90th percentile of their distances from ``centre``. On a disc of ``n`` points the
+    outermost point of a direction lies inside the rim by a gap ``d`` with
+    ``P(d > t) = exp(-lam * t)``, ``lam = n / (pi R^2) * R * 2 pi / bins`` (the points expected per mm
+    of depth in that direction's sector); the tolerance inward is 1.5 mm plus that gap's
+    ``SPARSE_GAP_QUANTILE`` quantile, outward 1.5 mm. A square's corners and flats differ by a fifth
+    of its size, more than that tolerance wherever the tolerance is decisive.
+
+    Parameters
+    ----------
+    uv : (N, 2) ndarray
+        The face's points seen along its normal, mm.
+    centre : (2,) ndarray
+        The centre to look from (a circle fit's).
+    bins : int
+        Directions of the outline.
+
+    Returns
+    -------
+    float
+        The share in [0, 1], or NaN.
+    """
+    r = np.linalg.norm(centremod.rim_samples(uv, centre, bins=bins) - centre, axis=1)
+    radius = float(np.quantile(r, 0.9))
+    lam = len(uv) / (np.pi * radius * radius) * radius * 2.0 * np.pi / bins
+    tol = 1.5 - np.log(1.0 - SPARSE_GAP_QUANTILE) / max(lam, 1e-9)
+    if tol > SPARSE_MAX_TOL_MM:
+        return float("nan")
+    return float(np.mean((r >= radius - tol) & (r <= radius + 1.5)))
+
+
 def _round_outline(uv: np.ndarray, seed: int = 0) -> bool:
     """Whether a face's outline lies on one circle (:func:`outline_fits`): for ``ROUND_SHARE`` of it
-    seen from the face's centroid, or for ``ROUND_SHARE_CENTRED`` seen from that circle's centre."""
+    seen from the face's centroid, or for ``ROUND_SHARE_CENTRED`` seen from that circle's centre,
+    or, about either circle's centre, for ``SPARSE_ROUND_SHARE`` with the inward tolerance of its
+    point density (:func:`sparse_round_share`)."""
+    fits = []
     for need, fit in zip((ROUND_SHARE, ROUND_SHARE_CENTRED), outline_fits(uv, seed)):
         if fit["inliers"].mean() >= need:
             return True
-    return False
+        fits.append(fit)
+    return any(sparse_round_share(uv, fit["centre"]) >= SPARSE_ROUND_SHARE for fit in fits)
 
 
 def refine_labels(points_mm: np.ndarray, labels: np.ndarray, seed: int = 0, grow: bool = True,
