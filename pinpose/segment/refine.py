@@ -131,8 +131,9 @@ ROUND_SHARE_CENTRED = 0.8
 #: often inside the rim), ``SPARSE_ROUND_SHARE`` of it between ``SPARSE_GAP_QUANTILE`` of the gaps
 #: its point density leaves inside the rim and 1.5 mm outside (:func:`sparse_round_share`); that
 #: inward tolerance at most ``SPARSE_MAX_TOL_MM`` (a face sparser than that is not judged by it).
-#: Uniform samples with 0.3 mm noise, 60 draws each (stop 34): 60 mm discs of 450-1000 points pass
-#: 59-60 of 60 (the 1.5 mm rule 8-60), 52-60 mm squares and rectangles of 350-3000 points 0.
+#: Uniform samples with 0.3 mm noise, 60 draws each (``bench/round_shapes.py``): 60 mm discs of
+#: 450-1000 points pass 55-60 of 60 (the 1.5 mm rules 7-60), 52-60 mm squares and rectangles of
+#: 350-3000 points never.
 SPARSE_ROUND_SHARE = 0.55
 SPARSE_GAP_QUANTILE = 0.75
 SPARSE_MAX_TOL_MM = 5.5
