@@ -342,7 +342,8 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
         zax.tick_params(labelsize=7)
         names = ", ".join(f"pin {pins[i].get('id', i)}" for i in members)
         zax.set_title(f"{names} (zoom ×{_zoom_factor(uv_all, lo, hi):.0f})", fontsize=9)
-        ax.indicate_inset((lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]), inset_ax=zax, edgecolor="0.25", lw=1.0)
+        box = ax.indicate_inset((lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1]), inset_ax=zax, edgecolor="0.25", lw=1.0)
+        (box[0] if isinstance(box, tuple) else box).set_clip_on(True)  # a window past the view's edge: cut there
     if pins:
         text = "\n\n".join(_numbers(res, p) for p in pins)
         # below the picture, not on it: a pin in the image's corner (one refused for running out of
