@@ -142,6 +142,17 @@ HARD_LIMITS: tuple[Limit, ...] = (
 #: seen, samples inside the circle are dents and noise (correct poses up to 0.08).
 AMBIGUOUS_SHORT_SHARE = 0.03
 AMBIGUOUS_RIM_SEEN = 0.7
+#: ... and so is such a circle on a sparse face (fewer than ``SPARSE_FACE_POINTS`` end-face points)
+#: whose centroid lies more than ``SPARSE_OFFSET_MM`` from its centre: far away, the face's far
+#: side is a silhouette eroded by a pixel footprint or more, too few rim samples to refit it
+#: (:func:`pinpose.centre.refine_silhouette`), so a partial circle through the near side's chamfer
+#: and the far side's eroded edge comes out small and toward the camera, and a centroid that far
+#: off cannot tell a missing sector from that bias. Stop 34 (fresh seed 81000 scene 0, far and dark:
+#: 475 points, 58 % of the rim, 12.1 mm, accepted 3.0 mm off); every correct pose of the
+#: development splits 8500, 80000-82000 with that little rim and that offset had 5228 points or
+#: more. ``SPARSE_OFFSET_MM`` is the good end of the ``centroid_offset_mm`` ramp.
+SPARSE_FACE_POINTS = 1500
+SPARSE_OFFSET_MM = 6.0
 #: A face circle that is a part of a wider flat: ``END_FACE_UNBOUNDED`` when more than
 #: ``UNBOUNDED_OUTSIDE_SHARE`` of the face's points lie past the circle (``face_outside``) and the
 #: face reaches more than ``UNBOUNDED_EXTENT_RATIO`` radii from its centre
@@ -237,6 +248,17 @@ def ambiguous_rim(quality: dict) -> bool:
             and short is not None and short > AMBIGUOUS_SHORT_SHARE)
 
 
+def sparse_offset_rim(quality: dict) -> bool:
+    """Whether the centre rests on a face circle that part of the rim alone pins down
+    (:data:`AMBIGUOUS_RIM_SEEN`), on a sparse face (:data:`SPARSE_FACE_POINTS`) whose centroid lies
+    more than :data:`SPARSE_OFFSET_MM` from the circle's centre."""
+    points, offset = quality.get("end_face_points"), quality.get("centroid_offset_mm")
+    return (quality.get("centre_source") == "face_rim"
+            and quality.get("face_rim_fraction", 1.0) < AMBIGUOUS_RIM_SEEN
+            and points is not None and points < SPARSE_FACE_POINTS
+            and offset is not None and offset > SPARSE_OFFSET_MM)
+
+
 def unbounded_face(quality: dict) -> bool:
     """Whether many of the face's points lie past its circle (:data:`UNBOUNDED_OUTSIDE_SHARE`) and
     the face reaches far past it (:data:`UNBOUNDED_EXTENT_RATIO`): the circle is on part of a wider flat."""
@@ -261,6 +283,8 @@ RULES: tuple[Rule, ...] = (
     Rule(no_rim_circle, ("centre_source",), "NO_RIM_CIRCLE"),
     Rule(unbounded_face, ("face_outside", "end_face_extent_ratio"), "END_FACE_UNBOUNDED"),
     Rule(ambiguous_rim, ("centre_source", "face_rim_fraction", "rim_short_share"), "RIM_AMBIGUOUS"),
+    Rule(sparse_offset_rim, ("centre_source", "face_rim_fraction", "end_face_points", "centroid_offset_mm"),
+         "RIM_AMBIGUOUS"),
 )
 
 

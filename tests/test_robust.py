@@ -864,6 +864,24 @@ def test_a_face_circle_on_part_of_the_rim_that_the_face_falls_short_of_is_refuse
     assert confidence.score({**q, "centre_source": "face_rim+side_wall"})[1] is None  # the side wall takes part
 
 
+def test_a_partial_face_circle_on_a_sparse_face_with_its_centroid_far_off_is_refused():
+    """Fresh seed 81000 scene 0's figures (far, dark: 475 face points, 58 % of the face rim, the
+    centroid 12.1 mm off the circle; accepted 3.0 mm off before stop 34): refused RIM_AMBIGUOUS.
+    A dense partial face with the same rim and offset (a sector missing) stays, as does a sparse
+    face whose centroid agrees, or whose rim the side wall corroborates."""
+    from pinpose import confidence
+
+    q = {"centre_source": "face_rim", "face_rim_fraction": 0.58, "rim_fraction": 0.58, "rim_short_share": 0.0,
+         "circle_rms_mm": 0.33, "end_face_points": 475, "plane_inliers": 1291, "end_face_height_mm": 35.1,
+         "centroid_offset_mm": 12.1, "end_face_fill": 0.76}
+    assert confidence.score(q) == (0.0, "RIM_AMBIGUOUS")
+    assert confidence.score({**q, "end_face_points": 5228})[1] is None  # a partial face, densely seen
+    assert confidence.score({**q, "centroid_offset_mm": 1.3})[1] is None  # the centroid agrees
+    assert confidence.score({**q, "face_rim_fraction": 0.9, "rim_fraction": 0.9})[1] is None
+    assert confidence.score({**q, "centre_source": "face_rim+side_wall"})[1] is None
+    assert "end_face_points" in confidence.why(q)
+
+
 def test_scan_subset_of_a_mask_is_every_kth_of_the_masked_points():
     rng = np.random.default_rng(5)
     pts = rng.random((10_001, 3))
