@@ -321,7 +321,8 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
     pins = res.get("pins") or []
     uv_all = cam(pts)
     parts = [segment_points(pts, p) for p in pins]
-    windows = zoom_windows(uv_all, cam, pts, pins, parts)
+    shapes = [pin_shapes(pts, pin, part, [o for o in pins if o is not pin]) for pin, part in zip(pins, parts)]
+    windows = zoom_windows(uv_all, cam, pins, [sh["axes_mm"] for sh in shapes])
     if windows:
         fig = plt.figure(figsize=(14.5, 7.5))
         grid = fig.add_gridspec(len(windows), 2, width_ratios=(3.0, 1.15))
@@ -330,7 +331,8 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
     else:
         fig, ax = plt.subplots(figsize=(10, 7.5))
         zooms = []
-    view = dict(cam=cam, pts=pts, uv_all=uv_all, labels=labels, pins=pins, parts=parts, strays_uv=strays_uv,
+    view = dict(cam=cam, pts=pts, uv_all=uv_all, labels=labels, pins=pins, parts=parts, shapes=shapes,
+                strays_uv=strays_uv,
                 n_dropped=int(np.count_nonzero(dropped)) if strays_uv is not None else 0, truth=truth)
     _draw_view(ax, keep=_subsample(len(pts)), **view)
     for k, (zax, (lo, hi, members)) in enumerate(zip(zooms, windows)):
@@ -364,8 +366,17 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
     return _save(fig, plt, path, dpi)
 
 
-def zoom_windows(uv: np.ndarray, cam: _Camera, points: np.ndarray, pins: Sequence[dict],
-                 parts: Sequence[dict]) -> list[tuple[np.ndarray, np.ndarray, list[int]]]:
+def pin_shapes(points: np.ndarray, pin: dict, part: dict, others: Sequence[dict] = ()) -> dict:
+    """What :func:`render_locate` draws of one pin, computed once for the view and its zoom panels:
+    the plate outline (``ring``, 3-D points or None: :func:`own_plate` without ``others``' parts),
+    the fitted rim circle (``circle``, :func:`_rim_circle`) and the frame's axes length
+    (``axes_mm``, :func:`_axes_length`); ``part`` is the pin's :func:`segment_points`."""
+    return {"ring": _plate_outline(points, own_plate(points, part["plate"], pin, others), pin, part["plate_offset_mm"]),
+            "circle": _rim_circle(pin), "axes_mm": _axes_length(points, pin, part["band"])}
+
+
+def zoom_windows(uv: np.ndarray, cam: _Camera, pins: Sequence[dict],
+                 axes_mm: Sequence[float]) -> list[tuple[np.ndarray, np.ndarray, list[int]]]:
     """The zoom panels of a located scene: a square window around each pin that is small in the view.
 
     Parameters
@@ -374,49 +385,48 @@ def zoom_windows(uv: np.ndarray, cam: _Camera, points: np.ndarray, pins: Sequenc
         The points' projections (the view).
     cam : _Camera
         The projection.
-    points : (N, 3) ndarray
-        The points, mm.
     pins : sequence of dict
-        The result's pins (``center_mm``, ``normal``, ``quality``).
-    parts : sequence of dict
-        Each pin's :func:`segment_points`.
+        The result's pins (``center_mm``).
+    axes_mm : sequence of float
+        Each pin's frame axes length (:func:`_axes_length`: 2.2 times its face's radius, 25-150 mm).
 
     Returns
     -------
     list of (lo, hi, members)
         Each window's lower and upper corners in the view's units and the indices of the pins in
-        it; empty when every pin is ``ZOOM_BELOW`` of the view or more (or the view is empty).
+        it; empty when every pin's face spans ``ZOOM_BELOW`` of the view or more (or the view is
+        empty). A window reaches 1.35 axes lengths from its pin's centre; windows that overlap
+        become one (their union, made square).
     """
     if not len(pins) or len(uv) < 2:
         return []
     span = float(np.ptp(np.percentile(uv, [1, 99], axis=0), axis=0).max())
     boxes = []
-    for i, (pin, part) in enumerate(zip(pins, parts)):
+    for i, (pin, length) in enumerate(zip(pins, axes_mm)):
         c = np.asarray(pin["center_mm"], dtype=float)
         if not np.isfinite(c).all() or c[2] <= 0:
             continue
         o = cam(c)[0]
-        length = _axes_length(points, pin, part["band"])  # 2.2 times the face's radius, 25-150 mm
-        half = float(np.linalg.norm(cam(c + np.array([1.35 * length, 0.0, 0.0]))[0] - o))
-        if 0 < 2 * half / (1.35 * 2.2) < ZOOM_BELOW * span:
-            boxes.append([o - half, o + half, [i]])
-    merged = True
-    while merged:  # windows that overlap become one (their union, made square)
-        merged = False
-        for a in range(len(boxes)):
-            for b in range(a + 1, len(boxes)):
-                (lo_a, hi_a, m_a), (lo_b, hi_b, m_b) = boxes[a], boxes[b]
-                if (lo_a <= hi_b).all() and (lo_b <= hi_a).all():
-                    lo, hi = np.minimum(lo_a, lo_b), np.maximum(hi_a, hi_b)
-                    mid, half = (lo + hi) / 2, float((hi - lo).max()) / 2
-                    boxes[a] = [mid - half, mid + half, sorted(m_a + m_b)]
-                    del boxes[b]
-                    merged = True
-                    break
-            if merged:
-                break
+        axes = float(np.linalg.norm(cam(c + np.array([length, 0.0, 0.0]))[0] - o))  # the axes, projected
+        if 0 < 2 * axes / 2.2 < ZOOM_BELOW * span:  # the face's diameter in the view
+            boxes.append((o - 1.35 * axes, o + 1.35 * axes, [i]))
+    while (pair := _overlapping(boxes)) is not None:
+        a, b = pair
+        (lo_a, hi_a, m_a), (lo_b, hi_b, m_b) = boxes[a], boxes.pop(b)
+        lo, hi = np.minimum(lo_a, lo_b), np.maximum(hi_a, hi_b)
+        mid, half = (lo + hi) / 2, float((hi - lo).max()) / 2
+        boxes[a] = (mid - half, mid + half, sorted(m_a + m_b))
     boxes.sort(key=lambda w: w[2][0])
-    return [(lo, hi, m) for lo, hi, m in boxes[:MAX_ZOOMS]]
+    return boxes[:MAX_ZOOMS]
+
+
+def _overlapping(boxes: Sequence[tuple]) -> tuple[int, int] | None:
+    """The first pair ``(a, b)``, ``a < b``, of boxes ``(lo, hi, ...)`` that overlap, or None."""
+    for a in range(len(boxes)):
+        for b in range(a + 1, len(boxes)):
+            if (boxes[a][0] <= boxes[b][1]).all() and (boxes[b][0] <= boxes[a][1]).all():
+                return a, b
+    return None
 
 
 def _zoom_factor(uv: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
@@ -425,10 +435,11 @@ def _zoom_factor(uv: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
 
 
 def _draw_view(ax, cam: _Camera, pts: np.ndarray, uv_all: np.ndarray, keep: np.ndarray, labels, pins: list,
-               parts: list, strays_uv, n_dropped: int, truth: Optional[dict]) -> None:
+               parts: list, shapes: list, strays_uv, n_dropped: int, truth: Optional[dict]) -> None:
     """Draw the located scene on ``ax``: the points ``keep`` (indices into ``pts``, ``uv_all`` their
-    projections) by segment, each pin's band, end face, plate outline, circle, centre and axes, the
-    dropped stray returns and the truth (:func:`render_locate` and each of its zoom panels)."""
+    projections) by segment, each pin's band, end face, plate outline, circle, centre and axes
+    (``parts``: each pin's :func:`segment_points`, ``shapes`` its :func:`pin_shapes`), the dropped
+    stray returns and the truth (:func:`render_locate` and each of its zoom panels)."""
     plt = _plt()
     uv = uv_all[keep]
     if labels is not None:
@@ -444,7 +455,7 @@ def _draw_view(ax, cam: _Camera, pts: np.ndarray, uv_all: np.ndarray, keep: np.n
         ax.scatter(uv[plate[keep], 0], uv[plate[keep], 1], s=0.8, c=SEGMENT_COLOURS[1], lw=0, label="lug plate (fitted plane)",
                    rasterized=True)
     cmap = plt.get_cmap("viridis")
-    for pin, s in zip(pins, parts):
+    for pin, s, shape in zip(pins, parts, shapes):
         q = pin.get("quality", {}) or {}
         n_slabs = max(1, len(q.get("slab_edges_mm") or [0, 0]) - 1)
         best = q.get("slab_index")
@@ -462,20 +473,17 @@ def _draw_view(ax, cam: _Camera, pts: np.ndarray, uv_all: np.ndarray, keep: np.n
                 suv = cam(pts[m][_subsample(int(m.sum()), 20000)])
                 ax.scatter(suv[:, 0], suv[:, 1], s=3.0, c="#e31a1c", lw=0, label="densest slab (end face)", zorder=4,
                            rasterized=True)
-        others = [o for o in pins if o is not pin]
-        ring = _plate_outline(pts, own_plate(pts, s["plate"], pin, others), pin, s["plate_offset_mm"])
-        if ring is not None:
-            r = cam(ring)
+        if shape["ring"] is not None:
+            r = cam(shape["ring"])
             ax.plot(r[:, 0], r[:, 1], "-", color="#08306b", lw=1.6, label="plate outline", zorder=5)
-        circle = _rim_circle(pin)
-        if circle is not None:
-            r = cam(circle)
+        if shape["circle"] is not None:
+            r = cam(shape["circle"])
             ax.plot(r[:, 0], r[:, 1], "--", color="#e31a1c", lw=1.4, label="fitted pin circle", zorder=6)
         o = cam(np.asarray(pin["center_mm"]))[0]
         if pin.get("status", "ok") == "ok":
             ax.plot(*o, marker="+", ms=22, mew=2.5, color="black", zorder=8)
             ax.plot(*o, marker="o", ms=7, mfc="yellow", mec="black", zorder=9, label="end-face centre")
-            _draw_axes(ax, cam, pin, _axes_length(pts, pin, s["band"]))
+            _draw_axes(ax, cam, pin, shape["axes_mm"])
         else:  # no pose to act on: where it was found, and why not (the numbers below)
             ax.plot(*o, marker="X", ms=11, mfc="white", mec="#e31a1c", mew=1.8, zorder=9,
                     label="rejected pin (no pose)")

@@ -197,17 +197,17 @@ def test_a_pin_small_in_the_view_gets_a_zoom_panel(tmp_path):
                          base_from_camera=np.eye(4)).model_dump()
     pts = s["points"][np.isfinite(s["points"]).all(axis=1)]
     cam = render._Camera(None)
-    parts = [render.segment_points(pts, p) for p in res["pins"]]
-    assert render.zoom_windows(cam(pts), cam, pts, res["pins"], parts) == []  # fills the view
+    axes = [render.pin_shapes(pts, p, render.segment_points(pts, p))["axes_mm"] for p in res["pins"]]
+    assert render.zoom_windows(cam(pts), cam, res["pins"], axes) == []  # fills the view
     wall = np.mgrid[-1500:1500:6.0, -1100:1100:6.0].reshape(2, -1).T
     wide = np.vstack([pts, np.column_stack([wall, np.full(len(wall), 1400.0)])])  # a wall 3 m across behind
-    parts = [render.segment_points(wide, p) for p in res["pins"]]
-    (lo, hi, members), = render.zoom_windows(cam(wide), cam, wide, res["pins"], parts)
+    axes = [render.pin_shapes(wide, p, render.segment_points(wide, p))["axes_mm"] for p in res["pins"]]
+    (lo, hi, members), = render.zoom_windows(cam(wide), cam, res["pins"], axes)
     o = cam(np.asarray(res["pins"][0]["center_mm"]))[0]
     assert members == [0] and (lo < o).all() and (o < hi).all()
     assert np.isclose(hi[0] - lo[0], hi[1] - lo[1])
     twin = [res["pins"][0], {**res["pins"][0], "id": 1, "center_mm": list(np.add(res["pins"][0]["center_mm"], [10, 0, 0]))}]
-    (_, _, members), = render.zoom_windows(cam(wide), cam, wide, twin, parts + parts)
+    (_, _, members), = render.zoom_windows(cam(wide), cam, twin, axes + axes)
     assert members == [0, 1]
     img = _png(render.render_locate(wide, res, tmp_path / "far.png"))
     assert img.shape[1] > 1.5 * img.shape[0]  # the view and its zoom column
