@@ -609,8 +609,14 @@ def _draw_truth(ax, cam: _Camera, truth: Optional[dict]) -> None:
         ax.plot(*o, marker="x", ms=14, mew=2.5, color="magenta", zorder=11, label="truth centre")
         n = np.asarray(tp.get("normal", [0, 0, 1]), dtype=float)
         tip = cam(c - 40.0 * n)[0]
-        ax.annotate("", xy=tip, xytext=o, arrowprops=dict(arrowstyle="-|>", color="magenta", lw=1.5, ls="--"), zorder=11)
-        ax.text(*tip, " truth −normal", color="magenta", fontsize=8)
+        # arrow and label clipped to their axes: a truth pin outside a zoom panel (or the view) would
+        # otherwise draw them outside it, and the picture's tight bounding box would grow to take
+        # the label in (a light 82000 scene's picture came out 4733 pixels tall)
+        arrow = ax.annotate("", xy=tip, xytext=o, arrowprops=dict(arrowstyle="-|>", color="magenta", lw=1.5, ls="--"),
+                            zorder=11)
+        arrow.arrow_patch.set_clip_on(True)
+        arrow.arrow_patch.set_clip_box(ax.bbox)
+        ax.text(*tip, " truth −normal", color="magenta", fontsize=8, clip_on=True)
 
 
 def _save(fig, plt, path, dpi) -> Path:

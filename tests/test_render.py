@@ -211,3 +211,24 @@ def test_a_pin_small_in_the_view_gets_a_zoom_panel(tmp_path):
     assert members == [0, 1]
     img = _png(render.render_locate(wide, res, tmp_path / "far.png"))
     assert img.shape[1] > 1.5 * img.shape[0]  # the view and its zoom column
+
+
+def test_a_truth_pin_outside_a_panel_does_not_stretch_the_picture():
+    """A truth pin far outside an axes' limits (another joint, seen from a zoom panel) draws its
+    arrow and label clipped to the axes: the figure's tight bounding box stays the axes' own (a
+    light-pin scene's picture with --truth once came out 4733 pixels tall)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4, 3))
+    ax.set_xlim(0.0, 0.1)
+    ax.set_ylim(0.1, 0.0)
+    before = fig.get_tightbbox(fig.canvas.get_renderer()).height
+    render._draw_truth(ax, render._Camera(None), {"pins": [{"center_mm": [0.0, 1500.0, 1000.0], "normal": [0, 0, 1]}]})
+    ax.set_xlim(0.0, 0.1)
+    ax.set_ylim(0.1, 0.0)
+    after = fig.get_tightbbox(fig.canvas.get_renderer()).height
+    plt.close(fig)
+    assert after < 1.05 * before
