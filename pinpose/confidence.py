@@ -239,23 +239,26 @@ def out_of_frame(quality: dict) -> bool:
     return (quality.get("rim_at_view_edge") or 0.0) >= EDGE_SHARE
 
 
+def rim_part_alone(quality: dict) -> bool:
+    """Whether the centre rests on a face circle that part of the rim alone pins down: no side wall
+    in it, less than :data:`AMBIGUOUS_RIM_SEEN` of the face's rim seen."""
+    return quality.get("centre_source") == "face_rim" and quality.get("face_rim_fraction", 1.0) < AMBIGUOUS_RIM_SEEN
+
+
 def ambiguous_rim(quality: dict) -> bool:
-    """Whether the centre rests on a face circle that part of the rim alone pins down, and the face
-    ends short of it at more than :data:`AMBIGUOUS_SHORT_SHARE` of its rim samples."""
+    """Whether the centre rests on a face circle that part of the rim alone pins down
+    (:func:`rim_part_alone`), and the face ends short of it at more than
+    :data:`AMBIGUOUS_SHORT_SHARE` of its rim samples."""
     short = quality.get("rim_short_share")
-    return (quality.get("centre_source") == "face_rim"
-            and quality.get("face_rim_fraction", 1.0) < AMBIGUOUS_RIM_SEEN
-            and short is not None and short > AMBIGUOUS_SHORT_SHARE)
+    return rim_part_alone(quality) and short is not None and short > AMBIGUOUS_SHORT_SHARE
 
 
 def sparse_offset_rim(quality: dict) -> bool:
     """Whether the centre rests on a face circle that part of the rim alone pins down
-    (:data:`AMBIGUOUS_RIM_SEEN`), on a sparse face (:data:`SPARSE_FACE_POINTS`) whose centroid lies
+    (:func:`rim_part_alone`), on a sparse face (:data:`SPARSE_FACE_POINTS`) whose centroid lies
     more than :data:`SPARSE_OFFSET_MM` from the circle's centre."""
     points, offset = quality.get("end_face_points"), quality.get("centroid_offset_mm")
-    return (quality.get("centre_source") == "face_rim"
-            and quality.get("face_rim_fraction", 1.0) < AMBIGUOUS_RIM_SEEN
-            and points is not None and points < SPARSE_FACE_POINTS
+    return (rim_part_alone(quality) and points is not None and points < SPARSE_FACE_POINTS
             and offset is not None and offset > SPARSE_OFFSET_MM)
 
 
