@@ -957,13 +957,9 @@ def test_a_group_no_pin_is_measured_on_is_searched_with_a_plane_of_its_own(monke
     from pinpose.options import make_options
     from pinpose.pipeline import Timer
     from pinpose.segment import data as D
-    from pinpose.synth import damage as dmg
-    from pinpose.synth.dataset import scene_seed, scene_tags
-    from pinpose.synth.scene import make_scene
+    from pinpose.synth.dataset import split_scene
 
-    mode, tags = dmg.parse_conditions(None)
-    s = make_scene(scene_seed(70000, 52), conditions=scene_tags(70000, 52, mode, tags), camera="user-3mp",
-                   family="light", nthreads=1, name="scene_0052")
+    s = split_scene(70000, 52, camera="user-3mp", family="light", nthreads=1)
     pts = s.points.astype(np.float32).astype(np.float64)
     pool = pts[D.scene_pools(pts, D.N_POINTS)[0]]
     far = np.asarray(s.truth["pins"][1]["center_mm"])
@@ -987,13 +983,9 @@ def test_a_deep_search_finds_plates_that_lie_behind_its_planes():
     scene 46), its points rounded to float32 as in its file."""
     from pinpose.options import make_options
     from pinpose.pipeline import Timer
-    from pinpose.synth import damage as dmg
-    from pinpose.synth.dataset import scene_seed, scene_tags
-    from pinpose.synth.scene import make_scene
+    from pinpose.synth.dataset import split_scene
 
-    mode, tags = dmg.parse_conditions(None)
-    s = make_scene(scene_seed(77000, 46), conditions=scene_tags(77000, 46, mode, tags), family="light", nthreads=1,
-                   name="scene_0046")
+    s = split_scene(77000, 46, family="light", nthreads=1)
     pts = s.points.astype(np.float32).astype(np.float64)
     truth = [np.asarray(p["center_mm"]) for p in s.truth["pins"]]
     opts = make_options(method="robust", seed=0)

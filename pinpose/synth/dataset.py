@@ -34,6 +34,18 @@ def scene_tags(seed: int, index: int, mode: str, tags: Sequence[str]) -> Optiona
     return dmg.scene_conditions(mode, tags, index, rng)
 
 
+def split_scene(seed: int, index: int, mode: str = "random", tags: Sequence[str] = (), **make_kw):
+    """Scene ``index`` of the dataset with seed ``seed``, made in memory as :func:`write_dataset`
+    makes it (its seed :func:`scene_seed`, its tags :func:`scene_tags`; ``mode``, ``tags`` from
+    :func:`pinpose.synth.damage.parse_conditions`, the default ``--conditions random``), named
+    ``scene_{index:04d}``; ``make_kw``: :func:`pinpose.synth.scene.make_scene`'s camera, family,
+    aim_spread, nthreads. A scene its file holds as float32: ``points.astype(np.float32)``."""
+    from .scene import make_scene
+
+    return make_scene(scene_seed(seed, index), conditions=scene_tags(seed, index, mode, tags),
+                      name=f"scene_{index:04d}", **make_kw)
+
+
 def dumps(obj) -> str:
     """Deterministic JSON (sorted keys, floats as Python writes them)."""
     return json.dumps(obj, indent=1, sort_keys=True, allow_nan=False)
@@ -59,12 +71,9 @@ def write_scene(scene, folder: str | Path, formats: Sequence[str] = ("ply",)) ->
 
 def _one(job: tuple) -> dict:
     """Make and write scene ``i`` (runs in a worker process)."""
-    from .scene import make_scene
-
     out, i, seed, mode, tags, camera, formats, nthreads, family, aim_spread = job
     name = f"scene_{i:04d}"
-    s = make_scene(scene_seed(seed, i), conditions=scene_tags(seed, i, mode, tags), camera=camera,
-                   nthreads=nthreads, name=name, family=family, aim_spread=aim_spread)
+    s = split_scene(seed, i, mode, tags, camera=camera, nthreads=nthreads, family=family, aim_spread=aim_spread)
     write_scene(s, Path(out) / name, formats)
     return {"scene": name, "seed": s.truth["seed"], "conditions": s.truth["conditions"], "points": int(len(s.points)),
             "pins": len(s.truth["pins"]), "camera": s.truth["camera"]["preset"]}
