@@ -164,6 +164,21 @@ SPARSE_OFFSET_MM = 6.0
 #: every condition, greased ones, the standard family), where it refused nothing.
 UNBOUNDED_OUTSIDE_SHARE = 0.25
 UNBOUNDED_EXTENT_RATIO = 1.6
+#: A rectangular face with a circle fitted inside it: ``END_FACE_NOT_A_DISC`` when the face's
+#: outline fills more than ``RECTANGULAR_SHARE`` of its minimum-area rectangle
+#: (``end_face_rectangularity``: a disc 0.785, half a disc too, a regular hexagon 0.75, a rectangle
+#: 1) and its points reach more than ``RECTANGULAR_EXTENT_RATIO`` radii from the circle's centre
+#: (``end_face_extent_ratio``: the corners past the circle; a disc seen through a slit of 1.4 radii
+#: scores 0.91 on the first but about 1 on the second). Stop 35: a 26 x 15 mm square post's end
+#: (fresh seed 82000, scene 13, light pins, 3 MP, clutter) was accepted where no pin is, confidence
+#: 1.0, at 0.98 and 1.34; 715 correct pose records of the development runs (8500, 80000-86000,
+#: calibration 8000) scored at most 0.92 (a partial dark face, extent 0.97) and, past 1.15 radii,
+#: at most 0.86 (greased light pins). Written down before four fresh splits were made (seeds
+#: 90000-93000: light pins with clutter, standard, greased light pins, partial faces), where it
+#: fired on four candidates (0.90-0.99), each refused already by its rim (14-22 % seen): every record
+#: the same.
+RECTANGULAR_SHARE = 0.9
+RECTANGULAR_EXTENT_RATIO = 1.15
 #: Where the network's labels call no pin at a pose that geometry alone found
 #: (``quality["geometry_only"]``: the search around the plate the network saw, ``network_plate``,
 #: and the whole-cloud fallback when no region gave an accepted pin), the end face must be more of
@@ -203,7 +218,7 @@ REASON_TEXT: dict[str, str] = {
     "TOO_SMALL": "the round part found is smaller than any pin (min_pin_diameter_mm, 21 mm by default): a bolt or a rod's end",
     "TOO_LARGE": "the round part found is larger than any pin of the cell (max_pin_diameter_mm): a boss, a hub or a flange",
     "END_FACE_IS_A_RING": "the face found is a ring (a washer or a retaining ring), not a pin's end",
-    "END_FACE_NOT_A_DISC": "the points lie well inside the fitted circle (a dome inside a washer)",
+    "END_FACE_NOT_A_DISC": "the face is no disc: its points lie well inside the fitted circle (a dome inside a washer) or fill a rectangle past it (a member's square end)",
     "END_FACE_UNBOUNDED": "the flat goes on past the fitted rim: a cut from a larger surface",
     "NO_RIM_CIRCLE": "no circle fits the rim",
     "RIM_AMBIGUOUS": "part of the rim seen, and the face ends short of the circle fitted to it (grease beside the rim taken for rim?)",
@@ -270,6 +285,14 @@ def unbounded_face(quality: dict) -> bool:
             and outside > UNBOUNDED_OUTSIDE_SHARE and extent > UNBOUNDED_EXTENT_RATIO)
 
 
+def rectangular_face(quality: dict) -> bool:
+    """Whether the face's outline is a rectangle's (:data:`RECTANGULAR_SHARE`) whose points reach
+    past the fitted circle (:data:`RECTANGULAR_EXTENT_RATIO`): a member's square end, no pin."""
+    rect, extent = quality.get("end_face_rectangularity"), quality.get("end_face_extent_ratio")
+    return (rect is not None and extent is not None
+            and rect > RECTANGULAR_SHARE and extent > RECTANGULAR_EXTENT_RATIO)
+
+
 def no_rim_circle(quality: dict) -> bool:
     """Whether no circle was fitted to the rim (the centre would be the face's centroid)."""
     return quality.get("centre_source") == "centroid"
@@ -285,6 +308,7 @@ def well_seen_rim(quality: dict) -> bool:
 RULES: tuple[Rule, ...] = (
     Rule(no_rim_circle, ("centre_source",), "NO_RIM_CIRCLE"),
     Rule(unbounded_face, ("face_outside", "end_face_extent_ratio"), "END_FACE_UNBOUNDED"),
+    Rule(rectangular_face, ("end_face_rectangularity", "end_face_extent_ratio"), "END_FACE_NOT_A_DISC"),
     Rule(ambiguous_rim, ("centre_source", "face_rim_fraction", "rim_short_share"), "RIM_AMBIGUOUS"),
     Rule(sparse_offset_rim, ("centre_source", "face_rim_fraction", "end_face_points", "centroid_offset_mm"),
          "RIM_AMBIGUOUS"),

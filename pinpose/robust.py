@@ -227,6 +227,43 @@ def local_plane(points: np.ndarray, around: np.ndarray, radius_mm: float, opts: 
     return plane.Plane(n, c, inl, float(np.sqrt(np.mean(dist[inl] ** 2))), iters, plane.iterations_needed(inl.mean()), k)
 
 
+#: :func:`rectangularity` takes a regular subset of about this many of the face's points (the hull
+#: of 40,000 costs about 11 ms, of 3,000 about 2).
+RECTANGULARITY_POINTS = 3000
+
+
+def rectangularity(xy: np.ndarray) -> float | None:
+    """How rectangular a face's outline is: its points' convex hull area over the area of the
+    hull's minimum-area bounding rectangle (rotating calipers: one side of that rectangle lies
+    along a hull edge).
+
+    Parameters
+    ----------
+    xy : (N, 2) the face's points in its plane (mm).
+
+    Returns
+    -------
+    float or None
+        A disc pi/4 = 0.785 (a half or a quarter disc too), a regular hexagon 0.866, a rectangle 1;
+        None for fewer than 3 points or a degenerate hull. (scipy's ConvexHull, not OpenCV's
+        minAreaRect: importing cv2 costs about 170 ms on the first locate.)
+    """
+    from scipy.spatial import ConvexHull, QhullError
+    if len(xy) < 3:
+        return None
+    xy = xy[::max(1, len(xy) // RECTANGULARITY_POINTS)]  # a ratio of areas: a regular subset will do
+    try:
+        hull = ConvexHull(xy)
+    except QhullError:
+        return None
+    v = xy[hull.vertices]
+    edges = np.roll(v, -1, axis=0) - v
+    d = edges / np.maximum(np.linalg.norm(edges, axis=1, keepdims=True), 1e-12)
+    along, across = v @ d.T, v @ np.c_[-d[:, 1], d[:, 0]].T  # (vertex, edge direction)
+    rect = np.ptp(along, axis=0) * np.ptp(across, axis=0)
+    return float(hull.volume / rect.min()) if rect.min() > 0 else None
+
+
 def pin_coordinates(points: np.ndarray, origin: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(u, v) across the axis and height w along it toward the camera; plus the frame used."""
     fr = frame.frame_from_normal(axis)
@@ -770,6 +807,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         # how far the face's points reach from the centre, per rim radius (about 1; a circle fitted
         # on part of a wider flat: several), and the pin's size at its top
         "end_face_extent_ratio": float(rmax / radius) if np.isfinite(radius) and radius > 0 else None,
+        # the face's outline: a disc 0.785, a rectangle (a member's square end) 1
+        "end_face_rectangularity": rectangularity(face_uv),
         "pin_span_mm": (float(2 * radius) if "side_wall" in source  # the cylinder itself
                         else pin_span_mm(uv, w, centre_uv, w_face, half, reach_mm=rmax + SPAN_MARGIN_MM)),
         "rim_at_view_edge": rim["edge_share"],

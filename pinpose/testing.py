@@ -44,8 +44,10 @@ def analytic_scene(
     width: int = 640,
     height: int = 480,
     hfov_deg: float = 40.0,
+    section_mm: tuple[float, float] | None = None,
 ) -> dict:
-    """Ray-cast a plate-and-pin scene.
+    """Ray-cast a plate-and-pin scene; with ``section_mm`` (width, depth) a rectangular post of that
+    section stands in the bore instead of the round pin (a member's square end, no pin).
 
     Returns
     -------
@@ -66,20 +68,13 @@ def analytic_scene(
         t = -c[2] / d[:, 2]
         q = c + t[:, None] * d
         ok = (t > 0) & (np.abs(q[:, 0]) < plate_mm / 2) & (np.abs(q[:, 1]) < plate_mm / 2)
-        ok &= np.hypot(q[:, 0], q[:, 1]) > r_pin + bore_clearance_mm
+        if section_mm is None:  # the post stands on the plate, the pin in its bore
+            ok &= np.hypot(q[:, 0], q[:, 1]) > r_pin + bore_clearance_mm
         _take(t_best, label, t, ok, 1)
-        # end face z = p
-        t = (p - c[2]) / d[:, 2]
-        q = c + t[:, None] * d
-        _take(t_best, label, t, (t > 0) & (np.hypot(q[:, 0], q[:, 1]) <= r_pin), 2)
-        # side x² + y² = r², 0 < z < p
-        a = d[:, 0] ** 2 + d[:, 1] ** 2
-        b = 2 * (c[0] * d[:, 0] + c[1] * d[:, 1])
-        cc = c[0] ** 2 + c[1] ** 2 - r_pin**2
-        disc = b**2 - 4 * a * cc
-        t = (-b - np.sqrt(disc)) / (2 * a)
-        z = c[2] + t * d[:, 2]
-        _take(t_best, label, t, (disc > 0) & (t > 0) & (z > 0) & (z < p), 2)
+        if section_mm is not None:
+            _rectangular_post(c, d, np.asarray(section_mm, float) / 2, p, t_best, label)
+        else:
+            _round_pin(c, d, r_pin, p, t_best, label)
     hit = np.isfinite(t_best)
     t_hit = t_best[hit] + rng.normal(0.0, noise_mm, hit.sum())
     points = rays[hit] * t_hit[:, None]
@@ -92,6 +87,35 @@ def analytic_scene(
         "diameter_mm": diameter_mm,
         "protrusion_mm": protrusion_mm,
     }
+
+
+def _round_pin(c: np.ndarray, d: np.ndarray, r_pin: float, p: float, t_best: np.ndarray, label: np.ndarray) -> None:
+    """Ray-cast the round pin (radius ``r_pin``, end face at z = ``p``) into ``t_best``/``label``."""
+    # end face z = p
+    t = (p - c[2]) / d[:, 2]
+    q = c + t[:, None] * d
+    _take(t_best, label, t, (t > 0) & (np.hypot(q[:, 0], q[:, 1]) <= r_pin), 2)
+    # side x² + y² = r², 0 < z < p
+    a = d[:, 0] ** 2 + d[:, 1] ** 2
+    b = 2 * (c[0] * d[:, 0] + c[1] * d[:, 1])
+    cc = c[0] ** 2 + c[1] ** 2 - r_pin**2
+    disc = b**2 - 4 * a * cc
+    t = (-b - np.sqrt(disc)) / (2 * a)
+    z = c[2] + t * d[:, 2]
+    _take(t_best, label, t, (disc > 0) & (t > 0) & (z > 0) & (z < p), 2)
+
+
+def _rectangular_post(c: np.ndarray, d: np.ndarray, half: np.ndarray, p: float, t_best: np.ndarray,
+                      label: np.ndarray) -> None:
+    """Ray-cast a rectangular post (half sides ``half``, top at z = ``p``) into ``t_best``/``label``."""
+    t = (p - c[2]) / d[:, 2]
+    q = c + t[:, None] * d
+    _take(t_best, label, t, (t > 0) & (np.abs(q[:, 0]) <= half[0]) & (np.abs(q[:, 1]) <= half[1]), 2)
+    for k in (0, 1):  # the walls x = ±half[0] and y = ±half[1], 0 < z < p
+        for sign in (-1.0, 1.0):
+            t = (sign * half[k] - c[k]) / d[:, k]
+            q = c + t[:, None] * d
+            _take(t_best, label, t, (t > 0) & (np.abs(q[:, 1 - k]) <= half[1 - k]) & (q[:, 2] > 0) & (q[:, 2] < p), 2)
 
 
 def _take(t_best: np.ndarray, label: np.ndarray, t: np.ndarray, ok: np.ndarray, value: int) -> None:

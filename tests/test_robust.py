@@ -539,7 +539,7 @@ def test_explain_agrees_with_score_on_random_poses():
 
     rng = np.random.default_rng(7)
     limits = {lim.key: lim.limit for lim in confidence.HARD_LIMITS}
-    keys = sorted(set(limits) | {r.key for r in confidence.RAMPS} | {"face_outside", "rim_short_share",
+    keys = sorted(set(limits) | {r.key for r in confidence.RAMPS} | {"face_outside", "rim_short_share", "end_face_rectangularity",
                                                                      "side_wall_fraction", "rim_wall_disagreement_mm"})
     for _ in range(400):
         q = {k: float(limits.get(k, 1.0) * rng.uniform(0.3, 2.5)) for k in keys if rng.uniform() < 0.9}
@@ -998,3 +998,44 @@ def test_a_deep_search_finds_plates_that_lie_behind_its_planes():
     assert len(truth) == 3
     assert found(False) == 0
     assert found(True) == 3
+
+
+def test_rectangularity_of_discs_polygons_and_rectangles():
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-1, 1, (20000, 2))
+    disc = xy[np.hypot(*xy.T) < 1]
+    turn = np.array([[0.8, 0.6], [-0.6, 0.8]])
+    assert robust.rectangularity(disc) == pytest.approx(np.pi / 4, abs=0.01)
+    assert robust.rectangularity(disc[disc[:, 0] > 0.3]) < 0.86  # a disc cut by a chord
+    assert robust.rectangularity((xy * [13.0, 7.5]) @ turn) > 0.99  # a turned rectangle
+    t = np.linspace(0, 2 * np.pi, 7)[:-1]
+    assert robust.rectangularity(np.c_[np.cos(t), np.sin(t)]) == pytest.approx(0.75)  # a regular hexagon
+    assert robust.rectangularity(xy[:2]) is None and robust.rectangularity(np.c_[t, 2 * t]) is None  # a line
+
+
+@pytest.mark.parametrize("section, tilt", [((22.0, 22.0), (10.0, -20.0, 0.0)), ((40.0, 40.0), (25.0, 0.0, 10.0))])
+def test_a_square_posts_end_is_refused_as_no_disc(section, tilt):
+    """A member's square end standing off a plate (fresh seed 82000 scene 13: a 26 x 15 mm post
+    accepted at no pin before stop 35) is refused END_FACE_NOT_A_DISC; a round pin of its width
+    seen so is accepted."""
+    kw = dict(seed=1, protrusion_mm=60.0, distance_mm=400.0, tilt_deg=tilt, width=1280, height=960)
+    post = pinpose.locate(analytic_scene(section_mm=section, **kw)["points"], segmentation="none").pins
+    assert [(p.status, p.reason) for p in post] == [("rejected", "END_FACE_NOT_A_DISC")]
+    assert post[0].quality["end_face_rectangularity"] > 0.95
+    s = analytic_scene(diameter_mm=section[0], **kw)
+    pins = pinpose.locate(s["points"], segmentation="none").pins
+    assert [p.status for p in pins] == ["ok"] and pins[0].quality["end_face_rectangularity"] < 0.82
+    assert _err(pins[0], s) < 0.5
+
+
+def test_a_rectangular_face_past_its_circle_is_refused_but_a_slit_disc_is_not():
+    from pinpose import confidence
+
+    q = {"centre_source": "face_rim", "face_rim_fraction": 0.5, "rim_fraction": 0.5, "circle_rms_mm": 0.36,
+         "end_face_points": 9739, "plane_inliers": 513931, "end_face_height_mm": 134.1, "pin_span_mm": 31.4,
+         "end_face_fill": 0.81, "face_outside": 0.08, "end_face_extent_ratio": 1.34, "end_face_rectangularity": 0.98}
+    assert confidence.score(q) == (0.0, "END_FACE_NOT_A_DISC")  # seed 82000 scene 13's figures
+    assert confidence.why(q) == "end_face_rectangularity 0.98, end_face_extent_ratio 1.34"
+    assert confidence.score({**q, "end_face_extent_ratio": 1.0})[1] is None  # a disc seen through a slit
+    assert confidence.score({**q, "end_face_rectangularity": 0.86})[1] is None  # a greased light pin
+    assert confidence.score({**q, "end_face_rectangularity": None})[1] is None  # not measured
