@@ -139,8 +139,13 @@ HARD_LIMITS: tuple[Limit, ...] = (
 #: and kept it by that test: on seed 42000 (greased) it refused one wrong pose (2.45 mm) and one
 #: correct (1.57 mm), on seed 43000 (every condition) nothing; on two more made after (44000,
 #: 45000) three wrong poses (1.8-2.4 mm off) and two correct (1.33, 1.39 mm). With the whole rim
-#: seen, samples inside the circle are dents and noise (correct poses up to 0.08).
-AMBIGUOUS_SHORT_SHARE = 0.03
+#: seen, samples inside the circle are dents and noise (correct poses up to 0.08). Stop 35: 0.03 ->
+#: 0.015 (two samples of 72-88, one of fewer than 67): a greased light pin (fresh-then-development
+#: seed 86000, scene 34) was accepted 1.88 mm off at 0.023, one sample of 44, while all 70 correct
+#: poses of the development runs (8500, 80000-86000, calibration 8000) where the rule applies scored
+#: exactly 0. Written down before four fresh splits (seeds 90000-93000), where it fired on one more
+#: candidate (0.016), refused already (extent ratio 3.7): every record the same.
+AMBIGUOUS_SHORT_SHARE = 0.015
 AMBIGUOUS_RIM_SEEN = 0.7
 #: ... and so is such a circle on a sparse face (fewer than ``SPARSE_FACE_POINTS`` end-face points)
 #: whose centroid lies more than ``SPARSE_OFFSET_MM`` from its centre: far away, the face's far

@@ -640,7 +640,7 @@ def rim_short_share(rim: np.ndarray, fit: dict | None, uv: np.ndarray | None = N
     before the circle's edge (1.5 mm either side of its ray); without them every sample in the band
     counts. None without a fit.
 
-    :mod:`pinpose.confidence` refuses a pose above ``AMBIGUOUS_SHORT_SHARE`` (0.03,
+    :mod:`pinpose.confidence` refuses a pose above ``AMBIGUOUS_SHORT_SHARE`` (0.015,
     ``RIM_AMBIGUOUS``) when the face rim alone, less than ``AMBIGUOUS_RIM_SEEN`` of it seen, gives
     its centre; how the threshold was chosen and tested is written beside it there.
     """

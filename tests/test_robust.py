@@ -859,7 +859,11 @@ def test_a_face_circle_on_part_of_the_rim_that_the_face_falls_short_of_is_refuse
     q = {"centre_source": "face_rim", "face_rim_fraction": 0.6, "rim_fraction": 0.6, "rim_short_share": 0.12,
          "circle_rms_mm": 0.2, "end_face_points": 2000, "plane_inliers": 5000, "end_face_height_mm": 30.0}
     assert confidence.score(q) == (0.0, "RIM_AMBIGUOUS")
-    assert confidence.score({**q, "rim_short_share": 0.02})[1] is None
+    assert confidence.score({**q, "rim_short_share": 0.01})[1] is None
+    # fresh-then-development seed 86000 scene 34 (greased light pin, accepted 1.88 mm off before
+    # stop 35): one counted sample of 44
+    assert confidence.score({**q, "rim_short_share": 1 / 44, "face_rim_fraction": 0.47, "rim_fraction": 0.47}) \
+        == (0.0, "RIM_AMBIGUOUS")
     assert confidence.score({**q, "face_rim_fraction": 0.9, "rim_fraction": 0.9})[1] is None  # the whole rim pins it down
     assert confidence.score({**q, "centre_source": "face_rim+side_wall"})[1] is None  # the side wall takes part
 
