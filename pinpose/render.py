@@ -334,7 +334,7 @@ def render_locate(points: np.ndarray, result: Any, path: str | Path, labels: Opt
     view = dict(cam=cam, pts=pts, uv_all=uv_all, labels=labels, pins=pins, parts=parts, shapes=shapes,
                 strays_uv=strays_uv,
                 n_dropped=int(np.count_nonzero(dropped)) if strays_uv is not None else 0, truth=truth)
-    _draw_view(ax, keep=_subsample(len(pts)), **view)
+    _draw_view(ax, keep=_subsample(len(pts)), main=True, **view)
     for k, (zax, (lo, hi, members)) in enumerate(zip(zooms, windows)):
         inside = np.flatnonzero(((uv_all >= lo) & (uv_all <= hi)).all(axis=1))
         _draw_view(zax, keep=inside[_subsample(len(inside), MAX_ZOOM_POINTS, seed=k + 1)], **view)
@@ -435,11 +435,12 @@ def _zoom_factor(uv: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
 
 
 def _draw_view(ax, cam: _Camera, pts: np.ndarray, uv_all: np.ndarray, keep: np.ndarray, labels, pins: list,
-               parts: list, shapes: list, strays_uv, n_dropped: int, truth: Optional[dict]) -> None:
+               parts: list, shapes: list, strays_uv, n_dropped: int, truth: Optional[dict], main: bool = False) -> None:
     """Draw the located scene on ``ax``: the points ``keep`` (indices into ``pts``, ``uv_all`` their
     projections) by segment, each pin's band, end face, plate outline, circle, centre and axes
     (``parts``: each pin's :func:`segment_points`, ``shapes`` its :func:`pin_shapes`), the dropped
-    stray returns and the truth (:func:`render_locate` and each of its zoom panels)."""
+    stray returns and the truth (:func:`render_locate` and each of its zoom panels). ``main``: the
+    whole view, which keeps the scene's extent; a truth pin outside it is marked at its edge."""
     plt = _plt()
     uv = uv_all[keep]
     if labels is not None:
@@ -490,7 +491,8 @@ def _draw_view(ax, cam: _Camera, pts: np.ndarray, uv_all: np.ndarray, keep: np.n
     if strays_uv is not None:
         ax.scatter(strays_uv[:, 0], strays_uv[:, 1], s=1.2, c="#17becf", lw=0, zorder=0.5,
                    label=f"stray return, dropped ({n_dropped})", rasterized=True)
-    _draw_truth(ax, cam, truth)
+    limits = (ax.get_xlim(), ax.get_ylim()) if main else None
+    _draw_truth(ax, cam, truth, limits)
 
 
 def dropped_strays(points: np.ndarray, result: Any) -> Optional[np.ndarray]:
@@ -592,7 +594,7 @@ def render_cloud(points: np.ndarray, path: str | Path, labels: Optional[np.ndarr
     else:
         sc = ax.scatter(uv[:, 0], uv[:, 1], s=1.0, c=pts[keep, 2], cmap="viridis_r", lw=0, rasterized=True)
         fig.colorbar(sc, ax=ax, label="depth Z (mm)", shrink=0.7)
-    _draw_truth(ax, cam, truth)
+    _draw_truth(ax, cam, truth, (ax.get_xlim(), ax.get_ylim()))
     ax.set_aspect("equal")
     ax.invert_yaxis()
     ax.set_xlabel(f"image u ({cam.unit})")
@@ -602,10 +604,17 @@ def render_cloud(points: np.ndarray, path: str | Path, labels: Optional[np.ndarr
     return _save(fig, plt, path, dpi)
 
 
-def _draw_truth(ax, cam: _Camera, truth: Optional[dict]) -> None:
+def _draw_truth(ax, cam: _Camera, truth: Optional[dict], limits: Optional[tuple] = None) -> None:
+    """Each truth pin's centre and normal, in magenta. With ``limits`` (the view's x and y limits)
+    the view keeps them, and a truth pin outside it is marked at the edge nearest it (a triangle
+    pointing to it) instead of widening the view: a further joint's pin out of the image once
+    squeezed the scene to a third of the picture's height."""
     for tp in (truth or {}).get("pins", []):
         c = np.asarray(tp["center_mm"], dtype=float)
         o = cam(c)[0]
+        if limits is not None and not _inside(o, limits):
+            _edge_marker(ax, o, limits)
+            continue
         ax.plot(*o, marker="x", ms=14, mew=2.5, color="magenta", zorder=11, label="truth centre")
         n = np.asarray(tp.get("normal", [0, 0, 1]), dtype=float)
         tip = cam(c - 40.0 * n)[0]
@@ -617,6 +626,28 @@ def _draw_truth(ax, cam: _Camera, truth: Optional[dict]) -> None:
         arrow.arrow_patch.set_clip_on(True)
         arrow.arrow_patch.set_clip_box(ax.bbox)
         ax.text(*tip, " truth −normal", color="magenta", fontsize=8, clip_on=True)
+
+
+def _inside(o: np.ndarray, limits: tuple) -> bool:
+    (x0, x1), (y0, y1) = limits
+    return min(x0, x1) <= o[0] <= max(x0, x1) and min(y0, y1) <= o[1] <= max(y0, y1)
+
+
+def _edge_marker(ax, o: np.ndarray, limits: tuple) -> None:
+    """A truth pin at ``o``, outside the view ``limits``: a magenta triangle on the view's edge
+    nearest it, pointing to it; the limits stay as they were."""
+    (x0, x1), (y0, y1) = (sorted(limits[0]), sorted(limits[1]))
+    p = np.array([min(max(o[0], x0), x1), min(max(o[1], y0), y1)])
+    d = o - p
+    # the side it lies past most (in view widths); image rows go down, so +v draws downward
+    if abs(d[0]) / (x1 - x0) >= abs(d[1]) / (y1 - y0):
+        marker = ">" if d[0] > 0 else "<"
+    else:
+        marker = "v" if d[1] > 0 else "^"
+    ax.plot(*p, marker=marker, ms=11, color="magenta", mec="black", mew=0.6, zorder=11, clip_on=False,
+            label="truth centre out of view")
+    ax.set_xlim(*limits[0])
+    ax.set_ylim(*limits[1])
 
 
 def _save(fig, plt, path, dpi) -> Path:

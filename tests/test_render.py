@@ -232,3 +232,26 @@ def test_a_truth_pin_outside_a_panel_does_not_stretch_the_picture():
     after = fig.get_tightbbox(fig.canvas.get_renderer()).height
     plt.close(fig)
     assert after < 1.05 * before
+
+
+def test_a_truth_pin_out_of_view_is_marked_at_the_edge_and_the_view_keeps_its_extent():
+    """The whole view keeps the scene's extent; a truth pin outside it (a further joint out of the
+    image) gets a triangle on the nearest edge instead of widening the view (one such squeezed a
+    light-pin scene to a third of the picture's height)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4, 3))
+    ax.scatter([-0.2, 0.2], [-0.1, 0.1])
+    limits = (ax.get_xlim(), ax.get_ylim())
+    truth = {"pins": [{"center_mm": [0.0, 0.0, 1000.0], "normal": [0, 0, 1]},  # in view
+                      {"center_mm": [0.0, 1500.0, 1000.0], "normal": [0, 0, 1]}]}  # far below the image
+    render._draw_truth(ax, render._Camera(None), truth, limits)
+    assert (ax.get_xlim(), ax.get_ylim()) == limits
+    marks = {line.get_label(): line for line in ax.get_lines()}
+    edge = marks["truth centre out of view"]
+    assert edge.get_marker() == "v" and np.isclose(edge.get_ydata()[0], max(limits[1]))
+    assert "truth centre" in marks  # the pin in view drawn as before
+    plt.close(fig)
