@@ -146,6 +146,19 @@ MIN_PLATE_WIDTH_MM = 60.0
 #: can form one group no wider than a pin with its washer (``MAX_PIN_EXTENT_MM``). Stop 33,
 #: pre-registered (development light seed 70000 scene 52, pin 1: missed by every search before).
 RECURSE_UNMEASURED = True
+#: A candidate group whose measured part is refused (a bolt, a rod or a member's square end taller
+#: than the pin beside it, which the height histogram takes for the end face) may hold a pin that
+#: lower steel joins to it in the plate's plane (a keeper plate, clutter lying between): the group
+#: is searched again without that part's column (:func:`part_column`: the plate-plane cells of its
+#: points within ``PEEL_TOP_MM`` of its face height, grown by ``PEEL_GROW_CELLS``), up to
+#: ``PEEL_ROUNDS`` times, and what is found so is kept only when the confidence accepts it. Stop
+#: 35: the three pins in view missed on the development splits with clutter (light seeds 82000
+#: scene 13, 90000 scenes 47 and 55) each shared its group with a taller part.
+PEEL_REFUSED = True
+PEEL_ROUNDS = 3
+PEEL_TOP_MM = 3.0
+PEEL_CELL_MM = 3.0
+PEEL_GROW_CELLS = 2
 #: How deep :func:`find_pins` searches groups again with planes of their own (the first plane is
 #: depth 0) ...
 SEARCH_DEPTH = 2
@@ -884,7 +897,8 @@ def plate_width_mm(inliers: np.ndarray) -> float:
 
 def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int = 0,
               votes: np.ndarray | None = None, veto: bool = True,
-              bounds: np.ndarray | None = None, deep: bool = False) -> tuple[list[dict], list[PinposeError]]:
+              bounds: np.ndarray | None = None, deep: bool = False, peel: bool | None = None
+              ) -> tuple[list[dict], list[PinposeError]]:
     """Pins standing off the dominant plate of ``points``, and those of other plates (recursively).
 
     ``votes`` (the network's labels of ``points``, optional) drop candidates it does not call pin
@@ -902,6 +916,8 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
     groups (another joint's plate, a member), and those on which no pin can be measured
     (:data:`RECURSE_UNMEASURED`), are searched again with a plane of their own and, for wider
     groups with ``votes``, for the clusters the network calls pin inside them (:func:`voted_pins`).
+    A group whose measured part the confidence refuses is searched again without that part's
+    column (:func:`part_column`, :data:`PEEL_REFUSED`): a pin beside a taller bolt or post.
     """
     with timer.stage("plane"):
         # the dominant plane only finds the candidates (each pin gets its own local plane): a scan
@@ -931,16 +947,18 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         idx = cand[grp]
         if votes is not None:  # a pin touching other steel (a keeper bar, a bolt): the network's pins in it
             candidates += [(100 * (k + 1) + j, g, e, True) for j, (g, e) in enumerate(voted_pins(grp, uv, votes[idx]))]
-        more, errs = _search_again(points, idx, opts, timer, depth, votes, veto, bounds, deep)
+        more, errs = _search_again(points, idx, opts, timer, depth, votes, veto, bounds, deep, peel)
         found += more
         errors += errs
-    for k, grp, ext, cut in candidates:
+    candidates = [(k, grp, ext, cut, 0) for k, grp, ext, cut in candidates]
+    while candidates:
+        k, grp, ext, cut, peeled = candidates.pop(0)
         idx = cand[grp]
         if float(np.median(h[idx])) <= 0:
             # behind the plate: not a pin standing toward the camera, but it may be another plate
             # with its own pins (a further joint behind this plane)
             if deep and not cut:
-                more, errs = _search_again(points, idx, opts, timer, depth, votes, veto, bounds, deep)
+                more, errs = _search_again(points, idx, opts, timer, depth, votes, veto, bounds, deep, peel)
                 found += more
                 errors += errs
             continue
@@ -973,10 +991,10 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
                 m = measure_pin(pts, lp, opts, opts.seed + 17 * k + 1000 * depth, context=context, bounds=bounds)
         except PinposeError as exc:
             errors.append(exc)
-            if RECURSE_UNMEASURED and not cut:
+            if RECURSE_UNMEASURED and not cut and not peeled:
                 # no pin measured on the group: it may be a further joint, its plate and its pin
                 # (a plate no wider than a washer), searched again with a plane of its own
-                more, errs = _search_again(points, idx, opts, timer, depth, votes, veto, bounds, deep)
+                more, errs = _search_again(points, idx, opts, timer, depth, votes, veto, bounds, deep, peel)
                 found += more
                 errors += errs
             continue
@@ -984,13 +1002,61 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         m["plate_point"] = lp.point
         if vote is not None:
             m["quality"]["network_pin_vote"] = vote
-        found.append(m)
+        refused = (PEEL_REFUSED if peel is None else peel) and not cut and _refused(m, opts, bounds)
+        if not (peeled and refused):
+            found.append(m)
+        if refused and peeled < PEEL_ROUNDS:
+            h_top = float(pin.height_above_plate(np.asarray(m["center_mm"])[None], pl)[0])
+            c_uv = (np.asarray(m["center_mm"]) - pl.point) @ g[:, :2]
+            rest = grp[~part_column(uv[grp], np.abs(h[cand[grp]] - h_top) < PEEL_TOP_MM, c_uv)]
+            for sub in pin.instances_2d(uv[rest])[:3]:
+                candidates.append((k, rest[sub], float((col_max(uv[rest[sub]]) - col_min(uv[rest[sub]])).max()),
+                                   False, peeled + 1))
     return found, errors
+
+
+def part_column(uv: np.ndarray, top: np.ndarray, centre_uv: np.ndarray, cell_mm: float = PEEL_CELL_MM,
+                grow: int = PEEL_GROW_CELLS) -> np.ndarray:
+    """The points of a part's column: those in the plate-plane cells (``cell_mm``) that its top
+    occupies, grown by ``grow`` cells each way (its walls, seen at an angle, and their edges). Its
+    top: of the points ``top`` (at its face's height), the connected patch nearest ``centre_uv``
+    (another face at the same height, a pin's beside a bolt's, is not its top).
+
+    Parameters
+    ----------
+    uv : (N, 2) a group's points in the plate's plane (mm).
+    top : (N,) bool, those at the part's face height.
+    centre_uv : (2,) the part's measured centre in the plane.
+
+    Returns
+    -------
+    (N,) bool
+    """
+    at = np.flatnonzero(top)
+    if not len(at):
+        return np.zeros(len(uv), bool)
+    patches = pin.instances_2d(uv[at], cell_mm=cell_mm, min_points=1, min_extent_mm=0.0)
+    nearest = int(np.argmin(np.linalg.norm(uv[at] - centre_uv, axis=1)))
+    patch = next((q for q in patches if nearest in set(q.tolist())), at[:0])
+    ij = np.floor(uv / cell_mm).astype(np.int64)
+    steps = np.arange(-grow, grow + 1)
+    tops = np.unique(ij[at[patch]], axis=0)
+    grown = (tops[:, None, None, :] + np.stack(np.meshgrid(steps, steps, indexing="ij"), -1)[None]).reshape(-1, 2)
+    key = lambda a: a[:, 0] * 4_000_003 + a[:, 1]  # noqa: E731 (cells within +-2 km: no collisions)
+    return np.isin(key(ij), key(grown))
+
+
+def _refused(m: dict, opts: LocateOptions, bounds: np.ndarray | None) -> bool:
+    """Whether the confidence refuses a measured pin (``measure_pin``'s result with its plate
+    normal), as :func:`score_pins` will score it."""
+    q = m["quality"]
+    q = {**q, "rim_in_view": rim_in_view(m["center_mm"], m["plate_normal"], 0.5 * q["diameter_mm"], bounds)}
+    return confidence.score(q, opts.min_pin_diameter_mm, opts.max_pin_diameter_mm)[1] is not None
 
 
 def _search_again(points: np.ndarray, idx: np.ndarray, opts: LocateOptions, timer: Timer, depth: int,
                   votes: np.ndarray | None, veto: bool, bounds: np.ndarray | None,
-                  deep: bool = False) -> tuple[list[dict], list[PinposeError]]:
+                  deep: bool = False, peel: bool | None = None) -> tuple[list[dict], list[PinposeError]]:
     """:func:`find_pins` one level deeper on a group, ``points[idx]`` (``votes[idx]`` its votes), when
     the depth allows it (:data:`SEARCH_DEPTH`, or :data:`DEEP_SEARCH_DEPTH` when ``deep``) and the
     group can hold a plate (500 points or more, :data:`MIN_PLATE_WIDTH_MM` wide); nothing otherwise."""
@@ -1000,7 +1066,7 @@ def _search_again(points: np.ndarray, idx: np.ndarray, opts: LocateOptions, time
         return [], []
     try:
         return find_pins(pts, opts, timer, depth + 1, votes=None if votes is None else votes[idx], veto=veto,
-                         bounds=bounds, deep=deep)
+                         bounds=bounds, deep=deep, peel=peel)
     except PinposeError as exc:
         return [], [exc]
 

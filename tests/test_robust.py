@@ -1043,3 +1043,51 @@ def test_a_rectangular_face_past_its_circle_is_refused_but_a_slit_disc_is_not():
     assert confidence.score({**q, "end_face_extent_ratio": 1.0})[1] is None  # a disc seen through a slit
     assert confidence.score({**q, "end_face_rectangularity": 0.86})[1] is None  # a greased light pin
     assert confidence.score({**q, "end_face_rectangularity": None})[1] is None  # not measured
+
+
+def _box_surface(lo, hi, step=0.7):
+    """Points on an axis-aligned box's top and walls (local plate frame, mm)."""
+    xs, ys, zs = (np.arange(a, b + 1e-9, step) for a, b in zip(lo, hi))
+    x, y = np.meshgrid(xs, ys, indexing="ij")
+    out = [np.c_[x.ravel(), y.ravel(), np.full(x.size, hi[2])]]
+    for xw in (lo[0], hi[0]):
+        y, z = np.meshgrid(ys, zs, indexing="ij")
+        out.append(np.c_[np.full(y.size, xw), y.ravel(), z.ravel()])
+    for yw in (lo[1], hi[1]):
+        x, z = np.meshgrid(xs, zs, indexing="ij")
+        out.append(np.c_[x.ravel(), np.full(x.size, yw), z.ravel()])
+    return np.vstack(out)
+
+
+def test_a_pin_in_one_group_with_a_taller_part_is_found_under_it(monkeypatch):
+    """A pin joined in the plate's plane (a bar lying between) to a taller square post: the group's
+    highest face, the post's, is measured and refused; the group is searched again without the
+    post's column and the pin is found (stop 35: three pins so missed on development splits with
+    clutter). Without that search, the pin is missed."""
+    tilt = (10.0, 5.0, 0.0)
+    s = analytic_scene(seed=1, diameter_mm=40.0, protrusion_mm=25.0, distance_mm=450.0, tilt_deg=tilt,
+                       width=1280, height=960)
+    rot, origin = plate_pose(450.0, tilt)
+    local = np.vstack([_box_surface((42, -12, 0), (66, 12, 70)),  # the post, 70 mm tall
+                       _box_surface((18, -5, 0), (44, 5, 5))])  # the bar, 5 mm thick
+    pts = np.vstack([s["points"], origin + local @ rot.T + np.random.default_rng(0).normal(0, 0.2, local.shape)])
+    pins = pinpose.locate(pts, segmentation="none").pins
+    assert [(p.status, p.reason) for p in pins] == [("ok", None), ("rejected", "END_FACE_NOT_A_DISC")]
+    assert _err(pins[0], s) < 0.3
+    monkeypatch.setattr(robust, "PEEL_REFUSED", False)
+    assert [p.reason for p in pinpose.locate(pts, segmentation="none").pins] == ["END_FACE_NOT_A_DISC"]
+
+
+def test_part_column_takes_the_top_patch_nearest_the_centre_and_its_walls():
+    rng = np.random.default_rng(2)
+    post = rng.uniform([40, -10], [60, 10], (800, 2))  # a post's top at 70 mm
+    pin_face = rng.uniform(-15, 15, (1500, 2))  # another face at the same height
+    wall = np.c_[np.full(100, 61.5), rng.uniform(-10, 10, 100)]  # the post's wall seen just outside
+    bar = np.c_[rng.uniform(16, 38, 300), rng.uniform(-4, 4, 300)]  # low steel between them
+    uv = np.vstack([post, pin_face, wall, bar])
+    top = np.r_[np.ones(len(post) + len(pin_face), bool), np.zeros(len(wall) + len(bar), bool)]
+    col = robust.part_column(uv, top, np.array([50.0, 0.0]))
+    n1, n2, n3 = len(post), len(post) + len(pin_face), len(post) + len(pin_face) + len(wall)
+    assert col[:n1].all() and col[n2:n3].all()  # the post's top and the wall beside it
+    assert not col[n1:n2].any() and col[n3:].mean() < 0.3  # not the other face, little of the bar
+    assert not robust.part_column(uv, np.zeros(len(uv), bool), np.zeros(2)).any()

@@ -77,6 +77,9 @@ SEARCH_MAX_CROPS = 2
 #: Stop 32, pre-registered and judged on fresh seeds 66000 / 67000 (no record moved, no time added);
 #: on five development runs 2 of 688 pins more, nothing else changed; about 7 ms per scene.
 SEARCH_RANSAC_ITERATIONS = 200
+#: Whether the geometric search on the pool also searches a group again without a refused part's
+#: column (:data:`pinpose.robust.PEEL_REFUSED`); off: the fine crops it would add cost network passes.
+PEEL_IN_SEARCH = False
 #: The search also crops pins that geometry refuses for these reasons only: a face that runs out of
 #: the image is a pin all the same (the robot must be told to aim at it), and every pass of the
 #: network, which learnt its joints whole, can miss one cut by the image's edge
@@ -478,7 +481,7 @@ def searched_views(look, pool: np.ndarray, pool_lab: np.ndarray, views: list, se
     tm = Timer()
     bounds = robust.view_bounds(pool)
     try:
-        found, _ = robust.find_pins(pool, opts, tm, bounds=bounds)
+        found, _ = robust.find_pins(pool, opts, tm, bounds=bounds, peel=robust.PEEL_REFUSED and PEEL_IN_SEARCH)
     except PinposeError:
         return [], []
     scored = robust.score_pins(found, opts, tm, "whole_cloud", bounds)
