@@ -1035,15 +1035,17 @@ def part_column(uv: np.ndarray, top: np.ndarray, centre_uv: np.ndarray, cell_mm:
     at = np.flatnonzero(top)
     if not len(at):
         return np.zeros(len(uv), bool)
-    patches = pin.instances_2d(uv[at], cell_mm=cell_mm, min_points=1, min_extent_mm=0.0)
+    from scipy.ndimage import binary_dilation  # noqa: PLC0415
+
+    patch_of, _ = pin.grid_components(uv[at], cell_mm)
     nearest = int(np.argmin(np.linalg.norm(uv[at] - centre_uv, axis=1)))
-    patch = next((q for q in patches if nearest in set(q.tolist())), at[:0])
     ij = np.floor(uv / cell_mm).astype(np.int64)
-    steps = np.arange(-grow, grow + 1)
-    tops = np.unique(ij[at[patch]], axis=0)
-    grown = (tops[:, None, None, :] + np.stack(np.meshgrid(steps, steps, indexing="ij"), -1)[None]).reshape(-1, 2)
-    key = lambda a: a[:, 0] * 4_000_003 + a[:, 1]  # noqa: E731 (cells within +-2 km: no collisions)
-    return np.isin(key(ij), key(grown))
+    ij -= ij.min(axis=0)
+    grid = np.zeros(tuple(ij.max(axis=0) + 1), bool)
+    tops = ij[at[patch_of == patch_of[nearest]]]
+    grid[tops[:, 0], tops[:, 1]] = True
+    grid = binary_dilation(grid, np.ones((2 * grow + 1, 2 * grow + 1), bool))
+    return grid[ij[:, 0], ij[:, 1]]
 
 
 def _refused(m: dict, opts: LocateOptions, bounds: np.ndarray | None) -> bool:
