@@ -1052,7 +1052,8 @@ def _refused(m: dict, opts: LocateOptions, bounds: np.ndarray | None) -> bool:
     """Whether the confidence refuses a measured pin (``measure_pin``'s result with its plate
     normal), as :func:`score_pins` will score it."""
     q = m["quality"]
-    q = {**q, "rim_in_view": rim_in_view(m["center_mm"], m["plate_normal"], 0.5 * q["diameter_mm"], bounds)}
+    z = m["end_face_normal"] if opts.orientation == "end-face" else m["plate_normal"]
+    q = {**q, "rim_in_view": rim_in_view(m["center_mm"], z, 0.5 * q["diameter_mm"], bounds)}
     return confidence.score(q, opts.min_pin_diameter_mm, opts.max_pin_diameter_mm)[1] is not None
 
 
