@@ -257,7 +257,7 @@ def rectangularity(xy: np.ndarray) -> float | None:
     Returns
     -------
     float or None
-        A disc pi/4 = 0.785 (a half or a quarter disc too), a regular hexagon 0.866, a rectangle 1;
+        A disc pi/4 = 0.785 (a half or a quarter disc too), a regular hexagon 0.75, a rectangle 1;
         None for fewer than 3 points or a degenerate hull. (scipy's ConvexHull, not OpenCV's
         minAreaRect: importing cv2 costs about 170 ms on the first locate.)
     """
@@ -939,8 +939,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
     found, errors = [], []
     candidates = []  # (seed index, indices into cand, extent in the plate plane, cut from a wider group)
     for k, grp in enumerate(groups[:12]):
-        guv = uv[grp]
-        ext = float((col_max(guv) - col_min(guv)).max())
+        ext = _extent_mm(uv[grp])
         if ext <= MAX_PIN_EXTENT_MM:
             candidates.append((k, grp, ext, False))
             continue
@@ -950,7 +949,7 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
         more, errs = _search_again(points, idx, opts, timer, depth, votes, veto, bounds, deep, peel)
         found += more
         errors += errs
-    candidates = [(k, grp, ext, cut, 0) for k, grp, ext, cut in candidates]
+    candidates = [(k, grp, ext, cut, 0) for k, grp, ext, cut in candidates]  # and the peel round (PEEL_REFUSED)
     while candidates:
         k, grp, ext, cut, peeled = candidates.pop(0)
         idx = cand[grp]
@@ -1009,10 +1008,14 @@ def find_pins(points: np.ndarray, opts: LocateOptions, timer: Timer, depth: int 
             h_top = float(pin.height_above_plate(np.asarray(m["center_mm"])[None], pl)[0])
             c_uv = (np.asarray(m["center_mm"]) - pl.point) @ g[:, :2]
             rest = grp[~part_column(uv[grp], np.abs(h[cand[grp]] - h_top) < PEEL_TOP_MM, c_uv)]
-            for sub in pin.instances_2d(uv[rest])[:3]:
-                candidates.append((k, rest[sub], float((col_max(uv[rest[sub]]) - col_min(uv[rest[sub]])).max()),
-                                   False, peeled + 1))
+            candidates += [(k, rest[sub], _extent_mm(uv[rest[sub]]), False, peeled + 1)
+                           for sub in pin.instances_2d(uv[rest])[:3]]
     return found, errors
+
+
+def _extent_mm(uv: np.ndarray) -> float:
+    """A group's extent in the plate's plane: the longer side of its points' bounding box (mm)."""
+    return float((col_max(uv) - col_min(uv)).max())
 
 
 def part_column(uv: np.ndarray, top: np.ndarray, centre_uv: np.ndarray, cell_mm: float = PEEL_CELL_MM,
