@@ -626,6 +626,9 @@ def _draw_truth(ax, cam: _Camera, truth: Optional[dict], limits: Optional[tuple]
         arrow.arrow_patch.set_clip_on(True)
         arrow.arrow_patch.set_clip_box(ax.bbox)
         ax.text(*tip, " truth −normal", color="magenta", fontsize=8, clip_on=True)
+    if limits is not None:  # the view as it was: the markers at its edge do not widen it
+        ax.set_xlim(*limits[0])
+        ax.set_ylim(*limits[1])
 
 
 def _inside(o: np.ndarray, limits: tuple) -> bool:
@@ -635,7 +638,7 @@ def _inside(o: np.ndarray, limits: tuple) -> bool:
 
 def _edge_marker(ax, o: np.ndarray, limits: tuple) -> None:
     """A truth pin at ``o``, outside the view ``limits``: a magenta triangle on the view's edge
-    nearest it, pointing to it; the limits stay as they were."""
+    nearest it, pointing to it (:func:`_draw_truth` then sets the limits back)."""
     (x0, x1), (y0, y1) = (sorted(limits[0]), sorted(limits[1]))
     p = np.array([min(max(o[0], x0), x1), min(max(o[1], y0), y1)])
     d = o - p
@@ -646,8 +649,6 @@ def _edge_marker(ax, o: np.ndarray, limits: tuple) -> None:
         marker = "v" if d[1] > 0 else "^"
     ax.plot(*p, marker=marker, ms=11, color="magenta", mec="black", mew=0.6, zorder=11, clip_on=False,
             label="truth centre out of view")
-    ax.set_xlim(*limits[0])
-    ax.set_ylim(*limits[1])
 
 
 def _save(fig, plt, path, dpi) -> Path:
