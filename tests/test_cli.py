@@ -159,3 +159,21 @@ def test_locate_min_pin_diameter(files):
     bad = run("locate", files / "scene.ply", "--segmentation", "none", "--min-pin-diameter", "-3", "--json")
     assert bad.returncode != 0 and "Traceback" not in bad.stderr
     assert bad.returncode == 2 and json.loads(bad.stdout)["code"] == "BAD_ARGUMENT"
+
+
+def test_locate_draws_the_truth_on_its_render(files, scene, tmp_path):
+    """``--truth`` with ``--render``: the truth pin is drawn on the picture (magenta), not only
+    printed beside the answer."""
+    import matplotlib.image as mpimg
+
+    (tmp_path / "truth.json").write_text(json.dumps({"pins": [{"center_mm": scene["center_mm"].tolist(),
+                                                               "normal": scene["normal"].tolist()}]}))
+    a, b = scene["pin_range_mm"]
+    magenta = {}
+    for name, extra in (("plain", []), ("truth", ["--truth", tmp_path / "truth.json"])):
+        r = run("locate", files / "scene.ply", "--pin-range", f"{a}:{b}", "--render", tmp_path / f"{name}.png", *extra)
+        assert r.returncode == 0, r.stderr
+        img = mpimg.imread(tmp_path / f"{name}.png")[..., :3]
+        magenta[name] = int(np.sum((img[..., 0] > 0.8) & (img[..., 1] < 0.3) & (img[..., 2] > 0.8)))
+    assert "truth" in r.stdout  # the errors are still printed
+    assert magenta["plain"] == 0 and magenta["truth"] > 50

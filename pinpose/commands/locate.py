@@ -45,7 +45,7 @@ def locate_cmd(
     index: int = typer.Option(0, "--index", help="ROS bag: which message of the topic (0 = first)."),
     render: Optional[Path] = typer.Option(None, "--render", help="Write a PNG of the scene with the located pose drawn on it."),
     render_slices: Optional[Path] = typer.Option(None, "--render-slices", help="Write a PNG of the slab histogram (paper method)."),
-    truth: Optional[Path] = typer.Option(None, "--truth", help="Ground-truth JSON (truth.json of a synthetic scene): print errors beside it."),
+    truth: Optional[Path] = typer.Option(None, "--truth", help="Ground-truth JSON (truth.json of a synthetic scene): print errors beside it, and draw its pins on --render."),
     as_json: bool = typer.Option(False, "--json", help="Print exactly one JSON object on stdout."),
 ) -> None:
     """Locate the pin end face(s) in CLOUD: centre (mm) and orientation (deg), camera and base frame."""
@@ -57,7 +57,7 @@ def locate_cmd(
                 cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_threshold, ransac_iterations,
                 seed, base_from_camera, truth, orientation, robot_pose, euler, intrinsics, topic, index, weights,
                 model_dims, segment_origins, further_joints, segment_search, min_pin_diameter, strays, max_pin_diameter)
-            _pictures(points, result, render, render_slices, intrinsics)
+            _pictures(points, result, render, render_slices, intrinsics, truth_pins)
         except PinposeError as exc:
             fail(exc, as_json, out)
         except Exception as exc:  # an internal fault: a message, never a traceback
@@ -108,14 +108,16 @@ def _run(cloud, unit, segmentation, method, pin_range, slice_thickness, ransac_t
     return result, truth_pins, c.points
 
 
-def _pictures(points, result, render, render_slices, intrinsics) -> None:
-    """``--render`` / ``--render-slices``: pictures written atomically beside the answer."""
+def _pictures(points, result, render, render_slices, intrinsics, truth_pins=None) -> None:
+    """``--render`` / ``--render-slices``: pictures written atomically beside the answer; the
+    ``--truth`` pins, when given, drawn on the render in magenta."""
     if render is None and render_slices is None:
         return
     from .. import render as rd
 
     if render is not None:  # the stray returns the result did without drawn as such
-        rd.render_locate(points, result, render, intrinsics=intrinsics, dropped=rd.dropped_strays(points, result))
+        rd.render_locate(points, result, render, intrinsics=intrinsics, dropped=rd.dropped_strays(points, result),
+                         truth={"pins": truth_pins} if truth_pins else None)
     if render_slices is not None:
         rd.render_slices(result, render_slices)
 
