@@ -103,44 +103,6 @@ def refine_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return n / np.linalg.norm(n), centroid
 
 
-def band_plane(points: np.ndarray, band_mm: float, rounds: int = 6, min_points: int = 20,
-               stop_deg: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Total least-squares plane refitted on the points within ``band_mm`` of the previous fit.
-
-    The first fit takes every point; each round keeps those within the band of the last plane and
-    fits them again, until the normal moves less than ``stop_deg`` or ``rounds`` are done. What
-    stands off a flat surface on one side (grease on a pin's end face, its chamfer below the face)
-    tilts a fit of all the points toward it; the band leaves it out once the fit is near the flat.
-
-    Parameters
-    ----------
-    points : (N, 3) array (mm).
-    band_mm : half-width of the band (mm), a few times the surface's noise.
-    rounds : at most this many refits.
-    min_points : a round that keeps fewer points stops at the previous fit.
-    stop_deg : stop once the normal moves less than this (degrees).
-
-    Returns
-    -------
-    normal : (3,) unit normal (its sign as the first fit's).
-    centroid : (3,) the centroid of the points of the last fit.
-    kept : (N,) bool, the points of the last fit.
-    """
-    n, c = refine_plane(points)
-    kept = np.ones(len(points), dtype=bool)
-    cos_stop = math.cos(math.radians(stop_deg))
-    for _ in range(int(rounds)):
-        band = np.abs((points - c) @ n) < band_mm
-        if band.sum() < min_points:
-            break
-        n2, c = refine_plane(points[band])
-        n2 = n2 if n2 @ n >= 0 else -n2
-        moved, n, kept = float(n2 @ n), n2, band
-        if moved > cos_stop:
-            break
-    return n, c, kept
-
-
 #: RANSAC hypotheses are scored on at most this many points (a seeded random subset).
 SCORE_POINTS = 30_000
 

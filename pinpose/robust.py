@@ -22,13 +22,6 @@ from .pipeline import Timer, register_method
 
 #: Above this pin tilt the end-face normal is not trusted as the pin axis (a damaged face).
 MAX_AXIS_TILT_DEG = 3.0
-#: The end-face plane is fitted to the face layer's points within this distance (mm) of the plane,
-#: or ``FACE_BAND_RMSE`` times the plate's RMSE where that is more (:func:`pinpose.plane.band_plane`):
-#: a fit of the whole layer leaned toward grease on the face and the chamfer under its rim (greased
-#: light pins measured 2.3-2.6 deg tilted, and refused for it, on development scenes; stop 36).
-#: None fits the whole layer (before stop 36).
-FACE_BAND_MM: float | None = 0.3
-FACE_BAND_RMSE = 3.0
 #: Pin radius range (mm) accepted by the circle fits: pins 20-120 mm across. The face's circle is
 #: smaller than the pin by its chamfer (up to 3 mm), so a 24 mm pin's face is about 9 mm in
 #: radius; the lower bound of 12 mm that served the pins of 40-90 mm could not fit it at all
@@ -291,15 +284,10 @@ def pin_coordinates(points: np.ndarray, origin: np.ndarray, axis: np.ndarray) ->
     return d @ fr.rotation[:, :2], -(d @ axis), fr.rotation
 
 
-def _fit_face_plane(p: np.ndarray, band_mm: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """The end face's plane: the flat of its layer (:func:`pinpose.plane.band_plane`), without the
-    chamfer just below it and grease skirts just above it, which tilt a fit of the whole layer."""
+def _fit_face_plane(p: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     if len(p) < 20:
         return None
-    if FACE_BAND_MM is None:
-        n, c = plane.refine_plane(p)
-    else:
-        n, c, _ = plane.band_plane(p, band_mm)
+    n, c = plane.refine_plane(p)
     return plane.orient_away_from_camera(n, c), c
 
 
@@ -544,8 +532,8 @@ def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.nda
 def end_face_layer(pts: np.ndarray, h: np.ndarray, pl: plane.Plane, opts: LocateOptions
                    ) -> tuple[np.ndarray, float, np.ndarray, float, np.ndarray, float]:
     """The end face's points among a pin's: the face height from the height histogram (within
-    ``opts.pin_range_mm`` when given), a thin layer around it, refined by a plane fit of the
-    layer's flat (:func:`_fit_face_plane`: a tilted pin).
+    ``opts.pin_range_mm`` when given), a thin layer around it, refined by a plane fit of the layer
+    (a tilted pin).
 
     Parameters
     ----------
@@ -573,7 +561,7 @@ def end_face_layer(pts: np.ndarray, h: np.ndarray, pl: plane.Plane, opts: Locate
         raise PinposeError("NO_PIN", "no end face in the height histogram of the pin points")
     half = max(1.2, 3.0 * pl.rmse_mm)
     face = np.abs(h - face_h) < half
-    fit = _fit_face_plane(pts[face], max(FACE_BAND_MM or 0.0, FACE_BAND_RMSE * pl.rmse_mm))
+    fit = _fit_face_plane(pts[face])
     face_normal = pl.normal if fit is None else fit[0]
     tilt = float(np.degrees(np.arccos(np.clip(face_normal @ pl.normal, -1, 1))))
     axis = face_normal if tilt < MAX_AXIS_TILT_DEG else pl.normal

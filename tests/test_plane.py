@@ -2,7 +2,6 @@ import numpy as np
 import pytest
 
 from pinpose.errors import PinposeError
-from pinpose import plane
 from pinpose.plane import fit_plane, iterations_needed, orient_away_from_camera
 
 
@@ -51,43 +50,3 @@ def test_no_plane_with_enough_inliers():
     with pytest.raises(PinposeError) as exc:
         fit_plane(blob, 0.05, 50, seed=0, min_inliers=30)
     assert exc.value.code == "NO_PLANE"
-
-
-def _flat_face(rng, n=6000, r=13.0, noise=0.05):
-    """Points of a 26 mm disc in z = 0 with ``noise`` mm of depth noise."""
-    rr = r * np.sqrt(rng.uniform(0, 1, n))
-    a = rng.uniform(0, 2 * np.pi, n)
-    return np.c_[rr * np.cos(a), rr * np.sin(a), rng.normal(0, noise, n)]
-
-
-def test_band_plane_leaves_out_what_stands_on_one_side_of_the_flat():
-    """A face layer holding a grease skirt above the face (one side) and the chamfer's top below
-    its rim (the other): a fit of every point leans toward them; the band's refit finds the flat."""
-    rng = np.random.default_rng(3)
-    face = _flat_face(rng)
-    u = rng.uniform(-1, 1, (1500, 2)) * 4 + [6.0, 0.0]  # a skirt around a blob at x = 6
-    skirt = np.c_[u, rng.uniform(0.3, 1.1, len(u))]
-    a = rng.uniform(np.pi / 2, 3 * np.pi / 2, 1200)  # the chamfer seen on the -x side only
-    rr = rng.uniform(13.0, 14.0, len(a))
-    chamfer = np.c_[rr * np.cos(a), rr * np.sin(a), -(rr - 13.0) - 0.1]
-    pts = np.r_[face, skirt, chamfer] + [0.0, 0.0, 500.0]
-    up = np.array([0.0, 0.0, 1.0])
-    tls, _ = plane.refine_plane(pts)
-    n, c, kept = plane.band_plane(pts, 0.3)
-    assert np.degrees(np.arccos(abs(tls @ up))) > 1.0
-    assert np.degrees(np.arccos(abs(n @ up))) < 0.2  # what lies within the band still counts
-    assert abs(c[2] - 500.0) < 0.02
-    assert kept[: len(face)].mean() > 0.99 and kept[len(face):].mean() < 0.5
-
-
-def test_band_plane_of_a_clean_tilted_flat_is_the_plain_fit():
-    """Without outliers the band changes nothing: a flat tilted 2 deg keeps its tilt."""
-    rng = np.random.default_rng(4)
-    t = np.radians(2.0)
-    rot = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
-    pts = _flat_face(rng) @ rot.T
-    n, _, kept = plane.band_plane(pts, 0.3)
-    tls, _ = plane.refine_plane(pts)
-    assert kept.all()
-    assert np.degrees(np.arccos(min(1.0, abs(n @ tls)))) < 1e-6
-    assert abs(np.degrees(np.arccos(abs(n[2]))) - 2.0) < 0.02
