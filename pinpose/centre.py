@@ -275,6 +275,33 @@ def fit_circle(xy: np.ndarray, threshold_mm: float = 0.8, radius_range_mm: tuple
             "centre_sd_mm": float(np.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))}
 
 
+def circle_jackknife(xy: np.ndarray, centre: np.ndarray, radius: float, parts: int = 3) -> float | None:
+    """How far a circle's centre moves when a contiguous part of its arc is left out (mm).
+
+    The samples ``xy`` (a fitted circle's inliers) are ordered round ``centre``, starting after
+    their widest angular gap, and cut into ``parts`` runs of equal count; the circle is refitted
+    geometrically (:func:`circle_geometric`, from ``centre`` and ``radius``) without each run in
+    turn. Returns the largest distance of a refitted centre from ``centre``; None with fewer than
+    ``4 * parts`` samples. One circle through every sample moves little (noise, amplified on a
+    short arc); samples from two outlines, a rim and something beside it, pull the refits apart.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    if len(xy) < 4 * parts:
+        return None
+    d = xy - centre
+    ang = np.sort(np.arctan2(d[:, 1], d[:, 0]))
+    order = np.argsort(np.arctan2(d[:, 1], d[:, 0]), kind="stable")
+    gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
+    order = np.roll(order, -(int(np.argmax(gaps)) + 1))
+    runs = np.array_split(order, parts)
+    shift = 0.0
+    for k in range(parts):
+        keep = np.concatenate([runs[j] for j in range(parts) if j != k])
+        c, _, _, _ = circle_geometric(xy[keep], centre, radius)
+        shift = max(shift, float(np.hypot(*(c - centre))))
+    return shift
+
+
 def pull_in(xy: np.ndarray, centre: np.ndarray, by_mm: np.ndarray) -> np.ndarray:
     """Move each point toward ``centre`` by ``by_mm`` (never past it)."""
     d = xy - centre

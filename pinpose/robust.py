@@ -624,6 +624,8 @@ def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: 
     # one rim sample per sector: with fewer than 36 sectors (a sparse face) the coverage is counted
     # in those, or a whole rim could never show more than bins / 36 of itself
     fit = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed, coverage_bins=min(36, bins))
+    if fit is not None:
+        fit["jackknife_mm"] = centre.circle_jackknife(rim[fit["inliers"]], fit["centre"], fit["radius"])
     silhouette = None
     if fit is not None and camera_uvw is not None:
         toward = np.asarray(camera_uvw[:2], dtype=np.float64) - fit["centre"]
@@ -847,6 +849,9 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "centre_sd_mm": centre_sd,
         # how far the face rim's far half, its silhouette, came out inside the circle (mm; 0 when not
         # refitted: a frontal view, too few samples on either half; None without a face circle)
+        # the largest move of the face rim circle's centre with a third of its arc left out
+        # (:func:`pinpose.centre.circle_jackknife`; None without a face circle)
+        "rim_jackknife_mm": None if c_face is None else c_face.get("jackknife_mm"),
         "rim_erosion_mm": None if c_face is None else (float(sil["erosion_mm"]) if sil is not None else 0.0),
         "end_face_normal": face_normal.tolist(),
         "tilt_deg": tilt,

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from pinpose.centre import arc_coverage, circle_hyper, fit_circle, rim_samples, sector_order, slab_centroid
+from pinpose.centre import arc_coverage, circle_hyper, circle_jackknife, fit_circle, rim_samples, sector_order, slab_centroid
 
 
 def _arc(n, arc_deg, radius=30.0, centre=(5.0, -3.0), noise=0.3, seed=0, start_deg=0.0):
@@ -126,3 +126,18 @@ def test_no_erosion_leaves_the_circle_and_too_few_far_samples_leave_it_unchanged
     plain = fit_circle(xy, 0.8, (10, 60), seed=0)
     fit = refine_silhouette(xy, plain, toward)
     assert fit["erosion_mm"] == 0.0 and np.array_equal(fit["centre"], plain["centre"])
+
+
+def test_the_jackknife_is_small_on_one_circle_and_large_on_two_outlines():
+    rng = np.random.default_rng(3)
+    t = np.linspace(-1.2, 1.2, 90)  # a 140 degree arc
+    one = np.column_stack([10 * np.cos(t), 10 * np.sin(t)]) + rng.normal(0, 0.1, (90, 2))
+    c, r = circle_hyper(one)
+    assert circle_jackknife(one, c, r) < 0.3
+    # the arc's last third runs on a wider outline (grease beside the rim): one circle through
+    # both moves a millimetre or more when either is left out
+    two = one.copy()
+    two[60:] *= 12.5 / 10
+    c, r = circle_hyper(two)
+    assert circle_jackknife(two, c, r) > 1.0
+    assert circle_jackknife(one[:8], c, r) is None
