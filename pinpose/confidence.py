@@ -158,6 +158,13 @@ AMBIGUOUS_RIM_SEEN = 0.7
 #: more. ``SPARSE_OFFSET_MM`` is the good end of the ``centroid_offset_mm`` ramp.
 SPARSE_FACE_POINTS = 1500
 SPARSE_OFFSET_MM = 6.0
+#: ... and so is such a circle whose centre moves more than ``JACKKNIFE_MM`` when a third of its
+#: arc is left out (``rim_jackknife_mm``, :func:`pinpose.centre.circle_jackknife`): its rim samples
+#: lie on two outlines, the rim and something beside it. Stop 37: fresh-then-development seed 100000
+#: scene 16 (a greased light pin, 3 MP camera, 53 % of the rim) was accepted 1.89 mm off at
+#: confidence 1.0 with 1.06 mm; the 76 correct poses of the development runs (8500 first half,
+#: 81000, 86000, 92000, 100000) where the rule applies scored at most 0.69 (86000 scene 1).
+JACKKNIFE_MM = 0.85
 #: A face circle that is a part of a wider flat: ``END_FACE_UNBOUNDED`` when more than
 #: ``UNBOUNDED_OUTSIDE_SHARE`` of the face's points lie past the circle (``face_outside``) and the
 #: face reaches more than ``UNBOUNDED_EXTENT_RATIO`` radii from its centre
@@ -282,6 +289,14 @@ def sparse_offset_rim(quality: dict) -> bool:
             and offset is not None and offset > SPARSE_OFFSET_MM)
 
 
+def unsteady_rim(quality: dict) -> bool:
+    """Whether the centre rests on a face circle that part of the rim alone pins down
+    (:func:`rim_part_alone`) and moves more than :data:`JACKKNIFE_MM` with a third of its arc left
+    out (``rim_jackknife_mm``)."""
+    jk = quality.get("rim_jackknife_mm")
+    return rim_part_alone(quality) and jk is not None and jk > JACKKNIFE_MM
+
+
 def unbounded_face(quality: dict) -> bool:
     """Whether many of the face's points lie past its circle (:data:`UNBOUNDED_OUTSIDE_SHARE`) and
     the face reaches far past it (:data:`UNBOUNDED_EXTENT_RATIO`): the circle is on part of a wider flat."""
@@ -317,6 +332,7 @@ RULES: tuple[Rule, ...] = (
     Rule(ambiguous_rim, ("centre_source", "face_rim_fraction", "rim_short_share"), "RIM_AMBIGUOUS"),
     Rule(sparse_offset_rim, ("centre_source", "face_rim_fraction", "end_face_points", "centroid_offset_mm"),
          "RIM_AMBIGUOUS"),
+    Rule(unsteady_rim, ("centre_source", "face_rim_fraction", "rim_jackknife_mm"), "RIM_AMBIGUOUS"),
 )
 
 
