@@ -886,6 +886,34 @@ def test_a_partial_face_circle_on_a_sparse_face_with_its_centroid_far_off_is_ref
     assert "end_face_points" in confidence.why(q)
 
 
+def test_a_partial_face_circle_that_moves_with_a_third_of_its_arc_left_out_is_refused():
+    """Fresh-then-development seed 100000 scene 16's figures (a greased light pin, 53 % of the face
+    rim, accepted 1.89 mm off at confidence 1.0 before stop 37: its circle through the rim and grease
+    beside it moved 1.06 mm with a third of its arc left out): refused RIM_AMBIGUOUS. The most a
+    correct development pose in the rule's scope moved (0.69 mm) stays, as does the same circle on
+    a well-seen rim or corroborated by the side wall."""
+    from pinpose import confidence
+
+    q = {"centre_source": "face_rim", "face_rim_fraction": 0.53, "rim_fraction": 0.53, "rim_short_share": 0.008,
+         "circle_rms_mm": 0.10, "end_face_points": 7138, "plane_inliers": 60000, "end_face_height_mm": 14.2,
+         "centroid_offset_mm": 2.6, "end_face_fill": 0.97, "rim_jackknife_mm": 1.06}
+    assert confidence.score(q) == (0.0, "RIM_AMBIGUOUS")
+    assert "rim_jackknife_mm" in confidence.why(q)
+    assert confidence.score({**q, "rim_jackknife_mm": 0.69})[1] is None
+    assert confidence.score({**q, "rim_jackknife_mm": None})[1] is None  # not measured: no verdict
+    assert confidence.score({**q, "face_rim_fraction": 0.9, "rim_fraction": 0.9})[1] is None
+    assert confidence.score({**q, "centre_source": "face_rim+side_wall"})[1] is None
+
+
+def test_the_face_rim_circle_reports_how_far_it_moves_with_a_third_of_its_arc_left_out():
+    rng = np.random.default_rng(1)
+    g = np.mgrid[-14:14:0.4, -14:14:0.4].reshape(2, -1).T
+    face = g[np.hypot(*g.T) < 12] + rng.normal(0, 0.05, (np.count_nonzero(np.hypot(*g.T) < 12), 2))
+    w = 30.0 + rng.normal(0, 0.05, len(face))
+    out = robust.face_rim_circle(face, w, face, w, 1.0, 0)
+    assert 0.0 <= out["fit"]["jackknife_mm"] < 0.2
+
+
 def test_scan_subset_of_a_mask_is_every_kth_of_the_masked_points():
     rng = np.random.default_rng(5)
     pts = rng.random((10_001, 3))
