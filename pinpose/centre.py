@@ -302,6 +302,53 @@ def circle_jackknife(xy: np.ndarray, centre: np.ndarray, radius: float, parts: i
     return shift
 
 
+def circle_rival(xy: np.ndarray, centre: np.ndarray, radius: float, short_mm: float = 0.8,
+                 threshold_mm: float = 0.8, min_run: int = 8,
+                 radius_range_mm: tuple[float, float] = (7.0, 60.0)) -> dict | None:
+    """A second circle among a circle's samples: the one through its longest run of samples inside it.
+
+    The samples ``xy`` are ordered round ``centre``; the longest run of consecutive samples (round
+    the circle) that lie more than ``short_mm`` inside ``radius`` is fitted with a circle of its
+    own (Hyper, then geometric). A face's own edge inside a circle pulled off it by something beside
+    the rim is such a run, and its circle passes through the rest of the face's edge too; a chord
+    (a cut face) fits no circle of a pin's size, and a dropout's ragged edge few other samples.
+
+    Returns
+    -------
+    dict or None : ``offset_mm`` (the rival centre's distance from ``centre``), ``radius``,
+        ``support`` (the share of all samples within ``threshold_mm`` of the rival circle) and
+        ``run`` (the run's length); None with no run of ``min_run`` samples or a rival radius
+        outside ``radius_range_mm``.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    if len(xy) < min_run:
+        return None
+    d = xy - centre
+    order = np.argsort(np.arctan2(d[:, 1], d[:, 0]), kind="stable")
+    short = (radius - np.hypot(d[order, 0], d[order, 1])) > short_mm
+    if not short.any():
+        return None
+    if short.all():
+        run = order
+    else:  # the longest run round the circle: start after a sample that is not short
+        start = int(np.argmin(short)) + 1
+        s_r, o_r = np.roll(short, -start), np.roll(order, -start)
+        edges = np.flatnonzero(np.diff(np.r_[0, s_r.astype(np.int8), 0]))
+        begins, ends = edges[::2], edges[1::2]
+        k = int(np.argmax(ends - begins))
+        run = o_r[begins[k]:ends[k]]
+    if len(run) < min_run:
+        return None
+    c, r = circle_hyper(xy[run])
+    if not np.isfinite(r) or not (radius_range_mm[0] <= r <= radius_range_mm[1]):
+        return None
+    c, r, _, _ = circle_geometric(xy[run], c, r)
+    if not (radius_range_mm[0] <= r <= radius_range_mm[1]):
+        return None
+    support = float(np.mean(np.abs(np.hypot(*(xy - c).T) - r) < threshold_mm))
+    return {"offset_mm": float(np.hypot(*(c - centre))), "radius": float(r), "support": support, "run": int(len(run))}
+
+
 def pull_in(xy: np.ndarray, centre: np.ndarray, by_mm: np.ndarray) -> np.ndarray:
     """Move each point toward ``centre`` by ``by_mm`` (never past it)."""
     d = xy - centre

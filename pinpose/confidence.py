@@ -165,6 +165,17 @@ SPARSE_OFFSET_MM = 6.0
 #: confidence 1.0 with 1.06 mm; the 76 correct poses of the development runs (8500 first half,
 #: 81000, 86000, 92000, 100000) where the rule applies scored at most 0.69 (86000 scene 1).
 JACKKNIFE_MM = 0.85
+#: ... and so is such a circle with a rival (``rim_rival_offset_mm``,
+#: :func:`pinpose.centre.circle_rival`: the circle through its longest run of rim samples more
+#: than 0.8 mm inside it) centred ``RIVAL_OFFSET_MM`` away: the face's own edge inside a circle
+#: that grease beside the rim has pulled off it. Stop 37: fresh-then-development seed 104000
+#: scenes 29 and 39 (greased light pins, 47-58 % of the rim, accepted 2.90 and 2.03 mm off at
+#: confidence 1.0 and 0.92) have rivals 1.47 and 2.30 mm off (supported by 18 and 57 % of the
+#: samples); of the 569 correct poses of the development runs (8500 first half, 81000, 86000,
+#: 92000, 100000, 103000-106000) 18 have a rival at all: one 0.97 mm off (a corroborated rim, out of
+#: the rule's scope), the others 15-70 mm off (a chord's or a ragged run's circle, supported by at
+#: most 13 %).
+RIVAL_OFFSET_MM = (1.0, 6.0)
 #: A face circle that is a part of a wider flat: ``END_FACE_UNBOUNDED`` when more than
 #: ``UNBOUNDED_OUTSIDE_SHARE`` of the face's points lie past the circle (``face_outside``) and the
 #: face reaches more than ``UNBOUNDED_EXTENT_RATIO`` radii from its centre
@@ -297,6 +308,14 @@ def unsteady_rim(quality: dict) -> bool:
     return rim_part_alone(quality) and jk is not None and jk > JACKKNIFE_MM
 
 
+def rival_rim(quality: dict) -> bool:
+    """Whether the centre rests on a face circle that part of the rim alone pins down
+    (:func:`rim_part_alone`) and a rival circle through the samples inside it is centred within
+    :data:`RIVAL_OFFSET_MM` of it (``rim_rival_offset_mm``)."""
+    off = quality.get("rim_rival_offset_mm")
+    return rim_part_alone(quality) and off is not None and RIVAL_OFFSET_MM[0] < off <= RIVAL_OFFSET_MM[1]
+
+
 def unbounded_face(quality: dict) -> bool:
     """Whether many of the face's points lie past its circle (:data:`UNBOUNDED_OUTSIDE_SHARE`) and
     the face reaches far past it (:data:`UNBOUNDED_EXTENT_RATIO`): the circle is on part of a wider flat."""
@@ -333,6 +352,7 @@ RULES: tuple[Rule, ...] = (
     Rule(sparse_offset_rim, ("centre_source", "face_rim_fraction", "end_face_points", "centroid_offset_mm"),
          "RIM_AMBIGUOUS"),
     Rule(unsteady_rim, ("centre_source", "face_rim_fraction", "rim_jackknife_mm"), "RIM_AMBIGUOUS"),
+    Rule(rival_rim, ("centre_source", "face_rim_fraction", "rim_rival_offset_mm"), "RIM_AMBIGUOUS"),
 )
 
 

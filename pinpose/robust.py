@@ -626,6 +626,7 @@ def face_rim_circle(face_uv: np.ndarray, face_w: np.ndarray, uv: np.ndarray, w: 
     fit = centre.fit_circle(rim, 0.8, RADIUS_RANGE_MM, seed=rng_seed, coverage_bins=min(36, bins))
     if fit is not None:
         fit["jackknife_mm"] = centre.circle_jackknife(rim[fit["inliers"]], fit["centre"], fit["radius"])
+        fit["rival"] = centre.circle_rival(rim, fit["centre"], fit["radius"], radius_range_mm=RADIUS_RANGE_MM)
     silhouette = None
     if fit is not None and camera_uvw is not None:
         toward = np.asarray(camera_uvw[:2], dtype=np.float64) - fit["centre"]
@@ -852,6 +853,9 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         # the largest move of the face rim circle's centre with a third of its arc left out
         # (:func:`pinpose.centre.circle_jackknife`; None without a face circle)
         "rim_jackknife_mm": None if c_face is None else c_face.get("jackknife_mm"),
+        "rim_rival_offset_mm": None if c_face is None or c_face.get("rival") is None else c_face["rival"]["offset_mm"],
+        "rim_rival_support": None if c_face is None or c_face.get("rival") is None else c_face["rival"]["support"],
+        "rim_rival_radius_mm": None if c_face is None or c_face.get("rival") is None else c_face["rival"]["radius"],
         "rim_erosion_mm": None if c_face is None else (float(sil["erosion_mm"]) if sil is not None else 0.0),
         "end_face_normal": face_normal.tolist(),
         "tilt_deg": tilt,

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from pinpose.centre import arc_coverage, circle_hyper, circle_jackknife, fit_circle, rim_samples, sector_order, slab_centroid
+from pinpose.centre import arc_coverage, circle_hyper, circle_jackknife, circle_rival, fit_circle, rim_samples, sector_order, slab_centroid
 
 
 def _arc(n, arc_deg, radius=30.0, centre=(5.0, -3.0), noise=0.3, seed=0, start_deg=0.0):
@@ -141,3 +141,20 @@ def test_the_jackknife_is_small_on_one_circle_and_large_on_two_outlines():
     c, r = circle_hyper(two)
     assert circle_jackknife(two, c, r) > 1.0
     assert circle_jackknife(one[:8], c, r) is None
+
+
+def test_a_rival_circle_is_the_faces_own_edge_inside_a_circle_pulled_off_it():
+    rng = np.random.default_rng(4)
+    t = np.linspace(0, 2 * np.pi, 144, endpoint=False)
+    face = np.column_stack([10 * np.cos(t), 10 * np.sin(t)]) + rng.normal(0, 0.05, (144, 2))
+    # a circle 2 mm to the right, 11.5 mm across its radius, holds the face's edge on the right and
+    # an outline beside the face on the upper right (grease); the face's left edge lies inside it
+    pulled_c, pulled_r = np.array([1.5, 0.0]), 11.5
+    rival = circle_rival(face, pulled_c, pulled_r)
+    assert rival is not None and abs(rival["offset_mm"] - 1.5) < 0.2 and abs(rival["radius"] - 10) < 0.2
+    assert rival["support"] > 0.8
+    assert circle_rival(face, np.zeros(2), 10.0) is None  # its own circle: no run inside it
+    # a cut face: the chord's samples lie inside the right circle and fit no pin-sized circle
+    cut = face[face[:, 0] < 6.0]
+    chord = np.column_stack([np.full(30, 6.0), np.linspace(-7.5, 7.5, 30)])
+    assert circle_rival(np.vstack([cut, chord]), np.zeros(2), 10.0) is None

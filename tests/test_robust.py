@@ -905,6 +905,24 @@ def test_a_partial_face_circle_that_moves_with_a_third_of_its_arc_left_out_is_re
     assert confidence.score({**q, "centre_source": "face_rim+side_wall"})[1] is None
 
 
+def test_a_partial_face_circle_with_a_rival_a_few_millimetres_off_is_refused():
+    """Fresh-then-development seed 104000 scene 39's figures (a greased light pin, 47 % of the face
+    rim, accepted 2.03 mm off before stop 37; a rival circle through the face's own edge 2.30 mm
+    off): refused RIM_AMBIGUOUS. A rival far off (a chord's circle), none, a well-seen rim or a
+    corroborated one: no verdict."""
+    from pinpose import confidence
+
+    q = {"centre_source": "face_rim", "face_rim_fraction": 0.47, "rim_fraction": 0.47, "rim_short_share": 0.0,
+         "circle_rms_mm": 0.23, "end_face_points": 14621, "plane_inliers": 60000, "end_face_height_mm": 10.7,
+         "centroid_offset_mm": 2.1, "end_face_fill": 0.87, "rim_jackknife_mm": 0.28, "rim_rival_offset_mm": 2.30}
+    assert confidence.score(q) == (0.0, "RIM_AMBIGUOUS")
+    assert "rim_rival_offset_mm" in confidence.why(q)
+    assert confidence.score({**q, "rim_rival_offset_mm": 16.96})[1] is None
+    assert confidence.score({**q, "rim_rival_offset_mm": None})[1] is None
+    assert confidence.score({**q, "face_rim_fraction": 0.9, "rim_fraction": 0.9})[1] is None
+    assert confidence.score({**q, "centre_source": "face_rim+side_wall"})[1] is None
+
+
 def test_the_face_rim_circle_reports_how_far_it_moves_with_a_third_of_its_arc_left_out():
     rng = np.random.default_rng(1)
     g = np.mgrid[-14:14:0.4, -14:14:0.4].reshape(2, -1).T
