@@ -923,6 +923,37 @@ def test_a_partial_face_circle_with_a_rival_a_few_millimetres_off_is_refused():
     assert confidence.score({**q, "centre_source": "face_rim+side_wall"})[1] is None
 
 
+def test_a_face_with_a_concentric_disc_standing_on_it_is_a_washer_and_refused():
+    """A washer's top taken for the face, the pin's greased top standing on it (fresh-then-development
+    107000 scene 23's figures, accepted 2.87 mm off before stop 37): refused END_FACE_IS_A_RING. A
+    grease blob's disc off the centre, or one that holds few sectors, or as wide as the face: no verdict."""
+    from pinpose import confidence
+
+    q = {"centre_source": "face_rim", "face_rim_fraction": 1.0, "rim_fraction": 1.0, "rim_short_share": 0.0,
+         "circle_rms_mm": 0.1, "end_face_points": 20000, "plane_inliers": 60000, "end_face_height_mm": 7.3,
+         "centroid_offset_mm": 0.5, "end_face_fill": 1.06, "raised_disc_fraction": 0.64,
+         "raised_disc_offset_mm": 2.27, "raised_disc_radius_ratio": 0.65}
+    assert confidence.score(q) == (0.0, "END_FACE_IS_A_RING")
+    assert "raised_disc_fraction" in confidence.why(q)
+    assert confidence.score({**q, "raised_disc_offset_mm": 3.77})[1] is None  # a blob of grease
+    assert confidence.score({**q, "raised_disc_fraction": 0.53})[1] is None
+    assert confidence.score({**q, "raised_disc_radius_ratio": 0.98})[1] is None  # grease round the rim
+    assert confidence.score({**q, "raised_disc_fraction": None})[1] is None
+
+
+def test_a_pin_standing_in_a_washer_gives_a_raised_disc_on_the_washers_top():
+    rng = np.random.default_rng(2)
+    g = np.mgrid[-25:25:0.5, -25:25:0.5].reshape(2, -1).T
+    r = np.hypot(*g.T)
+    washer = g[(r < 22) & (r > 15)]
+    pin_top = g[r < 12]
+    uv = np.vstack([washer, pin_top]) + rng.normal(0, 0.05, (len(washer) + len(pin_top), 2))
+    w = np.r_[np.full(len(washer), 7.3), np.full(len(pin_top), 10.2)] + rng.normal(0, 0.05, len(uv))
+    disc = robust.raised_disc(uv, w, np.zeros(2), 22.0, 7.3, 1.2, 0)
+    assert disc["coverage"] > 0.9 and disc["offset_mm"] < 0.3 and abs(disc["radius_ratio"] - 12 / 22) < 0.05
+    assert robust.raised_disc(washer, np.full(len(washer), 7.3), np.zeros(2), 22.0, 7.3, 1.2, 0) is None
+
+
 def test_the_face_rim_circle_reports_how_far_it_moves_with_a_third_of_its_arc_left_out():
     rng = np.random.default_rng(1)
     g = np.mgrid[-14:14:0.4, -14:14:0.4].reshape(2, -1).T
