@@ -176,21 +176,6 @@ JACKKNIFE_MM = 0.85
 #: the rule's scope), the others 15-70 mm off (a chord's or a ragged run's circle, supported by at
 #: most 13 %).
 RIVAL_OFFSET_MM = (1.0, 6.0)
-#: A face with a disc standing on it, concentric with it and smaller (``raised_disc_*``,
-#: :func:`pinpose.robust.raised_disc`: a circle through the outline of what stands on the face that
-#: holds ``RAISED_DISC_SEEN`` of its sectors or more, centred within ``RAISED_DISC_OFFSET_MM`` of the
-#: face's, at most ``RAISED_DISC_RATIO`` of its radius) is refused ``END_FACE_IS_A_RING``: the face
-#: found is a washer's top, the disc the pin's top inside it, which grease on it kept from counting
-#: as a flat top of its own (:data:`pinpose.robust.ON_FACE_FLAT_SHARE`), so the ring scored as a
-#: disc. Stop 37: fresh-then-development seeds 107000 scene 23 and 108000 scene 5 (short greased
-#: light pins in washers, accepted 2.87 and 3.21 mm off, 2.5-3.2 mm low) scored (0.64, 2.27 mm,
-#: 0.65) and (0.75, 0.25 mm, 0.44); 107000 scene 28 (a corroborated rim 2.44 mm off) (0.78, 1.46
-#: mm, 0.46). None of the 738 correct poses of the development runs (8500 first half, 81000,
-#: 86000, 92000, 100000, 103000-105000, 107000-110000) meets all three: grease blobs on the face
-#: give discs 3.1 mm off or more where they hold 60 % of the sectors, and at most 53 % nearer.
-RAISED_DISC_SEEN = 0.6
-RAISED_DISC_OFFSET_MM = 2.5
-RAISED_DISC_RATIO = 0.85
 #: A face circle that is a part of a wider flat: ``END_FACE_UNBOUNDED`` when more than
 #: ``UNBOUNDED_OUTSIDE_SHARE`` of the face's points lie past the circle (``face_outside``) and the
 #: face reaches more than ``UNBOUNDED_EXTENT_RATIO`` radii from its centre
@@ -331,14 +316,6 @@ def rival_rim(quality: dict) -> bool:
     return rim_part_alone(quality) and off is not None and RIVAL_OFFSET_MM[0] < off <= RIVAL_OFFSET_MM[1]
 
 
-def pin_in_washer(quality: dict) -> bool:
-    """Whether a disc stands on the face, concentric with it and smaller (:data:`RAISED_DISC_SEEN`,
-    :data:`RAISED_DISC_OFFSET_MM`, :data:`RAISED_DISC_RATIO`): the face is a washer's top."""
-    seen, off, ratio = (quality.get(k) for k in ("raised_disc_fraction", "raised_disc_offset_mm", "raised_disc_radius_ratio"))
-    return (seen is not None and off is not None and ratio is not None
-            and seen >= RAISED_DISC_SEEN and off <= RAISED_DISC_OFFSET_MM and ratio <= RAISED_DISC_RATIO)
-
-
 def unbounded_face(quality: dict) -> bool:
     """Whether many of the face's points lie past its circle (:data:`UNBOUNDED_OUTSIDE_SHARE`) and
     the face reaches far past it (:data:`UNBOUNDED_EXTENT_RATIO`): the circle is on part of a wider flat."""
@@ -376,8 +353,6 @@ RULES: tuple[Rule, ...] = (
          "RIM_AMBIGUOUS"),
     Rule(unsteady_rim, ("centre_source", "face_rim_fraction", "rim_jackknife_mm"), "RIM_AMBIGUOUS"),
     Rule(rival_rim, ("centre_source", "face_rim_fraction", "rim_rival_offset_mm"), "RIM_AMBIGUOUS"),
-    Rule(pin_in_washer, ("raised_disc_fraction", "raised_disc_offset_mm", "raised_disc_radius_ratio"),
-         "END_FACE_IS_A_RING"),
 )
 
 

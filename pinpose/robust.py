@@ -869,7 +869,8 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "rim_short_share": rim["short_share"],
         "end_face_fill": fill,
         # a disc standing on the face, concentric with it (:func:`raised_disc`): a pin's top inside
-        # the washer whose top was taken for the face; None where nothing round stands on it
+        # the washer whose top was taken for the face, or a centred grease blob (no verdict on it:
+        # the two score alike, docs/model-card.md, stop 37); None where nothing round stands on it
         "raised_disc_fraction": None if disc is None else disc["coverage"],
         "raised_disc_offset_mm": None if disc is None else disc["offset_mm"],
         "raised_disc_radius_ratio": None if disc is None else disc["radius_ratio"],

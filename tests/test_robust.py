@@ -923,24 +923,6 @@ def test_a_partial_face_circle_with_a_rival_a_few_millimetres_off_is_refused():
     assert confidence.score({**q, "centre_source": "face_rim+side_wall"})[1] is None
 
 
-def test_a_face_with_a_concentric_disc_standing_on_it_is_a_washer_and_refused():
-    """A washer's top taken for the face, the pin's greased top standing on it (fresh-then-development
-    107000 scene 23's figures, accepted 2.87 mm off before stop 37): refused END_FACE_IS_A_RING. A
-    grease blob's disc off the centre, or one that holds few sectors, or as wide as the face: no verdict."""
-    from pinpose import confidence
-
-    q = {"centre_source": "face_rim", "face_rim_fraction": 1.0, "rim_fraction": 1.0, "rim_short_share": 0.0,
-         "circle_rms_mm": 0.1, "end_face_points": 20000, "plane_inliers": 60000, "end_face_height_mm": 7.3,
-         "centroid_offset_mm": 0.5, "end_face_fill": 1.06, "raised_disc_fraction": 0.64,
-         "raised_disc_offset_mm": 2.27, "raised_disc_radius_ratio": 0.65}
-    assert confidence.score(q) == (0.0, "END_FACE_IS_A_RING")
-    assert "raised_disc_fraction" in confidence.why(q)
-    assert confidence.score({**q, "raised_disc_offset_mm": 3.77})[1] is None  # a blob of grease
-    assert confidence.score({**q, "raised_disc_fraction": 0.53})[1] is None
-    assert confidence.score({**q, "raised_disc_radius_ratio": 0.98})[1] is None  # grease round the rim
-    assert confidence.score({**q, "raised_disc_fraction": None})[1] is None
-
-
 def test_a_pin_standing_in_a_washer_gives_a_raised_disc_on_the_washers_top():
     rng = np.random.default_rng(2)
     g = np.mgrid[-25:25:0.5, -25:25:0.5].reshape(2, -1).T
