@@ -493,39 +493,6 @@ def end_face_fill(r_face: np.ndarray, uv: np.ndarray, w: np.ndarray, centre_uv: 
     return float(np.mean(r_all < 0.6 * radius) / 0.36) if len(r_all) else None
 
 
-def raised_disc(uv: np.ndarray, w: np.ndarray, centre_uv: np.ndarray, radius: float, w_face: float,
-                half_mm: float, rng_seed: int, on_face_mm: float = ON_FACE_MM) -> dict | None:
-    """A disc standing on the end face, concentric with it: a pin's top inside a washer whose top
-    was taken for the face.
-
-    What stands on the face inside its rim, up to ``on_face_mm`` above its layer (grease, a pin's
-    top, a bolt's end), is sampled by its outermost point per sector around ``centre_uv``
-    (:func:`pinpose.centre.rim_samples`) and a circle fitted to those samples
-    (:func:`pinpose.centre.fit_circle`, 0.8 mm). A pin's top gives a circle most sectors hold,
-    centred on the face's; grease blobs give arcs round their own centres.
-
-    Returns
-    -------
-    dict or None : ``coverage`` (the circle's share of sectors), ``offset_mm`` (its centre's
-        distance from ``centre_uv``), ``radius_ratio`` (its radius over ``radius``); None with
-        fewer than 100 points on the face or no circle.
-    """
-    if not np.isfinite(radius) or radius <= 0:
-        return None
-    on = (w > w_face + half_mm) & (w < w_face + on_face_mm)
-    q = uv[on]
-    q = q[np.hypot(*(q - centre_uv).T) < radius]
-    if len(q) < 100:
-        return None
-    bins = int(np.clip(len(q) / 25, 24, 180))
-    fit = centre.fit_circle(centre.rim_samples(q, centre_uv, bins=bins), 0.8, RADIUS_RANGE_MM, seed=rng_seed + 2,
-                            coverage_bins=min(36, bins))
-    if fit is None:
-        return None
-    return {"coverage": float(fit["coverage"]), "offset_mm": float(np.hypot(*(fit["centre"] - centre_uv))),
-            "radius_ratio": float(fit["radius"] / radius)}
-
-
 def face_beyond_rim(context: np.ndarray | None, origin: np.ndarray, axis: np.ndarray, rot: np.ndarray,
                     centre_uv: np.ndarray, radius: float, w_face: float, half_mm: float, n_face: int,
                     sectors: int = 1) -> float | np.ndarray | None:
@@ -841,7 +808,6 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
     n_face = int(len(face_uv))
     r_face = np.linalg.norm(face_uv - centre_uv, axis=1)
     fill = end_face_fill(r_face, uv, w, centre_uv, radius, w_face, half)
-    disc = raised_disc(uv, w, centre_uv, radius, w_face, half, rng_seed)
     rmax = np.percentile(r_face, 98) if len(r_face) else 0.0
     ring = (r_face > 0.55 * rmax) & (r_face < 0.95 * rmax)
     w_c = float(np.median(w[face][ring])) if ring.sum() >= 20 else w_face
@@ -868,12 +834,6 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         "face_outside": outside_share(rim["rim_uv"], c_face),
         "rim_short_share": rim["short_share"],
         "end_face_fill": fill,
-        # a disc standing on the face, concentric with it (:func:`raised_disc`): a pin's top inside
-        # the washer whose top was taken for the face, or a centred grease blob (no verdict on it:
-        # the two score alike, docs/model-card.md, stop 37); None where nothing round stands on it
-        "raised_disc_fraction": None if disc is None else disc["coverage"],
-        "raised_disc_offset_mm": None if disc is None else disc["offset_mm"],
-        "raised_disc_radius_ratio": None if disc is None else disc["radius_ratio"],
         "face_beyond_rim": None if beyond is None else float(np.mean(beyond)),  # the whole ring's: its sectors' mean
         "face_beyond_rim_sector": None if beyond is None else float(np.max(beyond)),
         "centre_source": source,

@@ -923,19 +923,6 @@ def test_a_partial_face_circle_with_a_rival_a_few_millimetres_off_is_refused():
     assert confidence.score({**q, "centre_source": "face_rim+side_wall"})[1] is None
 
 
-def test_a_pin_standing_in_a_washer_gives_a_raised_disc_on_the_washers_top():
-    rng = np.random.default_rng(2)
-    g = np.mgrid[-25:25:0.5, -25:25:0.5].reshape(2, -1).T
-    r = np.hypot(*g.T)
-    washer = g[(r < 22) & (r > 15)]
-    pin_top = g[r < 12]
-    uv = np.vstack([washer, pin_top]) + rng.normal(0, 0.05, (len(washer) + len(pin_top), 2))
-    w = np.r_[np.full(len(washer), 7.3), np.full(len(pin_top), 10.2)] + rng.normal(0, 0.05, len(uv))
-    disc = robust.raised_disc(uv, w, np.zeros(2), 22.0, 7.3, 1.2, 0)
-    assert disc["coverage"] > 0.9 and disc["offset_mm"] < 0.3 and abs(disc["radius_ratio"] - 12 / 22) < 0.05
-    assert robust.raised_disc(washer, np.full(len(washer), 7.3), np.zeros(2), 22.0, 7.3, 1.2, 0) is None
-
-
 def test_the_face_rim_circle_reports_how_far_it_moves_with_a_third_of_its_arc_left_out():
     rng = np.random.default_rng(1)
     g = np.mgrid[-14:14:0.4, -14:14:0.4].reshape(2, -1).T
