@@ -289,8 +289,9 @@ def circle_jackknife(xy: np.ndarray, centre: np.ndarray, radius: float, parts: i
     if len(xy) < 4 * parts:
         return None
     d = xy - centre
-    ang = np.sort(np.arctan2(d[:, 1], d[:, 0]))
-    order = np.argsort(np.arctan2(d[:, 1], d[:, 0]), kind="stable")
+    a = np.arctan2(d[:, 1], d[:, 0])
+    order = np.argsort(a, kind="stable")
+    ang = a[order]
     gaps = np.diff(np.r_[ang, ang[0] + 2 * np.pi])
     order = np.roll(order, -(int(np.argmax(gaps)) + 1))
     runs = np.array_split(order, parts)

@@ -797,6 +797,7 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
                           to_camera=lambda q, wq: _uv_to_camera(q, pl.point, rot, axis, wq), bounds=bounds,
                           camera_uvw=np.r_[cam_uv[0], cam_w[0]])
     c_face, w_face = rim["fit"], rim["w_face"]
+    rival = None if c_face is None else c_face["rival"]
     c_side, side_ok = side_wall_circle(uv, w, w_face, c_face, rng_seed)
     fits = [f for f in (("face_rim", c_face), ("side_wall", c_side if side_ok else None)) if f[1] is not None]
     centroid_uv = col_mean(face_uv)
@@ -848,14 +849,16 @@ def measure_pin(pts: np.ndarray, pl: plane.Plane, opts: LocateOptions, rng_seed:
         # the circle fits' own 1-sigma uncertainty of the centre in the plate plane (noise and arc
         # length only: no bias from grease, erosion or a mushroomed lip)
         "centre_sd_mm": centre_sd,
-        # how far the face rim's far half, its silhouette, came out inside the circle (mm; 0 when not
-        # refitted: a frontal view, too few samples on either half; None without a face circle)
         # the largest move of the face rim circle's centre with a third of its arc left out
         # (:func:`pinpose.centre.circle_jackknife`; None without a face circle)
-        "rim_jackknife_mm": None if c_face is None else c_face.get("jackknife_mm"),
-        "rim_rival_offset_mm": None if c_face is None or c_face.get("rival") is None else c_face["rival"]["offset_mm"],
-        "rim_rival_support": None if c_face is None or c_face.get("rival") is None else c_face["rival"]["support"],
-        "rim_rival_radius_mm": None if c_face is None or c_face.get("rival") is None else c_face["rival"]["radius"],
+        "rim_jackknife_mm": None if c_face is None else c_face["jackknife_mm"],
+        # the circle through the rim samples inside the face circle (:func:`pinpose.centre.circle_rival`;
+        # None without a face circle or without a rival)
+        "rim_rival_offset_mm": None if rival is None else rival["offset_mm"],
+        "rim_rival_support": None if rival is None else rival["support"],
+        "rim_rival_radius_mm": None if rival is None else rival["radius"],
+        # how far the face rim's far half, its silhouette, came out inside the circle (mm; 0 when not
+        # refitted: a frontal view, too few samples on either half; None without a face circle)
         "rim_erosion_mm": None if c_face is None else (float(sil["erosion_mm"]) if sil is not None else 0.0),
         "end_face_normal": face_normal.tolist(),
         "tilt_deg": tilt,
@@ -1062,11 +1065,15 @@ def part_column(uv: np.ndarray, top: np.ndarray, centre_uv: np.ndarray, cell_mm:
 
 def _refused(m: dict, opts: LocateOptions, bounds: np.ndarray | None) -> bool:
     """Whether the confidence refuses a measured pin (``measure_pin``'s result with its plate
-    normal), as :func:`score_pins` will score it."""
+    normal), as :func:`score_pins` will score it (with the normal its pose takes, :func:`_pose_normal`)."""
     q = m["quality"]
-    z = m["end_face_normal"] if opts.orientation == "end-face" else m["plate_normal"]
-    q = {**q, "rim_in_view": rim_in_view(m["center_mm"], z, 0.5 * q["diameter_mm"], bounds)}
+    q = {**q, "rim_in_view": rim_in_view(m["center_mm"], _pose_normal(m, opts), 0.5 * q["diameter_mm"], bounds)}
     return confidence.score(q, opts.min_pin_diameter_mm, opts.max_pin_diameter_mm)[1] is not None
+
+
+def _pose_normal(m: dict, opts: LocateOptions) -> np.ndarray:
+    """The normal a measured pin's pose takes: its end face's with ``--orientation end-face``, else its plate's."""
+    return m["end_face_normal"] if opts.orientation == "end-face" else m["plate_normal"]
 
 
 def _search_again(points: np.ndarray, idx: np.ndarray, opts: LocateOptions, timer: Timer, depth: int,
@@ -1224,7 +1231,7 @@ def score_pins(found: list[dict], opts: LocateOptions, timer: Timer, search: str
     results = []
     for m in found:
         with timer.stage("frame"):
-            z = m["end_face_normal"] if opts.orientation == "end-face" else m["plate_normal"]
+            z = _pose_normal(m, opts)
             fr = frame.frame_from_normal(z)
         m["quality"]["reference_axis"] = fr.reference_axis
         m["quality"]["search"] = search
